@@ -1,0 +1,79 @@
+"""Image geometry of the pad: find it by its AprilTags, rectify it to a top-down view, and find
+which cell changed between two views."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pupil_apriltags
+from llmdrone.schemas.messages import Cell
+from llmdrone.schemas.pad import PadLayout
+
+PX_PER_CELL = 40
+"""Resolution of the rectified pad image."""
+DIFF_THRESHOLD = 45
+"""Grey-level change that counts as changed."""
+MIN_BLOCK_FRACTION = 0.25
+"""A changed region smaller than this share of a block's top is noise."""
+
+
+@dataclass(frozen=True)
+class PadPose:
+    image_to_pad: np.ndarray
+    """Homography from image pixels to pad metres."""
+    tags_seen: list[int]
+
+
+class PadFinder:
+    def __init__(self, layout: PadLayout) -> None:
+        self.layout = layout
+        self._detector = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0)
+
+    def find(self, bgr: np.ndarray) -> PadPose | None:
+        """The pad's pose in an image, or None unless all four corner tags are visible."""
+        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        centres = self.layout.tag_centres_m()
+        found = {d.tag_id: d.center for d in self._detector.detect(gray) if d.tag_id in centres}
+        if len(found) < 4:
+            return None
+        ids = sorted(found)
+        image_pts = np.array([found[i] for i in ids], np.float64)
+        pad_pts = np.array([centres[i] for i in ids], np.float64)
+        homography, _ = cv2.findHomography(image_pts, pad_pts)
+        if homography is None:
+            return None
+        return PadPose(homography, ids)
+
+
+def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
+    """A top-down image of the grid, PX_PER_CELL pixels a cell, row 0 at the pad's top edge."""
+    scale = PX_PER_CELL / layout.cell_m
+    side = layout.cells * PX_PER_CELL
+    pad_to_rect = np.array([[scale, 0, 0], [0, -scale, side], [0, 0, 1]], np.float64)
+    return cv2.warpPerspective(bgr, pad_to_rect @ pose.image_to_pad, (side, side))
+
+
+def changed_cell(before: np.ndarray, after: np.ndarray, layout: PadLayout) -> tuple[Cell | None, int]:
+    """The cell under the largest changed region of two rectified views, and its area in pixels."""
+    diff = cv2.absdiff(before, after).max(axis=2)
+    _, mask = cv2.threshold(diff, DIFF_THRESHOLD, 255, cv2.THRESH_BINARY)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    count, _, stats, centroids = cv2.connectedComponentsWithStats(mask)
+    if count <= 1:
+        return None, 0
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    area = int(stats[largest, cv2.CC_STAT_AREA])
+    block_px = (layout.block_m / layout.cell_m * PX_PER_CELL) ** 2
+    if area < MIN_BLOCK_FRACTION * block_px:
+        return None, area
+    u, v = centroids[largest]
+    cell = (int(u // PX_PER_CELL), layout.cells - 1 - int(v // PX_PER_CELL))
+    return (cell if layout.contains(cell) else None), area
+
+
+def decode_jpeg(data: bytes) -> np.ndarray | None:
+    """A BGR image, or None if the bytes are not an image."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return image if image is not None and image.size else None

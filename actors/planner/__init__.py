@@ -1,0 +1,1 @@
+"""The planner: prompts, planning backends, replanning and the build loop."""

@@ -1,0 +1,64 @@
+"""The planner actor: accepts design requests and runs one build at a time."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+from llmdrone.actors.planner.backends import BACKENDS, PlanningError, make_backend
+from llmdrone.actors.planner.loop import Build, Observations
+from llmdrone.actors.runtime import Actor
+from llmdrone.schemas import keys
+from llmdrone.schemas.messages import BuildAccepted, DesignRequest
+
+MAX_GRID = 50
+
+
+class Planner:
+    def __init__(self, actor: Actor) -> None:
+        self.actor = actor
+        self.observations = Observations()
+        self._busy = threading.Lock()
+
+    def start(self) -> None:
+        self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add)
+        self.actor.serve(keys.PLANNER_BUILD, self.accept)
+
+    def accept(self, request: DesignRequest) -> BuildAccepted:
+        """Check a request, start its build on a thread of its own, and answer at once."""
+        if not request.text.strip():
+            return self._refuse(request, "the design request is empty")
+        if not 1 <= request.grid <= MAX_GRID:
+            return self._refuse(request, f"the grid must be 1 to {MAX_GRID} cells a side")
+        try:
+            backend = make_backend(request.planner)
+        except PlanningError as exc:
+            return self._refuse(request, str(exc))
+        if not self._busy.acquire(blocking=False):
+            return self._refuse(request, "another build is running")
+        self.actor.log("info", f"build {request.build_id}: {request.text!r} on {request.grid}x{request.grid}")
+        build = Build(self.actor, request, backend, self.observations)
+        threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
+        return BuildAccepted(build_id=request.build_id, ok=True)
+
+    def _run(self, build: Build) -> None:
+        try:
+            result = build.run()
+            level = "info" if result.ok else "error"
+            self.actor.log(level, f"build {result.build_id} ended: {result.error or 'ok'}")
+        finally:
+            self._busy.release()
+
+    def _refuse(self, request: DesignRequest, error: str) -> BuildAccepted:
+        self.actor.log("warning", f"refused build {request.build_id}: {error}")
+        return BuildAccepted(build_id=request.build_id, ok=False, error=error)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = f"Planners a build can ask for: {', '.join(BACKENDS)}."
+
+
+def run(actor: Actor, args: argparse.Namespace) -> None:
+    Planner(actor).start()
+    actor.log("info", "planner ready")
+    actor.run_until_stopped()

@@ -1,0 +1,207 @@
+"""The build loop the planner owns: plan, place the next block, wait for vision to say where it
+landed, and replan when it landed in the wrong cell."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
+from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
+from llmdrone.actors.planner.scene import iou
+from llmdrone.actors.planner.validate import check
+from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.schemas import keys
+from llmdrone.schemas.messages import (
+    BuildProgress,
+    BuildResult,
+    Cell,
+    DesignRequest,
+    Observation,
+    PlaceRequest,
+    Plan,
+)
+
+PLACE_TIMEOUT_S = 180.0
+OBSERVATION_TIMEOUT_S = 20.0
+MAX_REPLANS = 10
+
+
+class BuildFailed(RuntimeError):
+    pass
+
+
+class Observations:
+    """Vision's observations, kept until the build loop asks for the one it waits on."""
+
+    def __init__(self) -> None:
+        self._seen: dict[tuple[str, int], Observation] = {}
+        self._arrived = threading.Condition()
+
+    def add(self, observation: Observation) -> None:
+        with self._arrived:
+            self._seen[(observation.build_id, observation.action_id)] = observation
+            self._arrived.notify_all()
+
+    def wait(self, build_id: str, action_id: int, timeout_s: float) -> Observation | None:
+        deadline = time.monotonic() + timeout_s
+        with self._arrived:
+            while (build_id, action_id) not in self._seen:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._arrived.wait(left)
+            return self._seen.pop((build_id, action_id))
+
+
+class Build:
+    """One design request carried through to a BuildResult."""
+
+    def __init__(
+        self,
+        actor: Actor,
+        request: DesignRequest,
+        backend: PlannerBackend,
+        observations: Observations,
+    ) -> None:
+        self.actor = actor
+        self.request = request
+        self.backend = backend
+        self.observations = observations
+        self.started = time.monotonic()
+        self.plans: list[Plan] = []
+        self.placed: list[Cell] = []
+        self.misplaced = 0
+        self.next_action = 0
+
+    def run(self) -> BuildResult:
+        error = ""
+        try:
+            self._plan(PlanningContext(self.request.text, self.request.grid), cause="")
+            self._place_all()
+        except (BuildFailed, PlanningError) as exc:
+            error = str(exc)
+            self._progress("failed", error)
+        result = self._result(error)
+        self.actor.publish(keys.PLANNER_RESULT, result)
+        if result.ok:
+            self._progress("done", f"final IoU {result.iou_final:.3f}")
+        return result
+
+    def _place_all(self) -> None:
+        while queue := list(self.plans[-1].new):
+            cell = queue[0]
+            action = self.next_action
+            self.next_action += 1
+            self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
+            self._place(action, cell)
+            self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
+            observation = self.observations.wait(self.request.build_id, action, OBSERVATION_TIMEOUT_S)
+            if observation is None or observation.cell is None:
+                raise BuildFailed(
+                    f"vision did not see block {len(self.placed) + 1} land"
+                    + ("" if observation is None else f" ({observation.changed_px} px changed)")
+                )
+            self.placed.append(observation.cell)
+            if observation.cell == cell:
+                self._continue_plan(cell)
+                continue
+            self.misplaced += 1
+            if len(self.plans) > MAX_REPLANS:
+                raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
+            cause = f"block meant for {cell} landed in {observation.cell}"
+            self._progress("replanning", cause)
+            self._plan(
+                PlanningContext(
+                    self.request.text,
+                    self.request.grid,
+                    occupied=tuple(self.placed),
+                    misplaced=Misplacement(desired=cell, actual=observation.cell),
+                    previous_target=tuple(self.plans[-1].target),
+                ),
+                cause=cause,
+            )
+
+    def _place(self, action: int, cell: Cell) -> None:
+        request = PlaceRequest(build_id=self.request.build_id, action_id=action, cell=cell)
+        try:
+            result = self.actor.query(keys.COORDSYNC_PLACE, request, timeout_s=PLACE_TIMEOUT_S)
+        except QueryError as exc:
+            raise BuildFailed(str(exc)) from exc
+        if not result.ok:
+            raise BuildFailed(f"placing a block at {cell} failed: {result.error}")
+
+    def _plan(self, ctx: PlanningContext, cause: str) -> None:
+        self._progress("planning" if not cause else "replanning", cause or "asking the planner")
+        draft, problems = check(self.backend.plan(ctx), ctx.grid, ctx.occupied)
+        if problems:
+            raise BuildFailed("the plan is invalid: " + "; ".join(map(str, problems)))
+        self._publish_plan(draft, cause)
+
+    def _publish_plan(self, draft: PlanDraft, cause: str) -> None:
+        plan = Plan(
+            build_id=self.request.build_id,
+            revision=len(self.plans),
+            title=draft.title,
+            grid=self.request.grid,
+            new=list(draft.new_cells),
+            existing_used=list(draft.existing_cells_used),
+            reasoning=draft.reasoning,
+            cause=cause,
+            planner=self.backend.name,
+        )
+        self.plans.append(plan)
+        self.actor.publish(keys.PLANNER_PLAN, plan)
+        self.actor.log("info", f"plan {plan.revision}: {plan.reasoning}", cells=len(plan.target))
+
+    def _continue_plan(self, done: Cell) -> None:
+        """The block landed where planned: the same plan goes on without that cell."""
+        plan = self.plans[-1]
+        self.plans[-1] = Plan(
+            build_id=plan.build_id,
+            revision=plan.revision,
+            title=plan.title,
+            grid=plan.grid,
+            new=[c for c in plan.new if c != done],
+            existing_used=[*plan.existing_used, done],
+            reasoning=plan.reasoning,
+            cause=plan.cause,
+            planner=plan.planner,
+        )
+
+    def _progress(self, phase: str, text: str) -> None:
+        self.actor.publish(
+            keys.PLANNER_PROGRESS,
+            BuildProgress(
+                build_id=self.request.build_id,
+                stamp_ns=time.time_ns(),
+                phase=phase,  # type: ignore[arg-type]
+                placed=len(self.placed),
+                planned=len(self.placed) + (len(self.plans[-1].new) if self.plans else 0),
+                misplaced=self.misplaced,
+                replans=max(len(self.plans) - 1, 0),
+                elapsed_s=time.monotonic() - self.started,
+                text=text,
+            ),
+        )
+
+    def _result(self, error: str) -> BuildResult:
+        final_cells = sorted(set(self.placed))
+        first = self.plans[0].target if self.plans else []
+        last = self.plans[-1].target if self.plans else []
+        return BuildResult(
+            build_id=self.request.build_id,
+            ok=not error,
+            request=self.request.text,
+            grid=self.request.grid,
+            first_target=first,
+            final_target=last,
+            final_cells=final_cells,
+            placed=len(self.placed),
+            misplaced=self.misplaced,
+            replans=max(len(self.plans) - 1, 0),
+            iou_first=iou(final_cells, first),
+            iou_final=iou(final_cells, last),
+            elapsed_s=time.monotonic() - self.started,
+            error=error,
+        )

@@ -1,0 +1,134 @@
+"""Shapes the offline planner can draw. Each one fills a ``width x height`` box whose bottom-left
+cell is (0, 0); the planner then moves the box where the request asks."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from llmdrone.schemas.messages import Cell
+
+Cells = set[Cell]
+
+
+def rectangle(w: int, h: int) -> Cells:
+    return {(x, y) for x in range(w) for y in range(h)}
+
+
+def border(w: int, h: int) -> Cells:
+    return {(x, y) for x, y in rectangle(w, h) if x in (0, w - 1) or y in (0, h - 1)}
+
+
+def cross(w: int, h: int) -> Cells:
+    cx, cy = (w - 1) // 2, (h - 1) // 2
+    return {(x, cy) for x in range(w)} | {(cx, y) for y in range(h)}
+
+
+def diamond(w: int, h: int) -> Cells:
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    rx, ry = max(cx, 0.5), max(cy, 0.5)
+    return {(x, y) for x, y in rectangle(w, h) if abs(x - cx) / rx + abs(y - cy) / ry <= 1.0 + 1e-9}
+
+
+def triangle(w: int, h: int) -> Cells:
+    """Apex up, base along the bottom row."""
+    cells = set()
+    for y in range(h):
+        half = (w - 1) / 2 * (1 - y / max(h - 1, 1))
+        cx = (w - 1) / 2
+        cells |= {(x, y) for x in range(w) if abs(x - cx) <= half + 0.5}
+    return cells
+
+
+def right_triangle(w: int, h: int) -> Cells:
+    """The right angle at the bottom left."""
+    return {(x, y) for x, y in rectangle(w, h) if x / max(w - 1, 1) + y / max(h - 1, 1) <= 1 + 1e-9}
+
+
+def ring(w: int, h: int) -> Cells:
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    rx, ry = w / 2, h / 2
+    cells = set()
+    for x, y in rectangle(w, h):
+        d = math.hypot((x - cx) / rx, (y - cy) / ry)
+        if 1 - 1.4 / min(rx, ry) / 1.2 <= d <= 1.0:
+            cells.add((x, y))
+    return cells or rectangle(w, h)
+
+
+def from_picture(picture: str) -> Callable[[int, int], Cells]:
+    """A shape drawn as rows of '#' and '.', top row first, scaled to any box by sampling."""
+    rows = picture.split()
+
+    def draw(w: int, h: int) -> Cells:
+        ph, pw = len(rows), len(rows[0])
+        return {
+            (x, y)
+            for x in range(w)
+            for y in range(h)
+            if rows[ph - 1 - int((y + 0.5) * ph / h)][int((x + 0.5) * pw / w)] == "#"
+        }
+
+    return draw
+
+
+heart = from_picture(
+    """
+    .##.##.
+    #######
+    #######
+    .#####.
+    ..###..
+    ...#...
+    """
+)
+
+
+def smiley(w: int, h: int) -> Cells:
+    """Two eyes on the top row and a smiling mouth along the bottom."""
+    eyes = {(round((w - 1) * 0.25), h - 1), (w - 1 - round((w - 1) * 0.25), h - 1)}
+    corner_rise = max(1, h // 4)
+    mouth = {(x, 0) for x in range(1, w - 1)} | {(0, corner_rise), (w - 1, corner_rise)}
+    return eyes | mouth
+
+
+def arrow(w: int, h: int) -> Cells:
+    """Pointing right: a shaft along the middle row and a head at the right end."""
+    cy = (h - 1) // 2
+    head = min(w - 1, h // 2)
+    cells = {(x, cy) for x in range(w)}
+    for i in range(1, head + 1):
+        cells |= {(w - 1 - i, cy + i), (w - 1 - i, cy - i)}
+    return {(x, y) for x, y in cells if 0 <= y < h}
+
+
+def diagonal(w: int, h: int) -> Cells:
+    n = min(w, h)
+    return {(i, i) for i in range(n)}
+
+
+@dataclass(frozen=True)
+class Shape:
+    draw: Callable[[int, int], Cells]
+    default_size: tuple[int, int]
+    """The box used when the request names no size (clipped to the grid)."""
+    words: tuple[str, ...]
+    square_box: bool = True
+    """Whether a single size ("size 4", "largest") means a square box."""
+
+
+SHAPES: dict[str, Shape] = {
+    "smiley face": Shape(smiley, (5, 4), ("smiley", "smile", "happy face")),
+    "heart": Shape(heart, (5, 5), ("heart",)),
+    "right triangle": Shape(right_triangle, (4, 4), ("right triangle", "right-angled triangle")),
+    "triangle": Shape(triangle, (5, 3), ("triangle", "pyramid")),
+    "diamond": Shape(diamond, (5, 5), ("diamond", "rhombus")),
+    "cross": Shape(cross, (5, 5), ("cross", "plus")),
+    "ring": Shape(ring, (5, 5), ("circle", "ring", "donut", "doughnut")),
+    "arrow": Shape(arrow, (5, 5), ("arrow",)),
+    "border": Shape(border, (5, 5), ("border", "fence", "frame", "outline", "hollow square")),
+    "diagonal": Shape(diagonal, (5, 5), ("diagonal",)),
+    "rectangle": Shape(rectangle, (4, 2), ("rectangle",), square_box=False),
+    "square": Shape(rectangle, (3, 3), ("square", "block")),
+}

@@ -1,0 +1,294 @@
+"""The small runtime every actor shares: a Zenoh session, typed pub/sub and queries, liveliness,
+logs that also go on the bus, and a clean stop on SIGINT or SIGTERM.
+
+Zenoh calls subscriber and queryable callbacks on its own threads, which must never block. Each
+subscription and queryable therefore gets a mailbox: the callback only enqueues the raw payload,
+and one worker thread per mailbox decodes it and runs the handler. Handlers of one key run in
+order; handlers of different keys run side by side.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+from llmdrone.schemas import codec, keys
+from llmdrone.schemas import messages as m
+
+M = TypeVar("M", bound=m.Message)
+R = TypeVar("R", bound=m.Message)
+
+log = logging.getLogger("llmdrone")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class QueryError(RuntimeError):
+    """A query that got no valid answer: nobody answered, the answer was an error, or garbage."""
+
+
+def deploy_config_path(name: str) -> Path:
+    """A config shipped in deploy/, for example ``peer-local.json5``."""
+    return Path(str(resources.files("llmdrone.deploy").joinpath(name)))
+
+
+def zenoh_config(
+    path: str | Path | None = None,
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    mode: str | None = None,
+) -> zenoh.Config:
+    """Load a Zenoh config file (the one-host peer config by default) and override its endpoints."""
+    config = zenoh.Config.from_file(str(path or deploy_config_path("peer-local.json5")))
+    if mode:
+        config.insert_json5("mode", json.dumps(mode))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return config
+
+
+class _Mailbox:
+    """A queue drained by one worker thread. When full, the oldest item is dropped."""
+
+    def __init__(self, name: str, work: Callable[[Any], None], size: int) -> None:
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=size)
+        self._work = work
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, item: Any) -> None:
+        while True:
+            try:
+                self._queue.put_nowait(item)
+                return
+            except queue.Full:
+                try:
+                    self._queue.get_nowait()
+                    self.dropped += 1
+                except queue.Empty:
+                    pass
+
+    def close(self) -> None:
+        self.put(None)
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+
+    def _drain(self) -> None:
+        while (item := self._queue.get()) is not None:
+            self._work(item)
+
+
+class Actor:
+    """One actor's connection to the bus. Use as a context manager, or call close()."""
+
+    def __init__(self, name: str, config: zenoh.Config, site: str = keys.DEFAULT_SITE) -> None:
+        self.name = name
+        self.site = site
+        self.session = zenoh.open(config)
+        self._stopping = threading.Event()
+        self._mailboxes: list[_Mailbox] = []
+        self._declared: list[Any] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publish_lock = threading.Lock()
+        self._log_topic = keys.LOGS.get(name)
+        self._token = self.session.liveliness().declare_token(keys.liveliness(name, site))
+
+    # --- publish and subscribe ---------------------------------------------------------------------
+
+    def publish(self, topic: keys.Topic, msg: m.Message) -> None:
+        self.publish_bytes(topic.key(self.site), codec.encode(msg))
+
+    def publish_bytes(self, key: str, payload: bytes) -> None:
+        with self._publish_lock:
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self._publishers[key] = self.session.declare_publisher(key)
+        publisher.put(payload)
+
+    def subscribe(
+        self,
+        topic: keys.Topic,
+        handler: Callable[[Any], None],
+        *,
+        queue_size: int = 1000,
+        site: str | None = None,
+    ) -> None:
+        """Call ``handler(message)`` for every valid message on the topic, on a worker thread."""
+        key = topic.key(self.site if site is None else site)
+
+        def work(sample: tuple[str, bytes]) -> None:
+            sample_key, payload = sample
+            try:
+                msg = codec.decode(payload, topic.type)
+            except codec.DecodeError as exc:
+                self.log("warning", f"dropped a message on {sample_key}: {exc}", key=sample_key)
+                return
+            self._guard(handler, msg, sample_key)
+
+        self.subscribe_raw(key, work, queue_size=queue_size)
+
+    def subscribe_raw(
+        self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000
+    ) -> None:
+        """Call ``handler((key, payload))`` for every sample on a key expression."""
+        mailbox = self._mailbox(f"{self.name}:{key}", handler, queue_size)
+        self._declared.append(
+            self.session.declare_subscriber(
+                key, lambda s: mailbox.put((str(s.key_expr), s.payload.to_bytes()))
+            )
+        )
+
+    # --- queries -----------------------------------------------------------------------------------
+
+    def serve(self, topic: keys.Topic, handler: Callable[[Any], m.Message]) -> None:
+        """Answer queries on the topic with ``handler(request)``, run on a worker thread."""
+        assert topic.kind == "query", f"{topic.key()} is not a query topic"
+        key = topic.key(self.site)
+
+        def work(query: zenoh.Query) -> None:
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    request = codec.decode(payload, topic.type)
+                except codec.DecodeError as exc:
+                    self.log("warning", f"rejected a query on {key}: {exc}", key=key)
+                    query.reply_err(str(exc).encode())
+                    return
+                try:
+                    reply = handler(request)
+                except Exception as exc:
+                    self.log("error", f"handler for {key} failed: {exc!r}", key=key)
+                    query.reply_err(f"{self.name} failed: {exc}".encode())
+                    return
+                query.reply(key, codec.encode(reply))
+            finally:
+                query.drop()
+
+        mailbox = self._mailbox(f"{self.name}:{key}", work, 100)
+        self._declared.append(self.session.declare_queryable(key, mailbox.put))
+
+    def query(self, topic: keys.Topic, request: m.Message, *, timeout_s: float) -> Any:
+        """Send a request and wait for its typed answer. Raises QueryError on any failure."""
+        assert topic.kind == "query" and topic.reply is not None
+        key = topic.key(self.site)
+        replies = self.session.get(key, payload=codec.encode(request), timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is None:
+                raise QueryError(f"{key} answered with an error: {_text(reply.err.payload)}")
+            try:
+                return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
+            except codec.DecodeError as exc:
+                raise QueryError(f"{key} answered with garbage: {exc}") from exc
+        raise QueryError(f"no answer on {key} within {timeout_s:g} s: is the {topic.actor} actor running?")
+
+    # --- logs, liveness and stopping -------------------------------------------------------------
+
+    def log(self, level: str, text: str, **fields: object) -> None:
+        """Log to stderr and, as a LogMessage, on ``<actor>/log`` so that the recorder keeps it."""
+        extra = " ".join(f"{k}={v}" for k, v in fields.items())
+        suffix = f" [{extra}]" if extra else ""
+        log.log(logging.getLevelName(level.upper()), "%s: %s%s", self.name, text, suffix)
+        if self._log_topic is None or self.session.is_closed():
+            return
+        msg = m.LogMessage(
+            stamp_ns=time.time_ns(),
+            actor=self.name,
+            level=level,  # type: ignore[arg-type]
+            text=text,
+            fields={k: str(v) for k, v in fields.items()},
+        )
+        with contextlib.suppress(zenoh.ZError):  # closing: stderr already has the line
+            self.publish(self._log_topic, msg)
+
+    def alive(self, actor: str) -> bool:
+        """Whether another actor of this site holds its liveliness token now."""
+        replies = self.session.liveliness().get(keys.liveliness(actor, self.site), timeout=1.0)
+        return any(r.ok is not None for r in replies)
+
+    def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
+        """Wait until the given actors are alive; return those still missing at the deadline."""
+        deadline = time.monotonic() + timeout_s
+        missing = list(actors)
+        while missing and time.monotonic() < deadline:
+            missing = [a for a in missing if not self.alive(a)]
+            if missing:
+                time.sleep(0.2)
+        return missing
+
+    @property
+    def stopping(self) -> bool:
+        return self._stopping.is_set()
+
+    def stop(self) -> None:
+        self._stopping.set()
+
+    def sleep(self, seconds: float) -> bool:
+        """Sleep unless asked to stop; True if the actor should keep going."""
+        return not self._stopping.wait(seconds)
+
+    def run_until_stopped(self) -> None:
+        """Block the main thread until SIGINT or SIGTERM, then close."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.stop())
+        while not self._stopping.wait(0.5):
+            pass
+        self.log("info", "stopping")
+        self.close()
+
+    def close(self) -> None:
+        self._stopping.set()
+        for declared in self._declared:
+            declared.undeclare()
+        self._declared.clear()
+        for mailbox in self._mailboxes:
+            mailbox.close()
+        if not self.session.is_closed():
+            self._token.undeclare()
+            self.session.close()
+
+    def __enter__(self) -> Actor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- internals -------------------------------------------------------------------------------
+
+    def _mailbox(self, name: str, work: Callable[[Any], None], size: int) -> _Mailbox:
+        mailbox = _Mailbox(name, work, size)
+        self._mailboxes.append(mailbox)
+        return mailbox
+
+    def _guard(self, handler: Callable[[Any], None], msg: m.Message, key: str) -> None:
+        try:
+            handler(msg)
+        except Exception as exc:
+            self.log("error", f"handler for {key} failed: {exc!r}", key=key)
+
+
+def _text(payload: zenoh.ZBytes) -> str:
+    return payload.to_bytes().decode("utf-8", "replace")
+
+
+def setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)-7s %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+    )

@@ -1,0 +1,1 @@
+"""LLM-Drone: aerial additive manufacturing planned by large language models."""

@@ -1,0 +1,5 @@
+import sys
+
+from llmdrone.cli import main
+
+sys.exit(main())

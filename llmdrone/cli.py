@@ -1,0 +1,316 @@
+"""The `llmdrone` command."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from datetime import datetime
+from pathlib import Path
+from types import ModuleType
+
+from llmdrone.schemas import keys
+
+ACTOR_MODULES = {
+    "sim": "llmdrone.sim.actor",
+    "camera": "llmdrone.actors.camera",
+    "vision": "llmdrone.actors.vision",
+    "planner": "llmdrone.actors.planner.actor",
+    "coordsync": "llmdrone.actors.coordsync",
+    "drone": "llmdrone.actors.drone",
+    "recorder": "llmdrone.recorder.actor",
+}
+ACTOR_HELP = {
+    "sim": "the pybullet world: stands in for the camera and the physical drone",
+    "camera": "publishes frames from an OpenCV device or a video file",
+    "vision": "finds the pad by its AprilTags and reports where each block landed",
+    "planner": "plans designs with an LLM or offline, and runs the build loop",
+    "coordsync": "turns pad cells into world coordinates for the drone",
+    "drone": "flies pickups and drop-offs",
+    "recorder": "writes every message to an MCAP file",
+}
+SIM_DEPLOYMENT = ("sim", "vision", "planner", "coordsync", "drone", "recorder")
+PAD_ACTORS = ("sim", "vision", "coordsync", "drone")
+"""Actors that need the pad's size."""
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def _module(name: str) -> ModuleType:
+    return importlib.import_module(ACTOR_MODULES[name])
+
+
+def _connection_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("bus")
+    group.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="a Zenoh config file (default: deploy/peer-local.json5, a peer on this host)",
+    )
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)",
+    )
+    group.add_argument(
+        "--site",
+        default=keys.DEFAULT_SITE,
+        help=f"site name in every key, llmdrone/<site>/... (default {keys.DEFAULT_SITE})",
+    )
+    group.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+
+
+def _open_actor(name: str, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
+
+    setup_logging(args.verbose)
+    return Actor(name, zenoh_config(args.config, connect=args.connect, listen=args.listen), args.site)
+
+
+# --- subcommands -------------------------------------------------------------------------------
+
+
+def cmd_actor(args: argparse.Namespace) -> int:
+    actor = _open_actor(args.actor, args)
+    _module(args.actor).run(actor, args)
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    args.actor = "recorder"
+    return cmd_actor(args)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from llmdrone.supervisor import Supervisor
+
+    supervisor = Supervisor(
+        deployment_specs(args, args.record),
+        listen=args.listen_router,
+        site=args.site,
+        max_restarts=args.max_restarts,
+        log_dir=args.log_dir,
+        verbose=args.verbose,
+    )
+    supervisor.start()
+    return supervisor.run_until_stopped()
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from llmdrone.client import BuildError, follow_build, summarise
+
+    with _open_actor("cli", args) as actor:
+        try:
+            result = follow_build(actor, args.request, args.grid, args.planner, timeout_s=args.timeout)
+        except BuildError as exc:
+            print(f"build: {exc}", file=sys.stderr)
+            return 2
+    print(summarise(result))
+    return 0 if result.ok else 1
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from llmdrone.demo import run_demo
+
+    return run_demo(args)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from llmdrone.recorder.report import write_report
+
+    png = args.output or args.file.with_suffix(".png")
+    try:
+        write_report(args.file, png)
+    except (OSError, ValueError) as exc:
+        print(f"report: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {png}")
+    return 0
+
+
+# --- the deployment that `up` and `demo` start -----------------------------------------------
+
+
+def deployment_specs(args: argparse.Namespace, record_to: Path | None):  # type: ignore[no-untyped-def]
+    from llmdrone.supervisor import ActorSpec
+
+    names = [n.strip() for n in args.actors.split(",") if n.strip()]
+    unknown = sorted(set(names) - set(ACTOR_MODULES))
+    if unknown:
+        raise SystemExit(f"up: unknown actor(s) {', '.join(unknown)}; known: {', '.join(ACTOR_MODULES)}")
+    specs = []
+    for name in names:
+        extra = ["--grid", str(args.grid)] if name in PAD_ACTORS else []
+        if name == "sim":
+            extra += ["--seed", str(args.seed), "--misplace", str(args.misplace)]
+            if args.misplace_by:
+                extra += ["--misplace-by", args.misplace_by]
+        if name == "recorder":
+            if record_to is None:
+                continue
+            extra += ["--output", str(record_to)]
+        specs.append(ActorSpec(name, extra))
+    return specs
+
+
+def _deployment_arguments(parser: argparse.ArgumentParser, misplace_default: int) -> None:
+    parser.add_argument(
+        "--actors",
+        default=",".join(SIM_DEPLOYMENT),
+        help=f"comma-separated actors to run on this host (default {','.join(SIM_DEPLOYMENT)})",
+    )
+    parser.add_argument(
+        "--grid", type=int, default=5 if misplace_default else 10, help="cells per side of the pad"
+    )
+    parser.add_argument(
+        "--misplace",
+        type=int,
+        default=misplace_default,
+        metavar="N",
+        help=f"the sim drops the Nth block in the wrong cell; 0 never (default {misplace_default})",
+    )
+    parser.add_argument(
+        "--misplace-by",
+        default=None,
+        metavar="DX,DY",
+        help="cells to miss by (default: one cell, direction from --seed)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sim's misplacement")
+    parser.add_argument(
+        "--listen-router",
+        default=DEFAULT_LISTEN,
+        metavar="ENDPOINT",
+        help=f"where the local router listens; actors on other hosts connect here (default {DEFAULT_LISTEN})",
+    )
+    parser.add_argument(
+        "--max-restarts",
+        type=int,
+        default=3,
+        help="restarts allowed for an actor that keeps dying (default 3)",
+    )
+    parser.add_argument("--site", default=keys.DEFAULT_SITE, help="site name in every key")
+    parser.add_argument("-v", "--verbose", action="store_true", help="actors log debug messages")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="llmdrone",
+        description="Aerial additive manufacturing: an LLM plans a block design, a drone builds "
+        "it, and vision checks every placement. Every actor is its own process on Zenoh.",
+        epilog="Start with `llmdrone demo`: a simulated build with the offline planner, no API key.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    up = sub.add_parser(
+        "up",
+        help="start every actor of a deployment on this host and supervise them",
+        description="Start the actors of a deployment on this host, each as its own process, "
+        "around a local Zenoh router. An actor that dies is reported and restarted a bounded "
+        "number of times. Ctrl-C stops them all cleanly.",
+    )
+    _deployment_arguments(up, misplace_default=0)
+    up.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="MCAP",
+        help="where the recorder writes (default: no recorder)",
+    )
+    up.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        help="write each actor's output to DIR/<actor>.log instead of the terminal",
+    )
+    up.set_defaults(func=cmd_up)
+
+    actor = sub.add_parser(
+        "actor",
+        help="start one actor",
+        description="Start one actor in this process. Point it at the rest of the system with "
+        "a Zenoh config or --connect/--listen endpoints; this is how actors run on different "
+        "machines.",
+    )
+    actors = actor.add_subparsers(dest="actor", required=True, metavar="NAME")
+    for name in ACTOR_MODULES:
+        one = actors.add_parser(name, help=ACTOR_HELP[name], description=ACTOR_HELP[name].capitalize() + ".")
+        _module(name).add_arguments(one)
+        _connection_arguments(one)
+    actor.set_defaults(func=cmd_actor)
+
+    build = sub.add_parser(
+        "build",
+        help="submit a design request to a running system and follow it",
+        description="Submit a design request to the planner of a running system (see `up`), "
+        "print its progress, and exit 0 if the build succeeds, 1 if it fails, 2 if it could "
+        "not start.",
+    )
+    build.add_argument("request", help='the design, in words, e.g. "a 3 by 3 square in the top right"')
+    build.add_argument("--grid", type=int, default=10, help="cells per side of the build area (default 10)")
+    build.add_argument(
+        "--planner",
+        default="offline",
+        choices=["offline", "anthropic"],
+        help="offline needs no key; anthropic reads ANTHROPIC_API_KEY (default offline)",
+    )
+    build.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    _connection_arguments(build)
+    build.set_defaults(func=cmd_build)
+
+    demo = sub.add_parser(
+        "demo",
+        help="up + build + report in one command",
+        description="Start a simulated deployment, build a design with progress, then stop and "
+        "write runs/<timestamp>/build.mcap and report.png. By default the sim misplaces one "
+        "block so that a replan happens.",
+    )
+    demo.add_argument(
+        "request", nargs="?", default="a smiley face", help="the design (default: a smiley face)"
+    )
+    demo.add_argument(
+        "--planner", default="offline", choices=["offline", "anthropic"], help="default offline"
+    )
+    demo.add_argument("--no-misplace", action="store_true", help="place every block where planned")
+    demo.add_argument(
+        "--runs", type=Path, default=Path("runs"), help="folder for run outputs (default runs/)"
+    )
+    demo.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    _deployment_arguments(demo, misplace_default=1)
+    demo.set_defaults(func=cmd_demo)
+
+    record = sub.add_parser(
+        "record",
+        help="run the recorder on its own",
+        description="Record every message of a site to one MCAP file until Ctrl-C.",
+    )
+    _module("recorder").add_arguments(record)
+    _connection_arguments(record)
+    record.set_defaults(func=cmd_record)
+
+    report = sub.add_parser(
+        "report",
+        help="draw a build's report from its MCAP file",
+        description="Write a PNG of a recorded build: its plan, replans and final structure.",
+    )
+    report.add_argument("file", type=Path, help="an MCAP recording")
+    report.add_argument("-o", "--output", type=Path, default=None, help="PNG to write (default FILE.png)")
+    report.set_defaults(func=cmd_report)
+    return parser
+
+
+def run_dir(runs: Path) -> Path:
+    return runs / datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)

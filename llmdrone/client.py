@@ -1,0 +1,97 @@
+"""`llmdrone build`: submit a design request to a running system and follow it to the end."""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+import uuid
+from typing import TextIO
+
+from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.schemas import keys
+from llmdrone.schemas.messages import BuildProgress, BuildResult, DesignRequest, Plan
+
+ACCEPT_TIMEOUT_S = 10.0
+PLANNER_WAIT_S = 30.0
+
+
+class BuildError(RuntimeError):
+    pass
+
+
+def new_build_id() -> str:
+    return time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
+
+
+def follow_build(
+    actor: Actor,
+    text: str,
+    grid: int,
+    planner: str = "offline",
+    *,
+    timeout_s: float = 1800.0,
+    out: TextIO = sys.stdout,
+) -> BuildResult:
+    """Send a design request to the planner, print its progress, and return its result."""
+    build_id = new_build_id()
+    events: queue.Queue[BuildProgress | BuildResult | Plan] = queue.Queue()
+
+    def mine(msg: BuildProgress | BuildResult | Plan) -> None:
+        if msg.build_id == build_id:
+            events.put(msg)
+
+    for topic in (keys.PLANNER_PROGRESS, keys.PLANNER_RESULT, keys.PLANNER_PLAN):
+        actor.subscribe(topic, mine)
+    if actor.wait_for(["planner"], PLANNER_WAIT_S):
+        raise BuildError(f"no planner is running on site {actor.site!r} (waited {PLANNER_WAIT_S:g} s)")
+    request = DesignRequest(build_id=build_id, text=text, grid=grid, planner=planner)
+    try:
+        accepted = actor.query(keys.PLANNER_BUILD, request, timeout_s=ACCEPT_TIMEOUT_S)
+    except QueryError as exc:
+        raise BuildError(str(exc)) from exc
+    if not accepted.ok:
+        raise BuildError(f"the planner refused the build: {accepted.error}")
+    print(
+        f"build {build_id}: {text!r} on a {grid}x{grid} grid, {planner} planner",
+        file=out,
+        flush=True,
+    )
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise BuildError(f"the build did not finish within {timeout_s:g} s")
+        try:
+            msg = events.get(timeout=min(left, 5.0))
+        except queue.Empty:
+            if not actor.alive("planner"):
+                raise BuildError("the planner died during the build") from None
+            continue
+        if isinstance(msg, BuildResult):
+            return msg
+        print(describe(msg), file=out, flush=True)
+
+
+def describe(msg: BuildProgress | Plan) -> str:
+    if isinstance(msg, Plan):
+        kind = "plan" if msg.revision == 0 else f"replan {msg.revision}"
+        return f"  {kind}: {msg.title}, {len(msg.target)} cells. {msg.reasoning}"
+    return (
+        f"[{msg.elapsed_s:6.1f}s] {msg.phase:<10} {msg.placed}/{msg.planned} placed, "
+        f"{msg.misplaced} misplaced, {msg.replans} replans. {msg.text}"
+    )
+
+
+def summarise(result: BuildResult) -> str:
+    lines = [
+        f"target cells (last plan): {result.final_target}",
+        f"final cells:              {result.final_cells}",
+        f"placed {result.placed}, misplaced {result.misplaced}, replanned {result.replans} "
+        f"time(s), in {result.elapsed_s:.1f} s",
+        f"final IoU: {result.iou_final:.3f}",
+        f"IoU against first plan: {result.iou_first:.3f}",
+    ]
+    if not result.ok:
+        lines.append(f"build FAILED: {result.error}")
+    return "\n".join(lines)

@@ -1,0 +1,173 @@
+"""`llmdrone up`: run the actors of one host as separate processes around a local Zenoh router.
+
+An actor that dies is reported and restarted, up to a bound. Stopping sends SIGTERM to every
+actor, the recorder last so that it keeps everything the others said, then SIGKILL to any actor
+still running after a grace period.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+from llmdrone.actors.runtime import deploy_config_path, zenoh_config
+
+STOP_GRACE_S = 10.0
+RESTART_WINDOW_S = 60.0
+
+
+@dataclass
+class ActorSpec:
+    name: str
+    args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Child:
+    spec: ActorSpec
+    process: subprocess.Popen[bytes]
+    started: float
+    restarts: int = 0
+    log: IO[bytes] | None = None
+
+
+def local_endpoint(listen: str) -> str:
+    """The endpoint a process on this host uses to reach a router listening on ``listen``."""
+    proto, _, address = listen.partition("/")
+    host, _, port = address.rpartition(":")
+    if host in ("0.0.0.0", "[::]", ""):
+        host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+class Supervisor:
+    def __init__(
+        self,
+        specs: list[ActorSpec],
+        *,
+        listen: str,
+        site: str,
+        max_restarts: int = 3,
+        log_dir: Path | None = None,
+        verbose: bool = False,
+    ) -> None:
+        self.specs = specs
+        self.listen = listen
+        self.site = site
+        self.max_restarts = max_restarts
+        self.log_dir = log_dir
+        self.verbose = verbose
+        self.children: dict[str, _Child] = {}
+        self.failed: list[str] = []
+        self._router: zenoh.Session | None = None
+
+    def start(self) -> None:
+        config = zenoh_config(deploy_config_path("router-local.json5"), listen=[self.listen])
+        try:
+            self._router = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise SystemExit(
+                f"up: cannot listen on {self.listen} ({exc}). Is another `llmdrone up` or zenohd "
+                "running? Pick another endpoint with --listen."
+            ) from None
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        for spec in self.specs:
+            self.children[spec.name] = self._spawn(spec, restarts=0)
+        self.report(f"started {', '.join(s.name for s in self.specs)} (router on {self.listen})")
+
+    def _spawn(self, spec: ActorSpec, restarts: int) -> _Child:
+        command = [
+            sys.executable,
+            "-m",
+            "llmdrone",
+            "actor",
+            spec.name,
+            "--connect",
+            local_endpoint(self.listen),
+            "--site",
+            self.site,
+            *(["-v"] if self.verbose else []),
+            *spec.args,
+        ]
+        log = None
+        if self.log_dir:
+            log = (self.log_dir / f"{spec.name}.log").open("ab")
+        process = subprocess.Popen(
+            command,
+            stdout=log,
+            stderr=subprocess.STDOUT if log else None,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        return _Child(spec, process, time.monotonic(), restarts, log)
+
+    def poll(self) -> None:
+        """Report and restart actors that died."""
+        for name, child in list(self.children.items()):
+            code = child.process.poll()
+            if code is None:
+                continue
+            if child.log:
+                child.log.close()
+            if time.monotonic() - child.started > RESTART_WINDOW_S:
+                child.restarts = 0
+            if child.restarts >= self.max_restarts:
+                self.report(f"{name} exited with code {code}; gave up after {child.restarts} restarts")
+                del self.children[name]
+                self.failed.append(name)
+                continue
+            self.report(
+                f"{name} exited with code {code}; restarting ({child.restarts + 1}/{self.max_restarts})"
+            )
+            self.children[name] = self._spawn(child.spec, child.restarts + 1)
+
+    def stop(self) -> None:
+        children = list(self.children.values())
+        self._terminate([c for c in children if c.spec.name != "recorder"])
+        self._terminate([c for c in children if c.spec.name == "recorder"])
+        self.children.clear()
+        if self._router is not None:
+            self._router.close()
+            self._router = None
+        self.report("all actors stopped")
+
+    def _terminate(self, children: list[_Child]) -> None:
+        for child in children:
+            if child.process.poll() is None:
+                child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for child in children:
+            try:
+                child.process.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.report(f"{child.spec.name} did not stop in {STOP_GRACE_S:g} s; killing it")
+                child.process.kill()
+                child.process.wait()
+            if child.log:
+                child.log.close()
+
+    def run_until_stopped(self) -> int:
+        stop = False
+
+        def on_signal(*_: object) -> None:
+            nonlocal stop
+            stop = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)
+        while not stop and self.children:
+            self.poll()
+            time.sleep(0.2)
+        self.stop()
+        return 1 if self.failed else 0
+
+    def report(self, text: str) -> None:
+        print(f"up: {text}", file=sys.stderr, flush=True)

@@ -1,0 +1,100 @@
+"""A build's report as a PNG, read back from its MCAP recording: the first plan, every replan with
+its cause, and the final structure, each drawn as the pad's grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.schemas.messages import BuildResult, Cell, Observation, Plan
+from matplotlib.axes import Axes
+from matplotlib.patches import Rectangle
+
+PLANNED = "#9ecae1"
+PLACED = "#31a354"
+STRAY = "#de2d26"
+EXISTING = "#636363"
+
+
+@dataclass
+class BuildRecord:
+    plans: list[Plan] = field(default_factory=list)
+    observations: list[Observation] = field(default_factory=list)
+    result: BuildResult | None = None
+
+
+def load_build(path: Path, build_id: str | None = None) -> BuildRecord:
+    """The plans, observations and result of one build in a recording (the last one by default)."""
+    builds: dict[str, BuildRecord] = {}
+    for _, msg, _ in read_messages(path):
+        if isinstance(msg, Plan | Observation | BuildResult):
+            record = builds.setdefault(msg.build_id, BuildRecord())
+            if isinstance(msg, Plan):
+                record.plans.append(msg)
+            elif isinstance(msg, Observation):
+                record.observations.append(msg)
+            else:
+                record.result = msg
+    if not builds:
+        raise ValueError(f"{path} holds no build")
+    if build_id is None:
+        return list(builds.values())[-1]
+    if build_id not in builds:
+        raise ValueError(f"{path} holds no build {build_id!r}; it has {', '.join(builds)}")
+    return builds[build_id]
+
+
+def _draw_grid(ax: Axes, grid: int, title: str) -> None:
+    ax.set_xlim(0, grid)
+    ax.set_ylim(0, grid)
+    ax.set_aspect("equal")
+    ax.set_xticks(range(grid + 1), minor=False)
+    ax.set_yticks(range(grid + 1), minor=False)
+    ax.tick_params(labelbottom=False, labelleft=False, length=0)
+    ax.grid(True, color="#cccccc", linewidth=0.8)
+    ax.set_title(title, fontsize=9, wrap=True)
+
+
+def _fill(ax: Axes, cells: list[Cell], colour: str, inset: float = 0.08) -> None:
+    for x, y in cells:
+        ax.add_patch(Rectangle((x + inset, y + inset), 1 - 2 * inset, 1 - 2 * inset, color=colour))
+
+
+def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRecord:
+    record = load_build(path, build_id)
+    if not record.plans:
+        raise ValueError(f"{path} holds no plan for the build")
+    grid = record.plans[0].grid
+    panels = len(record.plans) + 1
+    fig, axes = plt.subplots(1, panels, figsize=(2.8 * panels, 3.4), squeeze=False)
+    for ax, plan in zip(axes[0], record.plans, strict=False):
+        title = "Plan" if plan.revision == 0 else f"Replan {plan.revision}\n{plan.cause}"
+        _draw_grid(ax, grid, f"{title}\n{plan.title}")
+        _fill(ax, plan.target, PLANNED)
+        _fill(ax, plan.existing_used, EXISTING, inset=0.3)
+    final_ax = axes[0][-1]
+    result = record.result
+    if result is None:
+        _draw_grid(final_ax, grid, "Final\n(no result recorded)")
+    else:
+        target = set(result.final_target)
+        _draw_grid(
+            final_ax,
+            grid,
+            f"Final, IoU {result.iou_final:.2f}\nvs first plan {result.iou_first:.2f}",
+        )
+        _fill(final_ax, result.final_target, PLANNED)
+        _fill(final_ax, [c for c in result.final_cells if c in target], PLACED, inset=0.2)
+        _fill(final_ax, [c for c in result.final_cells if c not in target], STRAY, inset=0.2)
+    request = result.request if result else record.plans[0].title
+    fig.suptitle(f"{request!r}: blue planned, green placed, red placed off the design", fontsize=10)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return record

@@ -1,0 +1,96 @@
+"""Every key expression on the bus: ``llmdrone/<site>/<actor>/<topic>``.
+
+A site is one build pad with its actors; several sites can share a Zenoh network. Each topic is
+declared once here, with the message type that travels on it, so that a subscriber, the recorder
+and the garbage test all agree on what a key carries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from . import messages as m
+
+ROOT = "llmdrone"
+DEFAULT_SITE = "local"
+
+Kind = Literal["pub", "query"]
+
+
+@dataclass(frozen=True)
+class Topic:
+    actor: str
+    """The actor that publishes on this key, or that answers queries on it."""
+    name: str
+    type: type[m.Message]
+    kind: Kind = "pub"
+    reply: type[m.Message] | None = None
+    """For a query topic, the type of the answer."""
+
+    def key(self, site: str = DEFAULT_SITE) -> str:
+        return f"{ROOT}/{site}/{self.actor}/{self.name}"
+
+
+CAMERA_FRAME = Topic("camera", "frame", m.Frame)
+CAMERA_INFO = Topic("camera", "info", m.CameraInfo)
+PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted)
+PLANNER_PLAN = Topic("planner", "plan", m.Plan)
+PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress)
+PLANNER_RESULT = Topic("planner", "result", m.BuildResult)
+COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult)
+DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult)
+DRONE_EVENT = Topic("drone", "event", m.DroneEvent)
+VISION_OBSERVATION = Topic("vision", "observation", m.Observation)
+SIM_DRONE_COMMAND = Topic("sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult)
+SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
+
+ACTORS = ("camera", "vision", "planner", "coordsync", "drone", "sim", "recorder")
+"""Every actor name. Each one also publishes LogMessage on ``<actor>/log``."""
+
+LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in ACTORS}
+
+TOPICS: tuple[Topic, ...] = (
+    CAMERA_FRAME,
+    CAMERA_INFO,
+    PLANNER_BUILD,
+    PLANNER_PLAN,
+    PLANNER_PROGRESS,
+    PLANNER_RESULT,
+    COORDSYNC_PLACE,
+    DRONE_PLACE,
+    DRONE_EVENT,
+    VISION_OBSERVATION,
+    SIM_DRONE_COMMAND,
+    SIM_TRUTH,
+    *LOGS.values(),
+)
+
+
+def everything(site: str = "*") -> str:
+    """The key expression that matches every message of a site (all sites by default)."""
+    return f"{ROOT}/{site}/**"
+
+
+def liveliness(actor: str, site: str = DEFAULT_SITE) -> str:
+    return f"{ROOT}/{site}/{actor}/alive"
+
+
+def split(key: str) -> tuple[str, str, str] | None:
+    """``llmdrone/<site>/<actor>/<topic>`` as ``(site, actor, topic)``, or None if not ours."""
+    parts = key.split("/", 3)
+    if len(parts) != 4 or parts[0] != ROOT:
+        return None
+    return parts[1], parts[2], parts[3]
+
+
+def topic_of(key: str) -> Topic | None:
+    """The declared topic a concrete key belongs to, whatever its site."""
+    parsed = split(key)
+    if parsed is None:
+        return None
+    _, actor, name = parsed
+    return _BY_ACTOR_AND_NAME.get((actor, name))
+
+
+_BY_ACTOR_AND_NAME = {(t.actor, t.name): t for t in TOPICS}

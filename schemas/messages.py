@@ -1,0 +1,215 @@
+"""Every message on the bus. This module and keys.py are the only contract between actors.
+
+Units are in the field names: ``_m`` metres, ``_ns`` nanoseconds since the Unix epoch, ``_s``
+seconds, ``_px`` pixels. Grid cells are ``(x, y)`` integer pairs with ``(0, 0)`` at the bottom left
+of the pad, ``x`` growing to the right and ``y`` growing up.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+Cell = tuple[int, int]
+"""A pad cell ``(x, y)``: column from the left, row from the bottom."""
+
+Vec3 = tuple[float, float, float]
+"""A point in the world frame, metres. ``z`` is up; the pad's bottom-left corner is at the origin."""
+
+
+class Message(msgspec.Struct, frozen=True, tag=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of every bus message: frozen, tagged with its class name, strict on decode."""
+
+
+# --- camera ----------------------------------------------------------------------------------------
+
+
+class Frame(Message):
+    """One encoded camera image."""
+
+    stamp_ns: int
+    camera: str
+    seq: int
+    format: Literal["jpeg", "png"]
+    width_px: int
+    height_px: int
+    data: bytes
+
+
+class CameraInfo(Message):
+    """Pinhole intrinsics of a camera. Distortion follows OpenCV's (k1, k2, p1, p2, k3) order."""
+
+    stamp_ns: int
+    camera: str
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    distortion: list[float] = msgspec.field(default_factory=list)
+
+
+# --- planner ---------------------------------------------------------------------------------------
+
+
+class DesignRequest(Message):
+    """Ask the planner to plan and build a design. Sent as a query; answered by BuildAccepted."""
+
+    build_id: str
+    text: str
+    grid: int
+    """Cells per side of the square build area."""
+    planner: str = "offline"
+
+
+class BuildAccepted(Message):
+    build_id: str
+    ok: bool
+    error: str = ""
+
+
+class Plan(Message):
+    """A design laid out on the pad: the blocks the structure should end with, and the build order."""
+
+    build_id: str
+    revision: int
+    """0 for the first plan, then one more for each replan."""
+    title: str
+    grid: int
+    new: list[Cell]
+    """Cells still to place, in execution order."""
+    existing_used: list[Cell]
+    """Blocks already on the pad that the design keeps."""
+    reasoning: str = ""
+    cause: str = ""
+    """Why this plan was made: empty for the first plan, the misplacement for a replan."""
+    planner: str = "offline"
+
+    @property
+    def target(self) -> list[Cell]:
+        """Every cell of the finished design."""
+        return sorted({*self.existing_used, *self.new})
+
+
+class BuildProgress(Message):
+    build_id: str
+    stamp_ns: int
+    phase: Literal["planning", "placing", "verifying", "replanning", "done", "failed"]
+    placed: int
+    planned: int
+    misplaced: int
+    replans: int
+    elapsed_s: float
+    text: str = ""
+
+
+class BuildResult(Message):
+    build_id: str
+    ok: bool
+    request: str
+    grid: int
+    first_target: list[Cell]
+    final_target: list[Cell]
+    final_cells: list[Cell]
+    placed: int
+    misplaced: int
+    replans: int
+    iou_first: float
+    iou_final: float
+    elapsed_s: float
+    error: str = ""
+
+
+# --- placing ---------------------------------------------------------------------------------------
+
+
+class PlaceRequest(Message):
+    """Planner to coordsync: put one block on a cell. Sent as a query; answered by PlaceResult."""
+
+    build_id: str
+    action_id: int
+    cell: Cell
+
+
+class DroneTarget(Message):
+    """Coordsync to drone: pick a block from supply and drop it at a world point."""
+
+    build_id: str
+    action_id: int
+    drop_m: Vec3
+
+
+class PlaceResult(Message):
+    build_id: str
+    action_id: int
+    ok: bool
+    error: str = ""
+
+
+class DroneEvent(Message):
+    """A step of a pickup and drop-off. Vision frames its before and after images on these."""
+
+    build_id: str
+    action_id: int
+    stamp_ns: int
+    phase: Literal["picked", "released", "clear"]
+    """picked: block held, drone still at supply. released: block let go over the target.
+    clear: drone back at supply, the pad unobstructed."""
+    position_m: Vec3
+
+
+class DroneCommand(Message):
+    """Drone actor to the flying vehicle (here the sim). Sent as a query; answered when done."""
+
+    kind: Literal["goto", "grab", "release"]
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    speed_m_s: float = 0.5
+
+
+class DroneCommandResult(Message):
+    ok: bool
+    position_m: Vec3
+    error: str = ""
+
+
+# --- vision ----------------------------------------------------------------------------------------
+
+
+class Observation(Message):
+    """What vision saw change on the pad across one drop-off."""
+
+    build_id: str
+    action_id: int
+    stamp_ns: int
+    pad_found: bool
+    cell: Cell | None
+    """The cell the new block landed in, or None when no change was found."""
+    changed_px: int
+    """Area of the changed region in the rectified pad image."""
+    tags_seen: list[int] = msgspec.field(default_factory=list)
+
+
+# --- sim ground truth (never read by vision) --------------------------------------------------------
+
+
+class SimTruth(Message):
+    stamp_ns: int
+    blocks_on_pad: list[Cell]
+    drone_m: Vec3
+    carrying: bool
+
+
+# --- every actor -----------------------------------------------------------------------------------
+
+
+class LogMessage(Message):
+    stamp_ns: int
+    actor: str
+    level: Literal["debug", "info", "warning", "error"]
+    text: str
+    fields: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+ALL_TYPES: tuple[type[Message], ...] = tuple(Message.__subclasses__())
