@@ -9,7 +9,6 @@ order; handlers of different keys run side by side.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import queue
@@ -106,6 +105,10 @@ class Actor:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._publish_lock = threading.Lock()
         self._log_topic = keys.LOGS.get(name)
+        self._alive: set[str] = set()
+        self._liveliness = self.session.liveliness().declare_subscriber(
+            keys.liveliness("*", site), self._on_liveliness, history=True
+        )
         self._token = self.session.liveliness().declare_token(keys.liveliness(name, site))
 
     # --- publish and subscribe ---------------------------------------------------------------------
@@ -114,39 +117,48 @@ class Actor:
         self.publish_bytes(topic.key(self.site), codec.encode(msg))
 
     def publish_bytes(self, key: str, payload: bytes) -> None:
-        with self._publish_lock:
-            publisher = self._publishers.get(key)
-            if publisher is None:
-                publisher = self._publishers[key] = self.session.declare_publisher(key)
-        publisher.put(payload)
+        """Publish raw bytes. Once the actor is stopping, a closed session drops them quietly."""
+        try:
+            with self._publish_lock:
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    publisher = self._publishers[key] = self.session.declare_publisher(key)
+            publisher.put(payload)
+        except zenoh.ZError:
+            if not self.stopping:
+                raise
 
     def subscribe(
         self,
-        topic: keys.Topic,
+        topics: keys.Topic | Sequence[keys.Topic],
         handler: Callable[[Any], None],
         *,
         queue_size: int = 1000,
-        site: str | None = None,
     ) -> None:
-        """Call ``handler(message)`` for every valid message on the topic, on a worker thread."""
-        key = topic.key(self.site if site is None else site)
+        """Call ``handler(message)`` for every valid message on the topics, on one worker thread,
+        so that messages on different topics arrive in the order they were sent."""
+        by_key = {t.key(self.site): t for t in ([topics] if isinstance(topics, keys.Topic) else topics)}
 
         def work(sample: tuple[str, bytes]) -> None:
             sample_key, payload = sample
             try:
-                msg = codec.decode(payload, topic.type)
+                msg = codec.decode(payload, by_key[sample_key].type)
             except codec.DecodeError as exc:
                 self.log("warning", f"dropped a message on {sample_key}: {exc}", key=sample_key)
                 return
             self._guard(handler, msg, sample_key)
 
-        self.subscribe_raw(key, work, queue_size=queue_size)
+        mailbox = self._mailbox(f"{self.name}:{','.join(by_key)}", work, queue_size)
+        for key in by_key:
+            self._subscribe_into(key, mailbox)
 
     def subscribe_raw(
         self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000
     ) -> None:
         """Call ``handler((key, payload))`` for every sample on a key expression."""
-        mailbox = self._mailbox(f"{self.name}:{key}", handler, queue_size)
+        self._subscribe_into(key, self._mailbox(f"{self.name}:{key}", handler, queue_size))
+
+    def _subscribe_into(self, key: str, mailbox: _Mailbox) -> None:
         self._declared.append(
             self.session.declare_subscriber(
                 key, lambda s: mailbox.put((str(s.key_expr), s.payload.to_bytes()))
@@ -212,13 +224,22 @@ class Actor:
             text=text,
             fields={k: str(v) for k, v in fields.items()},
         )
-        with contextlib.suppress(zenoh.ZError):  # closing: stderr already has the line
-            self.publish(self._log_topic, msg)
+        self.publish(self._log_topic, msg)
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        parsed = keys.split(str(sample.key_expr))
+        if parsed is None:
+            return
+        actor = parsed[1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._alive.add(actor)
+        else:
+            self._alive.discard(actor)
+            log.debug("%s: %s is gone", self.name, actor)
 
     def alive(self, actor: str) -> bool:
-        """Whether another actor of this site holds its liveliness token now."""
-        replies = self.session.liveliness().get(keys.liveliness(actor, self.site), timeout=1.0)
-        return any(r.ok is not None for r in replies)
+        """Whether an actor of this site holds its liveliness token now."""
+        return actor in self._alive
 
     def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
         """Wait until the given actors are alive; return those still missing at the deadline."""
@@ -251,15 +272,17 @@ class Actor:
         self.close()
 
     def close(self) -> None:
+        """Stop the handlers, let them finish what is queued, and close the session. Idempotent."""
         self._stopping.set()
+        if self.session.is_closed():
+            return
         for declared in self._declared:
             declared.undeclare()
-        self._declared.clear()
         for mailbox in self._mailboxes:
             mailbox.close()
-        if not self.session.is_closed():
-            self._token.undeclare()
-            self.session.close()
+        self._liveliness.undeclare()
+        self._token.undeclare()
+        self.session.close()
 
     def __enter__(self) -> Actor:
         return self

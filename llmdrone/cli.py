@@ -162,27 +162,30 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None):  # type:
     return specs
 
 
-def _deployment_arguments(parser: argparse.ArgumentParser, misplace_default: int) -> None:
+def _deployment_arguments(
+    parser: argparse.ArgumentParser, *, grid: int, misplace: int, misplace_by: str | None
+) -> None:
+    """Options of the sim deployment that `up` and `demo` start."""
     parser.add_argument(
         "--actors",
         default=",".join(SIM_DEPLOYMENT),
         help=f"comma-separated actors to run on this host (default {','.join(SIM_DEPLOYMENT)})",
     )
-    parser.add_argument(
-        "--grid", type=int, default=5 if misplace_default else 10, help="cells per side of the pad"
-    )
+    parser.add_argument("--grid", type=int, default=grid, help=f"cells per side of the pad (default {grid})")
     parser.add_argument(
         "--misplace",
         type=int,
-        default=misplace_default,
+        default=misplace,
         metavar="N",
-        help=f"the sim drops the Nth block in the wrong cell; 0 never (default {misplace_default})",
+        help=f"the sim drops the Nth block in the wrong cell; 0 never (default {misplace})",
     )
     parser.add_argument(
         "--misplace-by",
-        default=None,
+        default=misplace_by,
         metavar="DX,DY",
-        help="cells to miss by (default: one cell, direction from --seed)",
+        help="cells to miss by (default: "
+        + (misplace_by or "one cell, in a direction chosen by --seed")
+        + ")",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sim's misplacement")
     parser.add_argument(
@@ -217,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
         "around a local Zenoh router. An actor that dies is reported and restarted a bounded "
         "number of times. Ctrl-C stops them all cleanly.",
     )
-    _deployment_arguments(up, misplace_default=0)
+    _deployment_arguments(up, grid=10, misplace=0, misplace_by=None)
     up.add_argument(
         "--record",
         type=Path,
@@ -284,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--runs", type=Path, default=Path("runs"), help="folder for run outputs (default runs/)"
     )
     demo.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
-    _deployment_arguments(demo, misplace_default=1)
+    _deployment_arguments(demo, grid=5, misplace=1, misplace_by="0,1")
     demo.set_defaults(func=cmd_demo)
 
     record = sub.add_parser(

@@ -41,8 +41,7 @@ def follow_build(
         if msg.build_id == build_id:
             events.put(msg)
 
-    for topic in (keys.PLANNER_PROGRESS, keys.PLANNER_RESULT, keys.PLANNER_PLAN):
-        actor.subscribe(topic, mine)
+    actor.subscribe((keys.PLANNER_PLAN, keys.PLANNER_PROGRESS, keys.PLANNER_RESULT), mine)
     if actor.wait_for(["planner"], PLANNER_WAIT_S):
         raise BuildError(f"no planner is running on site {actor.site!r} (waited {PLANNER_WAIT_S:g} s)")
     request = DesignRequest(build_id=build_id, text=text, grid=grid, planner=planner)

@@ -18,7 +18,6 @@ from matplotlib.patches import Rectangle
 PLANNED = "#9ecae1"
 PLACED = "#31a354"
 STRAY = "#de2d26"
-EXISTING = "#636363"
 
 
 @dataclass
@@ -65,6 +64,12 @@ def _fill(ax: Axes, cells: list[Cell], colour: str, inset: float = 0.08) -> None
         ax.add_patch(Rectangle((x + inset, y + inset), 1 - 2 * inset, 1 - 2 * inset, color=colour))
 
 
+def _fill_placed(ax: Axes, placed: list[Cell], target: set[Cell]) -> None:
+    """Blocks on the pad: green where the design wants them, red where it does not."""
+    _fill(ax, [c for c in placed if c in target], PLACED, inset=0.2)
+    _fill(ax, [c for c in placed if c not in target], STRAY, inset=0.2)
+
+
 def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRecord:
     record = load_build(path, build_id)
     if not record.plans:
@@ -76,7 +81,7 @@ def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRec
         title = "Plan" if plan.revision == 0 else f"Replan {plan.revision}\n{plan.cause}"
         _draw_grid(ax, grid, f"{title}\n{plan.title}")
         _fill(ax, plan.target, PLANNED)
-        _fill(ax, plan.existing_used, EXISTING, inset=0.3)
+        _fill_placed(ax, plan.occupied, set(plan.target))
     final_ax = axes[0][-1]
     result = record.result
     if result is None:
@@ -89,11 +94,10 @@ def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRec
             f"Final, IoU {result.iou_final:.2f}\nvs first plan {result.iou_first:.2f}",
         )
         _fill(final_ax, result.final_target, PLANNED)
-        _fill(final_ax, [c for c in result.final_cells if c in target], PLACED, inset=0.2)
-        _fill(final_ax, [c for c in result.final_cells if c not in target], STRAY, inset=0.2)
+        _fill_placed(final_ax, result.final_cells, target)
     request = result.request if result else record.plans[0].title
     fig.suptitle(f"{request!r}: blue planned, green placed, red placed off the design", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)

@@ -82,6 +82,8 @@ class Plan(Message):
     """Cells still to place, in execution order."""
     existing_used: list[Cell]
     """Blocks already on the pad that the design keeps."""
+    occupied: list[Cell] = msgspec.field(default_factory=list)
+    """Every block on the pad when the plan was made, kept or not."""
     reasoning: str = ""
     cause: str = ""
     """Why this plan was made: empty for the first plan, the misplacement for a replan."""

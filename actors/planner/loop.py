@@ -110,7 +110,6 @@ class Build:
             if len(self.plans) > MAX_REPLANS:
                 raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
             cause = f"block meant for {cell} landed in {observation.cell}"
-            self._progress("replanning", cause)
             self._plan(
                 PlanningContext(
                     self.request.text,
@@ -136,9 +135,9 @@ class Build:
         draft, problems = check(self.backend.plan(ctx), ctx.grid, ctx.occupied)
         if problems:
             raise BuildFailed("the plan is invalid: " + "; ".join(map(str, problems)))
-        self._publish_plan(draft, cause)
+        self._publish_plan(draft, cause, ctx.occupied)
 
-    def _publish_plan(self, draft: PlanDraft, cause: str) -> None:
+    def _publish_plan(self, draft: PlanDraft, cause: str, occupied: tuple[Cell, ...]) -> None:
         plan = Plan(
             build_id=self.request.build_id,
             revision=len(self.plans),
@@ -146,6 +145,7 @@ class Build:
             grid=self.request.grid,
             new=list(draft.new_cells),
             existing_used=list(draft.existing_cells_used),
+            occupied=sorted(set(occupied)),
             reasoning=draft.reasoning,
             cause=cause,
             planner=self.backend.name,
@@ -164,6 +164,7 @@ class Build:
             grid=plan.grid,
             new=[c for c in plan.new if c != done],
             existing_used=[*plan.existing_used, done],
+            occupied=sorted({*plan.occupied, done}),
             reasoning=plan.reasoning,
             cause=plan.cause,
             planner=plan.planner,
