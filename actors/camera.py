@@ -6,6 +6,7 @@ import argparse
 import time
 
 import cv2
+
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import CameraInfo, Frame

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pupil_apriltags
+
 from llmdrone.schemas.messages import Cell
 from llmdrone.schemas.pad import PadLayout
 
@@ -75,5 +76,10 @@ def changed_cell(before: np.ndarray, after: np.ndarray, layout: PadLayout) -> tu
 
 def decode_jpeg(data: bytes) -> np.ndarray | None:
     """A BGR image, or None if the bytes are not an image."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if not data:
+        return None
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:
+        return None
     return image if image is not None and image.size else None

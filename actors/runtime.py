@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
+
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 
@@ -135,30 +136,30 @@ class Actor:
         *,
         queue_size: int = 1000,
     ) -> None:
-        """Call ``handler(message)`` for every valid message on the topics, on one worker thread,
-        so that messages on different topics arrive in the order they were sent."""
+        """Call ``handler(message)`` for every valid message on the topics, on one worker thread.
+        Several topics share one Zenoh subscriber, on the narrowest key expression that covers
+        them, because Zenoh orders samples only within a subscriber."""
         by_key = {t.key(self.site): t for t in ([topics] if isinstance(topics, keys.Topic) else topics)}
 
         def work(sample: tuple[str, bytes]) -> None:
             sample_key, payload = sample
+            topic = by_key.get(sample_key)
+            if topic is None:
+                return
             try:
-                msg = codec.decode(payload, by_key[sample_key].type)
+                msg = codec.decode(payload, topic.type)
             except codec.DecodeError as exc:
                 self.log("warning", f"dropped a message on {sample_key}: {exc}", key=sample_key)
                 return
             self._guard(handler, msg, sample_key)
 
-        mailbox = self._mailbox(f"{self.name}:{','.join(by_key)}", work, queue_size)
-        for key in by_key:
-            self._subscribe_into(key, mailbox)
+        self.subscribe_raw(_covering(list(by_key)), work, queue_size=queue_size)
 
     def subscribe_raw(
         self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000
     ) -> None:
         """Call ``handler((key, payload))`` for every sample on a key expression."""
-        self._subscribe_into(key, self._mailbox(f"{self.name}:{key}", handler, queue_size))
-
-    def _subscribe_into(self, key: str, mailbox: _Mailbox) -> None:
+        mailbox = self._mailbox(f"{self.name}:{key}", handler, queue_size)
         self._declared.append(
             self.session.declare_subscriber(
                 key, lambda s: mailbox.put((str(s.key_expr), s.payload.to_bytes()))
@@ -302,6 +303,19 @@ class Actor:
             handler(msg)
         except Exception as exc:
             self.log("error", f"handler for {key} failed: {exc!r}", key=key)
+
+
+def _covering(key_list: list[str]) -> str:
+    """The narrowest key expression, ``prefix/**``, that matches every key given."""
+    if len(key_list) == 1:
+        return key_list[0]
+    split = [k.split("/") for k in key_list]
+    common = []
+    for chunks in zip(*split, strict=False):
+        if len(set(chunks)) > 1:
+            break
+        common.append(chunks[0])
+    return "/".join([*common, "**"])
 
 
 def _text(payload: zenoh.ZBytes) -> str:

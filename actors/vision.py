@@ -12,6 +12,7 @@ import threading
 import time
 
 import numpy as np
+
 from llmdrone.actors.padview import PadFinder, PadPose, changed_cell, decode_jpeg, rectify
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys

@@ -12,10 +12,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from llmdrone.schemas import codec, keys
-from llmdrone.schemas import messages as m
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+
+from llmdrone.schemas import codec, keys
+from llmdrone.schemas import messages as m
 
 SCHEMA_PREFIX = "llmdrone."
 

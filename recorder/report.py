@@ -10,10 +10,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from llmdrone.recorder.mcapfile import read_messages
-from llmdrone.schemas.messages import BuildResult, Cell, Observation, Plan
 from matplotlib.axes import Axes
 from matplotlib.patches import Rectangle
+
+from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.schemas.messages import BuildResult, Cell, Observation, Plan
 
 PLANNED = "#9ecae1"
 PLACED = "#31a354"

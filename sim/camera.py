@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import pybullet as p
+
 from llmdrone.schemas.messages import CameraInfo, Vec3
 from llmdrone.schemas.pad import PadLayout
 

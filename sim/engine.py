@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass, field
 
 import cv2
+
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import Cell, DroneCommand, DroneCommandResult, Frame, SimTruth, Vec3

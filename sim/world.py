@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pybullet as p
+
 from llmdrone.schemas.messages import Cell, Vec3
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 

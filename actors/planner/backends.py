@@ -6,6 +6,7 @@ import os
 from typing import Protocol
 
 import msgspec
+
 from llmdrone.actors.planner import offline
 from llmdrone.actors.planner.layout import build_order
 from llmdrone.actors.planner.prompt import (

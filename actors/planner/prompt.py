@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass
 
 import msgspec
+
 from llmdrone.actors.planner.scene import render_scene
 from llmdrone.schemas.messages import Cell
 

@@ -130,5 +130,5 @@ SHAPES: dict[str, Shape] = {
     "border": Shape(border, (5, 5), ("border", "fence", "frame", "outline", "hollow square")),
     "diagonal": Shape(diagonal, (5, 5), ("diagonal",)),
     "rectangle": Shape(rectangle, (4, 2), ("rectangle",), square_box=False),
-    "square": Shape(rectangle, (3, 3), ("square", "block")),
+    "square": Shape(rectangle, (3, 3), ("square",)),
 }

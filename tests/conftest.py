@@ -1,0 +1,86 @@
+"""Helpers for tests that use real Zenoh sessions on loopback and real actor processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from llmdrone.actors.runtime import Actor, zenoh_config
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@pytest.fixture
+def site() -> str:
+    return "t" + uuid.uuid4().hex[:8]
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """A Zenoh router on a free loopback port; yields its endpoint."""
+    endpoint = free_endpoint()
+    session = zenoh.open(zenoh_config(mode="router", listen=[endpoint], connect=[]))
+    yield endpoint
+    session.close()
+
+
+@contextmanager
+def actor(name: str, endpoint: str, site: str) -> Iterator[Actor]:
+    a = Actor(name, zenoh_config(connect=[endpoint]), site)
+    try:
+        yield a
+    finally:
+        a.close()
+
+
+def wait_until(predicate, timeout_s: float = 10.0, every_s: float = 0.05) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(every_s)
+    return bool(predicate())
+
+
+@contextmanager
+def llmdrone_up(endpoint: str, site: str, log_dir: Path, *args: str) -> Iterator[subprocess.Popen[bytes]]:
+    """`llmdrone up` in its own process; stopped with SIGINT, as a user's Ctrl-C would."""
+    command = [
+        sys.executable,
+        "-m",
+        "llmdrone",
+        "up",
+        "--listen-router",
+        endpoint,
+        "--site",
+        site,
+        "--log-dir",
+        str(log_dir),
+        *args,
+    ]
+    process = subprocess.Popen(command, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        yield process
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
