@@ -110,7 +110,9 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     with _open_actor("cli", args) as actor:
         try:
-            result = follow_build(actor, args.request, args.grid, args.planner, timeout_s=args.timeout)
+            result = follow_build(
+                actor, args.request, args.grid, args.planner, timeout_s=args.timeout, planner_wait_s=args.wait
+            )
         except BuildError as exc:
             print(f"build: {exc}", file=sys.stderr)
             return 2
@@ -266,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="offline needs no key; anthropic reads ANTHROPIC_API_KEY (default offline)",
     )
     build.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    build.add_argument(
+        "--wait", type=float, default=30.0, help="seconds to wait for a planner to appear (default 30)"
+    )
     _connection_arguments(build)
     build.set_defaults(func=cmd_build)
 

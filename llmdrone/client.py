@@ -31,6 +31,7 @@ def follow_build(
     planner: str = "offline",
     *,
     timeout_s: float = 1800.0,
+    planner_wait_s: float = PLANNER_WAIT_S,
     out: TextIO = sys.stdout,
 ) -> BuildResult:
     """Send a design request to the planner, print its progress, and return its result."""
@@ -42,8 +43,11 @@ def follow_build(
             events.put(msg)
 
     actor.subscribe((keys.PLANNER_PLAN, keys.PLANNER_PROGRESS, keys.PLANNER_RESULT), mine)
-    if actor.wait_for(["planner"], PLANNER_WAIT_S):
-        raise BuildError(f"no planner is running on site {actor.site!r} (waited {PLANNER_WAIT_S:g} s)")
+    if actor.wait_for(["planner"], planner_wait_s):
+        raise BuildError(
+            f"no planner is running on site {actor.site!r} (waited {planner_wait_s:g} s); "
+            "start one with `llmdrone up` or `llmdrone actor planner`"
+        )
     request = DesignRequest(build_id=build_id, text=text, grid=grid, planner=planner)
     try:
         accepted = actor.query(keys.PLANNER_BUILD, request, timeout_s=ACCEPT_TIMEOUT_S)

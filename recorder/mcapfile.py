@@ -7,11 +7,13 @@ stored as JSON so that any MCAP tool can show them.
 from __future__ import annotations
 
 import json
+import struct
 import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -70,14 +72,21 @@ class McapRecorder:
                 self._file.close()
 
 
+class RecordingError(ValueError):
+    """A file that is not a readable MCAP recording of ours."""
+
+
 def read_messages(path: Path) -> Iterator[tuple[str, m.Message, int]]:
     """Every message of a recording as ``(key, message, log_time_ns)``, in log-time order.
     Channels whose key is not one of ours are skipped."""
     with path.open("rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            topic = keys.topic_of(channel.topic)
-            if topic is not None:
-                yield channel.topic, codec.from_json(message.data, topic.type), message.log_time
+        try:
+            for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+                topic = keys.topic_of(channel.topic)
+                if topic is not None:
+                    yield channel.topic, codec.from_json(message.data, topic.type), message.log_time
+        except (McapError, codec.DecodeError, struct.error, EOFError) as exc:
+            raise RecordingError(f"{path} is not a readable recording: {exc}") from exc
 
 
 def summary(path: Path) -> dict[str, Any]:

@@ -59,7 +59,8 @@ def wait_until(predicate, timeout_s: float = 10.0, every_s: float = 0.05) -> boo
 
 @contextmanager
 def llmdrone_up(endpoint: str, site: str, log_dir: Path, *args: str) -> Iterator[subprocess.Popen[bytes]]:
-    """`llmdrone up` in its own process; stopped with SIGINT, as a user's Ctrl-C would."""
+    """`llmdrone up` in its own process, its own output in log_dir/up.log; stopped with SIGINT,
+    as a user's Ctrl-C would."""
     command = [
         sys.executable,
         "-m",
@@ -73,7 +74,11 @@ def llmdrone_up(endpoint: str, site: str, log_dir: Path, *args: str) -> Iterator
         str(log_dir),
         *args,
     ]
-    process = subprocess.Popen(command, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    log_dir.mkdir(parents=True, exist_ok=True)
+    output = (log_dir / "up.log").open("wb")
+    process = subprocess.Popen(
+        command, stdout=output, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+    )
     try:
         yield process
     finally:
@@ -84,3 +89,4 @@ def llmdrone_up(endpoint: str, site: str, log_dir: Path, *args: str) -> Iterator
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+        output.close()

@@ -1,0 +1,78 @@
+import subprocess
+import sys
+
+import pytest
+
+from llmdrone.cli import ACTOR_MODULES, main
+from tests.conftest import free_endpoint
+
+SUBCOMMANDS = ["up", "actor", "build", "demo", "record", "report"]
+
+
+def help_of(argv: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--help"])
+    assert exit_.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_top_level_help_lists_every_subcommand(capsys):
+    text = help_of([], capsys)
+    for name in SUBCOMMANDS:
+        assert f"    {name} " in text
+
+
+@pytest.mark.parametrize("argv", [[s] for s in SUBCOMMANDS] + [["actor", a] for a in ACTOR_MODULES])
+def test_every_subcommand_explains_itself(argv, capsys):
+    text = help_of(argv, capsys)
+    assert text.startswith("usage: llmdrone " + " ".join(argv))
+    assert len(text.splitlines()) > 5
+
+
+def test_build_without_a_running_system_fails_clearly():
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "llmdrone",
+            "build",
+            "a heart",
+            "--wait",
+            "1",
+            "--connect",
+            free_endpoint(),
+            "--site",
+            "nobody",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert "no planner is running on site 'nobody'" in result.stderr
+
+
+def test_unknown_actor_in_a_deployment_is_refused():
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "llmdrone",
+            "up",
+            "--actors",
+            "sim,telepathy",
+            "--listen-router",
+            free_endpoint(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode != 0 and "unknown actor(s) telepathy" in result.stderr
+
+
+def test_report_of_a_file_that_is_not_mcap(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file")
+    assert main(["report", str(bad)]) == 2
+    assert "report:" in capsys.readouterr().err

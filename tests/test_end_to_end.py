@@ -1,0 +1,95 @@
+"""Every actor as its own process over Zenoh on loopback, building a design in the sim."""
+
+import io
+import queue
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from llmdrone.actors.runtime import QueryError
+from llmdrone.cli import SIM_DEPLOYMENT
+from llmdrone.client import follow_build
+from llmdrone.schemas import codec, keys
+from llmdrone.schemas import messages as m
+from tests.conftest import actor, free_endpoint, llmdrone_up
+
+GARBAGE = b"\xc1 not msgpack"
+LISTENERS = ("vision", "planner", "coordsync", "drone", "sim", "recorder")
+"""Actors that receive at least one key, and so must survive garbage on it."""
+
+
+def put_garbage_on_every_key(cli, site: str) -> None:
+    for topic in keys.TOPICS:
+        key = topic.key(site)
+        if topic.kind == "pub":
+            cli.publish_bytes(key, GARBAGE)
+            continue
+        errors = [r.err for r in cli.session.get(key, payload=GARBAGE, timeout=5) if r.ok is None]
+        assert errors, f"garbage on {key} got no error answer"
+        assert b"not a valid" in errors[0].payload.to_bytes()
+
+
+@pytest.mark.timeout(240)
+def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
+    endpoint = free_endpoint()
+    mcap = tmp_path / "build.mcap"
+    args = ("--grid", "4", "--misplace", "1", "--misplace-by", "0,1", "--record", str(mcap))
+    warnings: queue.Queue[m.LogMessage] = queue.Queue()
+    truth: list[m.SimTruth] = []
+    with llmdrone_up(endpoint, site, tmp_path / "logs", *args) as up, actor("cli", endpoint, site) as cli:
+        assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
+        cli.subscribe(
+            [keys.LOGS[a] for a in LISTENERS], lambda log: log.level == "warning" and warnings.put(log)
+        )
+        cli.subscribe(keys.SIM_TRUTH, truth.append)
+        time.sleep(1.0)
+        put_garbage_on_every_key(cli, site)
+
+        out = io.StringIO()
+        result = follow_build(cli, "a 3 by 1 rectangle", 4, out=out, timeout_s=180)
+        assert up.poll() is None, "llmdrone up exited during the build"
+        time.sleep(1.0)
+
+    complaints: dict[str, list[str]] = {}
+    while not warnings.empty():
+        log = warnings.get()
+        complaints.setdefault(log.actor, []).append(log.text)
+    for name in LISTENERS:
+        assert any("not a valid" in text for text in complaints.get(name, [])), f"{name} said nothing"
+
+    assert result.ok, result.error
+    assert result.misplaced == 1 and result.replans >= 1
+    assert result.first_target == [(0, 1), (1, 1), (2, 1)]
+    assert result.final_target == [(0, 2), (1, 2), (2, 2)], "the offline replan shifts up one"
+    assert result.final_cells == result.final_target
+    assert result.iou_final == 1.0
+    assert truth[-1].blocks_on_pad == result.final_cells, "vision and the sim's ground truth disagree"
+    assert "replan 1" in out.getvalue()
+
+    with mcap.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts: dict[str, int] = {}
+        plans = []
+        for schema, channel, message in reader.iter_messages():
+            counts[schema.name] = counts.get(schema.name, 0) + 1
+            topic = keys.topic_of(channel.topic)
+            assert topic is not None and channel.metadata["key_expr"] == channel.topic
+            decoded = codec.from_json(message.data, topic.type)
+            if isinstance(decoded, m.Plan):
+                plans.append(decoded)
+    assert summary is not None and summary.statistics.message_count == sum(counts.values())
+    assert counts["llmdrone.Frame"] > 10
+    assert counts["llmdrone.Observation"] == result.placed
+    assert counts["llmdrone.BuildResult"] == 1
+    assert [p.revision for p in plans] == list(range(len(plans))) and len(plans) >= 2
+    assert plans[-1].target == result.final_target
+
+
+def test_build_fails_clearly_without_a_planner(router, site):
+    with actor("cli", router, site) as cli:
+        cli_wait = cli.wait_for(["planner"], 0.5)
+        assert cli_wait == ["planner"]
+        with pytest.raises(QueryError):
+            cli.query(keys.PLANNER_BUILD, m.DesignRequest(build_id="b", text="x", grid=3), timeout_s=1)
