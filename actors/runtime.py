@@ -9,6 +9,7 @@ order; handlers of different keys run side by side.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
@@ -62,34 +63,32 @@ def zenoh_config(
 
 
 class _Mailbox:
-    """A queue drained by one worker thread. When full, the oldest item is dropped."""
+    """A queue drained by one worker thread. When full, the oldest item is dropped, so that a
+    slow handler sees the newest data and never holds up Zenoh."""
+
+    _CLOSE = object()
 
     def __init__(self, name: str, work: Callable[[Any], None], size: int) -> None:
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=size)
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._size = size
         self._work = work
-        self.dropped = 0
         self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
         self._thread.start()
 
     def put(self, item: Any) -> None:
-        while True:
-            try:
-                self._queue.put_nowait(item)
-                return
-            except queue.Full:
-                try:
-                    self._queue.get_nowait()
-                    self.dropped += 1
-                except queue.Empty:
-                    pass
+        if self._queue.qsize() >= self._size:
+            with contextlib.suppress(queue.Empty):
+                self._queue.get_nowait()
+        self._queue.put(item)
 
     def close(self) -> None:
-        self.put(None)
+        """Finish what is queued, then end the worker."""
+        self._queue.put(self._CLOSE)
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=2.0)
 
     def _drain(self) -> None:
-        while (item := self._queue.get()) is not None:
+        while (item := self._queue.get()) is not self._CLOSE:
             self._work(item)
 
 
