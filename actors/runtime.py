@@ -143,16 +143,19 @@ class Actor:
         def work(sample: tuple[str, bytes]) -> None:
             sample_key, payload = sample
             topic = by_key.get(sample_key)
-            if topic is None:
-                return
-            try:
-                msg = codec.decode(payload, topic.type)
-            except codec.DecodeError as exc:
-                self.log("warning", f"dropped a message on {sample_key}: {exc}", key=sample_key)
-                return
-            self._guard(handler, msg, sample_key)
+            msg = topic and self.decode_or_drop(sample_key, payload, topic.type)
+            if msg is not None:
+                self._guard(handler, msg, sample_key)
 
         self.subscribe_raw(_covering(list(by_key)), work, queue_size=queue_size)
+
+    def decode_or_drop(self, key: str, payload: bytes, type_: type[M]) -> M | None:
+        """The message in a payload, or None after logging why it is not one."""
+        try:
+            return codec.decode(payload, type_)
+        except codec.DecodeError as exc:
+            self.log("warning", f"dropped a message on {key}: {exc}", key=key)
+            return None
 
     def subscribe_raw(
         self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000

@@ -123,8 +123,10 @@ def measure(client: RawClient | RuntimeClient, kind: str, msg: m.Message, rounds
     start = time.perf_counter()
     for _ in range(burst):
         client.send(kind, msg)
-    received = sum(echoed.acquire(timeout=5) for _ in range(burst))
-    elapsed = time.perf_counter() - start
+    received = 0
+    while received < burst and echoed.acquire(timeout=2.0):  # stop 2 s after the last echo
+        received += 1
+    elapsed = time.perf_counter() - start - (2.0 if received < burst else 0.0)
     rtts.sort()
     return {
         "p50_us": statistics.median(rtts) * 1e6,

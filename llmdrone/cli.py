@@ -8,8 +8,13 @@ import sys
 from datetime import datetime
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 from llmdrone.schemas import keys
+
+if TYPE_CHECKING:
+    from llmdrone.actors.runtime import Actor
+    from llmdrone.supervisor import ActorSpec
 
 ACTOR_MODULES = {
     "sim": "llmdrone.sim.actor",
@@ -69,7 +74,7 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
 
 
-def _open_actor(name: str, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _open_actor(name: str, args: argparse.Namespace) -> Actor:
     from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
 
     setup_logging(args.verbose)
@@ -142,7 +147,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 # --- the deployment that `up` and `demo` start -----------------------------------------------
 
 
-def deployment_specs(args: argparse.Namespace, record_to: Path | None):  # type: ignore[no-untyped-def]
+def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[ActorSpec]:
     from llmdrone.supervisor import ActorSpec
 
     names = [n.strip() for n in args.actors.split(",") if n.strip()]
@@ -206,6 +211,19 @@ def _deployment_arguments(
     parser.add_argument("-v", "--verbose", action="store_true", help="actors log debug messages")
 
 
+def _build_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of a build, shared by `build` and `demo`."""
+    parser.add_argument(
+        "--planner",
+        default="offline",
+        choices=["offline", "anthropic"],
+        help="offline needs no key; anthropic reads ANTHROPIC_API_KEY (default offline)",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=1800.0, help="give up after this many seconds (default 1800)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="llmdrone",
@@ -261,13 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     build.add_argument("request", help='the design, in words, e.g. "a 3 by 3 square in the top right"')
     build.add_argument("--grid", type=int, default=10, help="cells per side of the build area (default 10)")
-    build.add_argument(
-        "--planner",
-        default="offline",
-        choices=["offline", "anthropic"],
-        help="offline needs no key; anthropic reads ANTHROPIC_API_KEY (default offline)",
-    )
-    build.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    _build_arguments(build)
     build.add_argument(
         "--wait", type=float, default=30.0, help="seconds to wait for a planner to appear (default 30)"
     )
@@ -284,14 +296,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "request", nargs="?", default="a smiley face", help="the design (default: a smiley face)"
     )
-    demo.add_argument(
-        "--planner", default="offline", choices=["offline", "anthropic"], help="default offline"
-    )
+    _build_arguments(demo)
     demo.add_argument("--no-misplace", action="store_true", help="place every block where planned")
     demo.add_argument(
         "--runs", type=Path, default=Path("runs"), help="folder for run outputs (default runs/)"
     )
-    demo.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
     _deployment_arguments(demo, grid=5, misplace=1, misplace_by="0,1")
     demo.set_defaults(func=cmd_demo)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.mcapfile import McapRecorder
-from llmdrone.schemas import codec, keys
+from llmdrone.schemas import keys
 
 
 def default_output() -> Path:
@@ -40,12 +40,9 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
                 unknown.add(key)
                 actor.log("warning", f"not recording {key}: no message type is declared for it")
             return
-        try:
-            msg = codec.decode(payload, topic.type)
-        except codec.DecodeError as exc:
-            actor.log("warning", f"dropped a message on {key}: {exc}", key=key)
-            return
-        recorder.write(key, msg, time.time_ns())
+        msg = actor.decode_or_drop(key, payload, topic.type)
+        if msg is not None:
+            recorder.write(key, msg, time.time_ns())
 
     site = "*" if args.all_sites else actor.site
     actor.subscribe_raw(keys.everything(site), record, queue_size=100_000)

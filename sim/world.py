@@ -164,13 +164,10 @@ class World:
                 block.held = True
                 self.held = block
                 self._place_drone()
-                self._spawn_supply_block_if_taken(block)
+                if block is self.blocks[-1]:
+                    self._spawn_supply_block()  # the supply never runs out
                 return ""
         return f"no block within {GRAB_REACH_M * 100:.0f} cm of the magnet at {_fmt(self.drone_m)}"
-
-    def _spawn_supply_block_if_taken(self, block: Block) -> None:
-        if block is self.blocks[-1]:
-            self._spawn_supply_block()
 
     def release(self) -> str:
         if self.held is None:

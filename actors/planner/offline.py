@@ -1,5 +1,5 @@
 """The offline planner: deterministic, instant, no API key. It reads a small documented vocabulary
-(see docs/offline-planner.md) and says so clearly when a request is outside it."""
+(listed in the README) and says so clearly when a request is outside it."""
 
 from __future__ import annotations
 
