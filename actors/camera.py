@@ -39,6 +39,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
     capture = open_source(args.source)
     is_file = not args.source.isdigit()
     seq = 0
+    actor.stop_on_signals()
     actor.log("info", f"camera streaming {args.source} at {args.fps:g} fps")
     while not actor.stopping:
         ok, image = capture.read()

@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
@@ -92,6 +93,50 @@ class _Mailbox:
             self._work(item)
 
 
+class _Feed:
+    """A subscription whose samples wait in Zenoh's own ring buffer (the oldest dropped when it
+    is full) and are drained by one worker thread. Zenoh's threads never take the GIL for it.
+
+    zenoh-python cannot undeclare a subscriber while a thread waits in its recv(), so close()
+    first sends the worker a stop sample, local to this session, behind everything queued."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        handler: Callable[[tuple[str, bytes]], None],
+        size: int,
+        name: str,
+    ) -> None:
+        self._session = session
+        self._key = key
+        self._handler = handler
+        self._stop_token = uuid.uuid4().bytes
+        self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
+        self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                sample = self._subscriber.recv()
+            except zenoh.ZError:
+                return
+            attachment = sample.attachment
+            if attachment is not None and attachment.to_bytes() == self._stop_token:
+                return
+            self._handler((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def close(self) -> None:
+        concrete = "/".join(c if c != "*" else "_" for c in self._key.split("/") if c != "**")
+        self._session.put(
+            concrete, b"", attachment=self._stop_token, allowed_destination=zenoh.Locality.SESSION_LOCAL
+        )
+        self._thread.join(timeout=5.0)
+        if not self._thread.is_alive():
+            self._subscriber.undeclare()
+
+
 class Actor:
     """One actor's connection to the bus. Use as a context manager, or call close()."""
 
@@ -101,6 +146,7 @@ class Actor:
         self.session = zenoh.open(config)
         self._stopping = threading.Event()
         self._mailboxes: list[_Mailbox] = []
+        self._feeds: list[_Feed] = []
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._publish_lock = threading.Lock()
@@ -161,12 +207,7 @@ class Actor:
         self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000
     ) -> None:
         """Call ``handler((key, payload))`` for every sample on a key expression."""
-        mailbox = self._mailbox(f"{self.name}:{key}", handler, queue_size)
-        self._declared.append(
-            self.session.declare_subscriber(
-                key, lambda s: mailbox.put((str(s.key_expr), s.payload.to_bytes()))
-            )
-        )
+        self._feeds.append(_Feed(self.session, key, handler, queue_size, f"{self.name}:{key}"))
 
     # --- queries -----------------------------------------------------------------------------------
 
@@ -265,10 +306,14 @@ class Actor:
         """Sleep unless asked to stop; True if the actor should keep going."""
         return not self._stopping.wait(seconds)
 
-    def run_until_stopped(self) -> None:
-        """Block the main thread until SIGINT or SIGTERM, then close."""
+    def stop_on_signals(self) -> None:
+        """Make SIGINT and SIGTERM ask the actor to stop. Call from the main thread."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self.stop())
+
+    def run_until_stopped(self) -> None:
+        """Block the main thread until SIGINT or SIGTERM, then close."""
+        self.stop_on_signals()
         while not self._stopping.wait(0.5):
             pass
         self.log("info", "stopping")
@@ -279,6 +324,8 @@ class Actor:
         self._stopping.set()
         if self.session.is_closed():
             return
+        for feed in self._feeds:
+            feed.close()
         for declared in self._declared:
             declared.undeclare()
         for mailbox in self._mailboxes:

@@ -58,7 +58,7 @@ def pong(mode: str, endpoint: str) -> None:
     if mode == "runtime":
         actor = Actor("pong", config, SITE)
         for kind in PING:
-            actor.subscribe(PING[kind], lambda msg, k=kind: actor.publish(PONG[k], msg))
+            actor.subscribe(PING[kind], lambda msg, k=kind: actor.publish(PONG[k], msg), queue_size=100_000)
         close = actor.close
     else:
         session = zenoh.open(config)

@@ -85,8 +85,9 @@ def _open_actor(name: str, args: argparse.Namespace) -> Actor:
 
 
 def cmd_actor(args: argparse.Namespace) -> int:
-    actor = _open_actor(args.actor, args)
-    _module(args.actor).run(actor, args)
+    # An open Zenoh session keeps the process alive, so it is closed however the actor ends.
+    with _open_actor(args.actor, args) as actor:
+        _module(args.actor).run(actor, args)
     return 0
 
 
