@@ -38,6 +38,7 @@ PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccep
 PLANNER_PLAN = Topic("planner", "plan", m.Plan)
 PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress)
 PLANNER_RESULT = Topic("planner", "result", m.BuildResult)
+PLANNER_LLM = Topic("planner", "llm", m.LlmExchange)
 COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult)
 DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult)
 DRONE_EVENT = Topic("drone", "event", m.DroneEvent)
@@ -57,6 +58,7 @@ TOPICS: tuple[Topic, ...] = (
     PLANNER_PLAN,
     PLANNER_PROGRESS,
     PLANNER_RESULT,
+    PLANNER_LLM,
     COORDSYNC_PLACE,
     DRONE_PLACE,
     DRONE_EVENT,

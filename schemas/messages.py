@@ -124,6 +124,25 @@ class BuildResult(Message):
     error: str = ""
 
 
+class LlmExchange(Message):
+    """One prompt and answer between the planner and a model. The replay planner answers from
+    these. API keys are never part of it."""
+
+    build_id: str
+    stamp_ns: int
+    backend: str
+    model: str
+    system_sha256: str
+    """The system prompt is fixed; its hash tells which version of it was used."""
+    prompt: str
+    """The user message: design request, scene, and any replan or repair notes."""
+    answer: str
+    """The model's text, or the arguments of its tool call as JSON."""
+    input_tokens: int = 0
+    output_tokens: int = 0
+    latency_s: float = 0.0
+
+
 # --- placing ---------------------------------------------------------------------------------------
 
 

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 import threading
+from pathlib import Path
+
+import msgspec
 
 from llmdrone.actors.planner.backends import BACKENDS, PlanningError, make_backend
+from llmdrone.actors.planner.config import ConfigError, PlannerConfig, ReplaySettings, load_config
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
@@ -14,9 +18,10 @@ from llmdrone.schemas.messages import BuildAccepted, DesignRequest
 MAX_GRID = 50
 
 
-class Planner:
-    def __init__(self, actor: Actor) -> None:
+class PlannerActor:
+    def __init__(self, actor: Actor, config: PlannerConfig) -> None:
         self.actor = actor
+        self.config = config
         self.observations = Observations()
         self._busy = threading.Lock()
 
@@ -31,13 +36,13 @@ class Planner:
         if not 1 <= request.grid <= MAX_GRID:
             return self._refuse(request, f"the grid must be 1 to {MAX_GRID} cells a side")
         try:
-            backend = make_backend(request.planner)
+            backend = make_backend(request.planner, self.config)
         except PlanningError as exc:
             return self._refuse(request, str(exc))
         if not self._busy.acquire(blocking=False):
             return self._refuse(request, "another build is running")
         self.actor.log("info", f"build {request.build_id}: {request.text!r} on {request.grid}x{request.grid}")
-        build = Build(self.actor, request, backend, self.observations)
+        build = Build(self.actor, request, backend, self.config, self.observations)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
         return BuildAccepted(build_id=request.build_id, ok=True)
 
@@ -55,10 +60,30 @@ class Planner:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--planner-config",
+        type=Path,
+        default=None,
+        metavar="TOML",
+        help="planner settings: models, endpoints, retries, repairs (see deploy/planner.toml)",
+    )
+    parser.add_argument(
+        "--replay",
+        type=Path,
+        default=None,
+        metavar="MCAP",
+        help="a recording whose LLM answers the replay planner gives back",
+    )
     parser.epilog = f"Planners a build can ask for: {', '.join(BACKENDS)}."
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    Planner(actor).start()
+    try:
+        config = load_config(args.planner_config)
+    except ConfigError as exc:
+        raise SystemExit(f"planner: {exc}") from None
+    if args.replay:
+        config = msgspec.structs.replace(config, replay=ReplaySettings(file=str(args.replay)))
+    PlannerActor(actor, config).start()
     actor.log("info", "planner ready")
     actor.run_until_stopped()

@@ -7,9 +7,10 @@ import threading
 import time
 
 from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
+from llmdrone.actors.planner.config import PlannerConfig
+from llmdrone.actors.planner.planning import SYSTEM_SHA256, Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
-from llmdrone.actors.planner.validate import check
 from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
@@ -17,6 +18,7 @@ from llmdrone.schemas.messages import (
     BuildResult,
     Cell,
     DesignRequest,
+    LlmExchange,
     Observation,
     PlaceRequest,
     Plan,
@@ -62,11 +64,12 @@ class Build:
         actor: Actor,
         request: DesignRequest,
         backend: PlannerBackend,
+        config: PlannerConfig,
         observations: Observations,
     ) -> None:
         self.actor = actor
         self.request = request
-        self.backend = backend
+        self.planner = Planner(backend, config, on_exchange=self.record_exchange)
         self.observations = observations
         self.started = time.monotonic()
         self.plans: list[Plan] = []
@@ -132,10 +135,7 @@ class Build:
 
     def _plan(self, ctx: PlanningContext, cause: str) -> None:
         self._progress("planning" if not cause else "replanning", cause or "asking the planner")
-        draft, problems = check(self.backend.plan(ctx), ctx.grid, ctx.occupied)
-        if problems:
-            raise BuildFailed("the plan is invalid: " + "; ".join(map(str, problems)))
-        self._publish_plan(draft, cause, ctx.occupied)
+        self._publish_plan(self.planner.plan(ctx), cause, ctx.occupied)
 
     def _publish_plan(self, draft: PlanDraft, cause: str, occupied: tuple[Cell, ...]) -> None:
         plan = Plan(
@@ -148,11 +148,30 @@ class Build:
             occupied=sorted(set(occupied)),
             reasoning=draft.reasoning,
             cause=cause,
-            planner=self.backend.name,
+            planner=self.planner.backend.name,
         )
         self.plans.append(plan)
         self.actor.publish(keys.PLANNER_PLAN, plan)
         self.actor.log("info", f"plan {plan.revision}: {plan.reasoning}", cells=len(plan.target))
+
+    def record_exchange(self, exchange: Exchange) -> None:
+        """Put a prompt and its answer on the bus, so that a recording can replay the build."""
+        answer = exchange.answer
+        self.actor.publish(
+            keys.PLANNER_LLM,
+            LlmExchange(
+                build_id=self.request.build_id,
+                stamp_ns=time.time_ns(),
+                backend=exchange.backend,
+                model=answer.model,
+                system_sha256=SYSTEM_SHA256,
+                prompt=exchange.prompt,
+                answer=answer.text(),
+                input_tokens=answer.input_tokens,
+                output_tokens=answer.output_tokens,
+                latency_s=exchange.latency_s,
+            ),
+        )
 
     def _continue_plan(self, done: Cell) -> None:
         """The block landed where planned: the same plan goes on without that cell."""

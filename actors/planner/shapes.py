@@ -104,8 +104,19 @@ def arrow(w: int, h: int) -> Cells:
 
 
 def diagonal(w: int, h: int) -> Cells:
+    """From the bottom left up to the top right."""
     n = min(w, h)
     return {(i, i) for i in range(n)}
+
+
+def checkerboard(w: int, h: int) -> Cells:
+    """Alternating cells, the bottom-left one filled."""
+    return {(x, y) for x, y in rectangle(w, h) if (x + y) % 2 == 0}
+
+
+def staircase(w: int, h: int) -> Cells:
+    """Steps rising to the right: column x is filled up to its share of the height."""
+    return {(x, y) for x, y in rectangle(w, h) if y < max(1, round((x + 1) * h / w))}
 
 
 @dataclass(frozen=True)
@@ -128,7 +139,20 @@ SHAPES: dict[str, Shape] = {
     "ring": Shape(ring, (5, 5), ("circle", "ring", "donut", "doughnut")),
     "arrow": Shape(arrow, (5, 5), ("arrow",)),
     "border": Shape(border, (5, 5), ("border", "fence", "frame", "outline", "hollow square")),
+    "anti-diagonal": Shape(
+        lambda w, h: {(x, min(w, h) - 1 - x) for x in range(min(w, h))},
+        (5, 5),
+        (
+            "anti diagonal",
+            "antidiagonal",
+            "other diagonal",
+            "diagonal from top left",
+            "diagonal from the top left",
+        ),
+    ),
     "diagonal": Shape(diagonal, (5, 5), ("diagonal",)),
+    "checkerboard": Shape(checkerboard, (4, 4), ("checkerboard", "checker board", "chessboard", "checkered")),
+    "staircase": Shape(staircase, (4, 4), ("staircase", "stairs", "steps")),
     "rectangle": Shape(rectangle, (4, 2), ("rectangle",), square_box=False),
     "square": Shape(rectangle, (3, 3), ("square",)),
 }
