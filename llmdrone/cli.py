@@ -10,6 +10,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING
 
+from llmdrone.actors.planner.backends import BACKENDS
 from llmdrone.schemas import keys
 
 if TYPE_CHECKING:
@@ -132,6 +133,33 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def cmd_eval_plans(args: argparse.Namespace) -> int:
+    from llmdrone.actors.planner.backends import PlanningError, make_backend
+    from llmdrone.actors.planner.config import ConfigError, load_config
+    from llmdrone.actors.planner.evaluate import (
+        SuiteError,
+        default_out_dir,
+        evaluate,
+        load_suite,
+        write_outputs,
+    )
+
+    try:
+        config = load_config(args.config)
+        cases = load_suite(args.suite)
+        results = evaluate(cases, lambda: make_backend(args.planner, config), config, args.trials)
+    except (ConfigError, SuiteError, PlanningError) as exc:
+        print(f"eval: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or default_out_dir()
+    summary = write_outputs(results, cases, args.planner, out)
+    print(
+        f"mean IoU {summary['mean_iou']:.3f} over {summary['cases']} cases x {args.trials} trials, "
+        f"valid {summary['validity_rate']:.0%}; wrote {out}/results.json, results.md and cases/"
+    )
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from llmdrone.recorder.report import write_report
 
@@ -217,8 +245,9 @@ def _build_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--planner",
         default="offline",
-        choices=["offline", "anthropic"],
-        help="offline needs no key; anthropic reads ANTHROPIC_API_KEY (default offline)",
+        choices=BACKENDS,
+        help="offline needs no key; anthropic reads ANTHROPIC_API_KEY; openai and replay are set up "
+        "in the planner actor's --planner-config (default offline)",
     )
     parser.add_argument(
         "--timeout", type=float, default=1800.0, help="give up after this many seconds (default 1800)"
@@ -313,6 +342,31 @@ def build_parser() -> argparse.ArgumentParser:
     _module("recorder").add_arguments(record)
     _connection_arguments(record)
     record.set_defaults(func=cmd_record)
+
+    evaluation = sub.add_parser("eval", help="evaluate parts of the system offline")
+    what = evaluation.add_subparsers(dest="what", required=True, metavar="WHAT")
+    plans = what.add_parser(
+        "plans",
+        help="score a planner on a suite of design requests",
+        description="Plan every case of a JSONL suite with a planner, several trials each, and "
+        "report IoU (new cells, and with existing blocks), validity and repairs, latency, tokens "
+        "and cost. Writes results.json, results.md and a PNG a case.",
+    )
+    plans.add_argument("--suite", type=Path, required=True, help="JSONL file, one case per line")
+    plans.add_argument(
+        "--planner",
+        default="offline",
+        choices=["offline", "anthropic", "openai", "replay"],
+        help="the backend to score (default offline)",
+    )
+    plans.add_argument("--trials", type=int, default=5, help="trials per case (default 5)")
+    plans.add_argument(
+        "--out", type=Path, default=None, help="output folder (default runs/eval-<timestamp>/)"
+    )
+    plans.add_argument(
+        "--config", type=Path, default=None, metavar="TOML", help="planner settings (see deploy/planner.toml)"
+    )
+    plans.set_defaults(func=cmd_eval_plans)
 
     report = sub.add_parser(
         "report",

@@ -6,13 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
-from matplotlib.patches import Rectangle
+from matplotlib.figure import Figure
 
+from llmdrone.gridplot import draw_grid, fill_cells
 from llmdrone.recorder.mcapfile import read_messages
 from llmdrone.schemas.messages import BuildResult, Cell, Observation, Plan
 
@@ -49,26 +46,10 @@ def load_build(path: Path, build_id: str | None = None) -> BuildRecord:
     return builds[build_id]
 
 
-def _draw_grid(ax: Axes, grid: int, title: str) -> None:
-    ax.set_xlim(0, grid)
-    ax.set_ylim(0, grid)
-    ax.set_aspect("equal")
-    ax.set_xticks(range(grid + 1), minor=False)
-    ax.set_yticks(range(grid + 1), minor=False)
-    ax.tick_params(labelbottom=False, labelleft=False, length=0)
-    ax.grid(True, color="#cccccc", linewidth=0.8)
-    ax.set_title(title, fontsize=9, wrap=True)
-
-
-def _fill(ax: Axes, cells: list[Cell], colour: str, inset: float = 0.08) -> None:
-    for x, y in cells:
-        ax.add_patch(Rectangle((x + inset, y + inset), 1 - 2 * inset, 1 - 2 * inset, color=colour))
-
-
 def _fill_placed(ax: Axes, placed: list[Cell], target: set[Cell]) -> None:
     """Blocks on the pad: green where the design wants them, red where it does not."""
-    _fill(ax, [c for c in placed if c in target], PLACED, inset=0.2)
-    _fill(ax, [c for c in placed if c not in target], STRAY, inset=0.2)
+    fill_cells(ax, [c for c in placed if c in target], PLACED, inset=0.2)
+    fill_cells(ax, [c for c in placed if c not in target], STRAY, inset=0.2)
 
 
 def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRecord:
@@ -77,29 +58,29 @@ def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRec
         raise ValueError(f"{path} holds no plan for the build")
     grid = record.plans[0].grid
     panels = len(record.plans) + 1
-    fig, axes = plt.subplots(1, panels, figsize=(2.8 * panels, 3.4), squeeze=False)
+    fig = Figure(figsize=(2.8 * panels, 3.4))
+    axes = fig.subplots(1, panels, squeeze=False)
     for ax, plan in zip(axes[0], record.plans, strict=False):
         title = "Plan" if plan.revision == 0 else f"Replan {plan.revision}\n{plan.cause}"
-        _draw_grid(ax, grid, f"{title}\n{plan.title}")
-        _fill(ax, plan.target, PLANNED)
+        draw_grid(ax, grid, f"{title}\n{plan.title}")
+        fill_cells(ax, plan.target, PLANNED)
         _fill_placed(ax, plan.occupied, set(plan.target))
     final_ax = axes[0][-1]
     result = record.result
     if result is None:
-        _draw_grid(final_ax, grid, "Final\n(no result recorded)")
+        draw_grid(final_ax, grid, "Final\n(no result recorded)")
     else:
         target = set(result.final_target)
-        _draw_grid(
+        draw_grid(
             final_ax,
             grid,
             f"Final, IoU {result.iou_final:.2f}\nvs first plan {result.iou_first:.2f}",
         )
-        _fill(final_ax, result.final_target, PLANNED)
+        fill_cells(final_ax, result.final_target, PLANNED)
         _fill_placed(final_ax, result.final_cells, target)
     request = result.request if result else record.plans[0].title
     fig.suptitle(f"{request!r}: blue planned, green placed, red placed off the design", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
-    plt.close(fig)
     return record

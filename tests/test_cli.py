@@ -6,7 +6,7 @@ import pytest
 from llmdrone.cli import ACTOR_MODULES, main
 from tests.conftest import free_endpoint
 
-SUBCOMMANDS = ["up", "actor", "build", "demo", "record", "report"]
+SUBCOMMANDS = ["up", "actor", "build", "demo", "record", "report", "eval"]
 
 
 def help_of(argv: list[str], capsys) -> str:
@@ -22,7 +22,9 @@ def test_top_level_help_lists_every_subcommand(capsys):
         assert f"    {name} " in text
 
 
-@pytest.mark.parametrize("argv", [[s] for s in SUBCOMMANDS] + [["actor", a] for a in ACTOR_MODULES])
+@pytest.mark.parametrize(
+    "argv", [[s] for s in SUBCOMMANDS] + [["actor", a] for a in ACTOR_MODULES] + [["eval", "plans"]]
+)
 def test_every_subcommand_explains_itself(argv, capsys):
     text = help_of(argv, capsys)
     assert text.startswith("usage: llmdrone " + " ".join(argv))

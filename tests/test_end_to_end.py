@@ -83,6 +83,7 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
     assert counts["llmdrone.Frame"] > 10
     assert counts["llmdrone.Observation"] == result.placed
     assert counts["llmdrone.BuildResult"] == 1
+    assert counts["llmdrone.LlmExchange"] == len(plans), "every plan's prompt and answer is recorded"
     assert [p.revision for p in plans] == list(range(len(plans))) and len(plans) >= 2
     assert plans[-1].target == result.final_target
 

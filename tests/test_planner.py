@@ -2,7 +2,7 @@ import pytest
 
 from llmdrone.actors.planner import shapes
 from llmdrone.actors.planner.backends import OfflineBackend, PlanningError
-from llmdrone.actors.planner.layout import build_order, placements, relayout
+from llmdrone.actors.planner.layout import build_order, relayout
 from llmdrone.actors.planner.offline import design_for
 from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import SYSTEM, Misplacement, PlanDraft, PlanningContext, user_message
@@ -86,10 +86,10 @@ def test_offline_plan_is_in_build_order():
     assert draft.existing_cells_used == []
 
 
-def test_placements_are_distinct_and_inside():
-    all_cells = [cells for _, _, cells in placements({(0, 0), (1, 0), (0, 1)}, 3)]
-    assert len(all_cells) == len({frozenset(c) for c in all_cells}) == 16
-    assert all(0 <= x < 3 and 0 <= y < 3 for cells in all_cells for x, y in cells)
+def test_relayout_may_rotate_when_no_shift_keeps_every_block():
+    bar = {(0, 0), (1, 0), (2, 0)}
+    how, target = relayout(bar, {(0, 0), (0, 1)}, 3, bar)
+    assert target == {(0, 0), (0, 1), (0, 2)} and how.startswith("rotated")
 
 
 def test_relayout_shifts_the_design_onto_a_misplaced_block():

@@ -36,31 +36,31 @@ def build_order(cells: Iterable[Cell]) -> list[Cell]:
     return sorted(cells, key=lambda c: (c[1], c[0]))
 
 
-def placements(design: Cells, grid: int) -> Iterable[tuple[int, str, Cells]]:
-    """Every distinct rotation, reflection and shift of a design that fits the grid, as
-    ``(symmetry index, symmetry name, cells)``; index 0 is the design's own orientation."""
-    seen: set[frozenset[Cell]] = set()
+def orientations(design: Cells) -> Iterable[tuple[int, str, Cells, int, int]]:
+    """Each rotation and reflection of a design, moved so that its box starts at (0, 0), as
+    ``(symmetry index, name, cells, width, height)``; index 0 is the design's own orientation."""
     for index, (name, transform) in enumerate(_SYMMETRIES):
         turned = {transform(x, y) for x, y in design}
         min_x, min_y, w, h = bounds(turned)
-        base = shifted(turned, -min_x, -min_y)
-        for dx in range(grid - w + 1):
-            for dy in range(grid - h + 1):
-                candidate = frozenset(shifted(base, dx, dy))
-                if candidate not in seen:
-                    seen.add(candidate)
-                    yield index, name, set(candidate)
+        yield index, name, shifted(turned, -min_x, -min_y), w, h
 
 
 def relayout(design: Cells, placed: Cells, grid: int, previous: Cells) -> tuple[str, Cells]:
     """The placement of a design that keeps the most placed blocks, then needs the fewest new
     ones, then keeps the design's own orientation, then stays closest to the previous target.
-    Returns a description of the move and the cells."""
-    best_key: tuple[int, int, int, int] | None = None
+    Returns a description of the move and the cells.
+
+    Only layouts that put some design cell on some placed block can keep a block, so those are
+    the only shifts searched, besides the previous target itself."""
     best: tuple[str, Cells] = ("as planned", set(previous))
-    for index, name, candidate in placements(design, grid):
-        kept, new = len(candidate & placed), len(candidate - placed)
-        key = (kept, -new, -index, len(candidate & previous))
-        if best_key is None or key > best_key:
-            best_key, best = key, (name, candidate)
+    best_key = (len(previous & placed), -len(previous - placed), 0, len(previous))
+    for index, name, base, w, h in orientations(design):
+        shifts = {(px - bx, py - by) for bx, by in base for px, py in placed}
+        for dx, dy in shifts:
+            if not (0 <= dx <= grid - w and 0 <= dy <= grid - h):
+                continue
+            candidate = shifted(base, dx, dy)
+            key = (len(candidate & placed), -len(candidate - placed), -index, len(candidate & previous))
+            if key > best_key:
+                best_key, best = key, (name, candidate)
     return best

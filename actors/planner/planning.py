@@ -23,6 +23,8 @@ class PlanningStats:
     calls: int = 0
     input_tokens: int = 0
     output_tokens: int = 0
+    cost_usd: float = 0.0
+    """From the token counts and the config's prices; 0 for models it has no price for."""
     latencies_s: list[float] = field(default_factory=list)
     failures: Counter[str] = field(default_factory=Counter)
     repairs: Counter[str] = field(default_factory=Counter)
@@ -84,6 +86,11 @@ class Planner:
         self.stats.input_tokens += answer.input_tokens
         self.stats.output_tokens += answer.output_tokens
         self.stats.latencies_s.append(latency)
+        price = self.config.prices.get(answer.model)
+        if price is not None:
+            self.stats.cost_usd += (
+                answer.input_tokens * price.input_per_mtok + answer.output_tokens * price.output_per_mtok
+            ) / 1e6
 
 
 def _feedback(problems: list[Problem]) -> str:

@@ -1,0 +1,102 @@
+"""`llmdrone eval plans` on suites written here, with the offline planner and with the real
+anthropic SDK against the local stand-in server."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.llm_server import LlmServer, anthropic_tool
+
+SUITE = [
+    {
+        "id": "bar",
+        "grid": 4,
+        "request": "row 0",
+        "existing": [],
+        "expected": [[0, 0], [1, 0], [2, 0], [3, 0]],
+    },
+    {
+        "id": "col",
+        "grid": 4,
+        "request": "column 1",
+        "existing": [[1, 0]],
+        "expected": [[1, 0], [1, 1], [1, 2], [1, 3]],
+    },
+    {"id": "odd", "grid": 4, "request": "a purple dragon", "existing": [], "expected": [[0, 0]]},
+]
+
+
+def eval_plans(tmp_path, suite_lines, *args, env=None):
+    suite = tmp_path / "suite.jsonl"
+    suite.write_text("\n".join(suite_lines) + "\n")
+    out = tmp_path / "out"
+    result = subprocess.run(
+        [sys.executable, "-m", "llmdrone", "eval", "plans", "--suite", str(suite), "--out", str(out), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, **(env or {})},
+    )
+    return result, out
+
+
+def test_offline_eval_writes_json_markdown_and_pictures(tmp_path):
+    result, out = eval_plans(tmp_path, [json.dumps(c) for c in SUITE], "--trials", "2")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "results.json").read_text())
+    assert report["mean_iou"] == pytest.approx(2 / 3)
+    assert report["validity_rate"] == pytest.approx(2 / 3)
+    per_case = {c["id"]: c for c in report["per_case"]}
+    assert per_case["col"]["mean_iou"] == 1.0 and per_case["col"]["mean_iou_with_existing"] == 1.0
+    assert per_case["odd"]["validity_rate"] == 0 and "does not understand" in per_case["odd"]["errors"][0]
+    assert len(per_case["bar"]["trials"]) == 2
+    assert "| bar | row 0 | 1.00 |" in (out / "results.md").read_text()
+    assert sorted(p.name for p in (out / "cases").iterdir()) == ["bar.png", "col.png", "odd.png"]
+    assert "[3/3] odd: IoU 0.00" in result.stderr
+
+
+def test_anthropic_eval_counts_tokens_and_cost(tmp_path):
+    answers = [
+        anthropic_tool(
+            {
+                "title": "r",
+                "new_cells": [[0, 0], [1, 0], [2, 0], [3, 0]],
+                "existing_cells_used": [],
+                "reasoning": "",
+            }
+        ),
+        anthropic_tool(
+            {
+                "title": "c",
+                "new_cells": [[1, 0], [1, 1], [1, 2]],
+                "existing_cells_used": [[1, 0]],
+                "reasoning": "",
+            }
+        ),
+    ]
+    with LlmServer(answers) as server:
+        env = {"ANTHROPIC_API_KEY": "sk-ant-test", "ANTHROPIC_BASE_URL": server.url}
+        result, out = eval_plans(
+            tmp_path, [json.dumps(c) for c in SUITE[:2]], "--planner", "anthropic", "--trials", "1", env=env
+        )
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "results.json").read_text())
+    assert report["input_tokens"] == 240 and report["output_tokens"] == 80
+    assert report["cost_usd"] == pytest.approx(2 * (120 * 3 + 40 * 15) / 1e6)
+    assert report["repairs"] == {"dropped_occupied": 1}
+    assert report["mean_iou"] == pytest.approx((1 + 2 / 3) / 2)
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ("{not json", "suite.jsonl:1: not a valid case"),
+        ('{"id": "x", "grid": 3, "request": "r", "expected": [[5, 5]]}', "cells off its grid"),
+    ],
+)
+def test_a_bad_suite_is_a_clear_error(tmp_path, line, message):
+    result, _ = eval_plans(tmp_path, [line])
+    assert result.returncode == 2 and message in result.stderr
