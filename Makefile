@@ -30,6 +30,7 @@ format: $(INSTALLED)
 
 bench: $(INSTALLED)
 	$(BIN)/python bench/bus.py
+	$(BIN)/python bench/planner.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

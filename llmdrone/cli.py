@@ -190,6 +190,8 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
             extra += ["--seed", str(args.seed), "--misplace", str(args.misplace)]
             if args.misplace_by:
                 extra += ["--misplace-by", args.misplace_by]
+        if name == "planner" and args.planner_config:
+            extra += ["--planner-config", str(args.planner_config)]
         if name == "recorder":
             if record_to is None:
                 continue
@@ -224,6 +226,13 @@ def _deployment_arguments(
         + ")",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sim's misplacement")
+    parser.add_argument(
+        "--planner-config",
+        type=Path,
+        default=None,
+        metavar="TOML",
+        help="planner settings for the planner actor (see deploy/planner.toml)",
+    )
     parser.add_argument(
         "--listen-router",
         default=DEFAULT_LISTEN,

@@ -92,6 +92,8 @@ def summarise(result: BuildResult) -> str:
         f"final cells:              {result.final_cells}",
         f"placed {result.placed}, misplaced {result.misplaced}, replanned {result.replans} "
         f"time(s), in {result.elapsed_s:.1f} s",
+        f"planner: {result.planner_calls} call(s), invalid answers {result.plan_failures or 'none'}, "
+        f"repairs {result.plan_repairs or 'none'}",
         f"final IoU: {result.iou_final:.3f}",
         f"IoU against first plan: {result.iou_first:.3f}",
     ]

@@ -122,6 +122,10 @@ class BuildResult(Message):
     iou_final: float
     elapsed_s: float
     error: str = ""
+    planner_calls: int = 0
+    plan_failures: dict[str, int] = msgspec.field(default_factory=dict)
+    """Invalid answers by kind (unparseable, out_of_bounds, ...), each followed by a reprompt."""
+    plan_repairs: dict[str, int] = msgspec.field(default_factory=dict)
 
 
 class LlmExchange(Message):

@@ -224,4 +224,7 @@ class Build:
             iou_final=iou(final_cells, last),
             elapsed_s=time.monotonic() - self.started,
             error=error,
+            planner_calls=self.planner.stats.calls,
+            plan_failures=dict(self.planner.stats.failures),
+            plan_repairs=dict(self.planner.stats.repairs),
         )
