@@ -36,7 +36,7 @@ ACTOR_HELP = {
     "recorder": "writes every message to an MCAP file",
 }
 SIM_DEPLOYMENT = ("sim", "vision", "planner", "coordsync", "drone", "recorder")
-PAD_ACTORS = ("sim", "vision", "coordsync", "drone")
+PAD_ACTORS = ("sim", "vision", "coordsync", "drone", "recorder")
 """Actors that need the pad's size."""
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 

@@ -1,66 +1,213 @@
-"""Writing bus messages to MCAP and reading them back.
+"""Writing bus messages to MCAP that Foxglove opens, and reading them back.
 
-Each key gets its own channel, named by the key, with the message type's JSON schema; messages are
-stored as JSON so that any MCAP tool can show them.
+Every key gets a raw channel, named by the key and carrying it as ``key_expr`` metadata, with the
+message type's JSON schema inlined and the message as JSON. JSON decodes back into the same
+msgspec Struct, which encodes to the same msgpack bytes that were on the wire, so replay is byte
+faithful. Beside the raw channels are derived Foxglove views (foxglove.py), marked ``derived``.
+
+The writer closes a chunk at least every second, so a recorder killed with SIGKILL leaves a file
+that is readable up to its last complete chunk; recover() rewrites such a file into a valid one.
 """
 
 from __future__ import annotations
 
 import json
+import socket
 import struct
+import subprocess
 import threading
+import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from importlib import metadata as package_metadata
 from pathlib import Path
 from typing import IO, Any
 
+import msgspec
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from llmdrone.recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from llmdrone.recorder.foxglove import FoxgloveViews
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
 
 SCHEMA_PREFIX = "llmdrone."
+FLUSH_EVERY_S = 1.0
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_json = msgspec.json.Encoder()
+
+
+class RecordingError(ValueError):
+    """A file that is not a readable MCAP recording of ours."""
+
+
+def inline_schema(schema: dict[str, Any]) -> dict[str, Any]:
+    """A JSON schema with every ``$ref`` into ``$defs`` replaced by the definition itself."""
+    defs = schema.get("$defs", {})
+
+    def resolve(node: Any) -> Any:
+        if isinstance(node, dict):
+            ref = node.get("$ref", "")
+            if ref.startswith("#/$defs/"):
+                return resolve(defs[ref.removeprefix("#/$defs/")])
+            return {k: resolve(v) for k, v in node.items() if k != "$defs"}
+        if isinstance(node, list):
+            return [resolve(v) for v in node]
+        return node
+
+    return resolve(schema)
+
+
+def environment() -> dict[str, str]:
+    """What a recording says about where it was made."""
+    versions = {}
+    for name in (
+        "llmdrone",
+        "eclipse-zenoh",
+        "msgspec",
+        "mcap",
+        "pybullet",
+        "opencv-python-headless",
+        "pupil-apriltags",
+        "anthropic",
+        "openai",
+        "cflib",
+        "numpy",
+    ):
+        try:
+            versions[name] = package_metadata.version(name)
+        except package_metadata.PackageNotFoundError:
+            continue
+    try:
+        revision = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        ).stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        revision = ""
+    return {
+        "versions": json.dumps(versions),
+        "git_revision": revision or "unknown",
+        "host": socket.gethostname(),
+    }
+
+
+@dataclass(frozen=True)
+class Split:
+    max_bytes: int = 0
+    """Start a new file once this many bytes are written; 0 never."""
+    max_seconds: float = 0.0
+    """Start a new file after this long; 0 never."""
 
 
 class McapRecorder:
-    """A thread-safe MCAP writer of bus messages, one channel per key."""
+    """A thread-safe MCAP writer of bus messages: raw channels plus Foxglove views."""
 
-    def __init__(self, path: Path, compression: CompressionType = CompressionType.ZSTD) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self._file: IO[bytes] = path.open("wb")
-        self._writer = Writer(self._file, compression=compression)
-        self._writer.start(profile="", library="llmdrone")
-        self._schemas: dict[type[m.Message], int] = {}
-        self._channels: dict[str, int] = {}
-        self._lock = threading.Lock()
+    def __init__(
+        self,
+        path: Path,
+        *,
+        site: str = keys.DEFAULT_SITE,
+        layout: PadLayout | None = None,
+        compression: str = "zstd",
+        split: Split = Split(),
+        config: dict[str, str] | None = None,
+        chunk_size: int = 256 * 1024,
+    ) -> None:
+        self.base = path
+        self.site = site
+        self.compression = COMPRESSIONS[compression]
+        self.split = split
+        self.chunk_size = chunk_size
+        self.paths: list[Path] = []
         self.count = 0
+        self._views = FoxgloveViews(site, layout or PadLayout())
+        self._session_info = {**environment(), "config": json.dumps(config or {})}
+        self._requests: list[str] = []
+        self._lock = threading.Lock()
         self._closed = False
+        self._open_next()
+
+    # --- files -----------------------------------------------------------------------------------
+
+    def _open_next(self) -> None:
+        if self.split.max_bytes or self.split.max_seconds:
+            path = self.base.with_name(f"{self.base.stem}_{len(self.paths)}{self.base.suffix}")
+        else:
+            path = self.base
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.paths.append(path)
+        self._file: IO[bytes] = path.open("wb")
+        self._writer = Writer(self._file, compression=self.compression, chunk_size=self.chunk_size)
+        self._writer.start(profile="", library="llmdrone")
+        self._writer.add_metadata("llmdrone", {**self._session_info, "part": str(len(self.paths) - 1)})
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._opened = time.monotonic()
+        self._flushed = time.monotonic()
+
+    def _finish_file(self) -> None:
+        if self._requests:
+            self._writer.add_metadata("build", {"requests": json.dumps(self._requests)})
+        self._writer.finish()
+        self._file.close()
+
+    def _maybe_split(self) -> None:
+        too_big = self.split.max_bytes and self._file.tell() >= self.split.max_bytes
+        too_old = self.split.max_seconds and time.monotonic() - self._opened >= self.split.max_seconds
+        if too_big or too_old:
+            self._finish_file()
+            self._open_next()
+
+    # --- writing ---------------------------------------------------------------------------------
 
     def write(self, key: str, msg: m.Message, log_time_ns: int) -> None:
         with self._lock:
             if self._closed:
                 return
-            channel = self._channels.get(key)
-            if channel is None:
-                channel = self._channels[key] = self._writer.register_channel(
-                    topic=key,
-                    message_encoding="json",
-                    schema_id=self._schema(type(msg)),
-                    metadata={"key_expr": key},
-                )
+            self._maybe_split()
             stamp = getattr(msg, "stamp_ns", log_time_ns)
+            name = SCHEMA_PREFIX + type(msg).__name__
+            channel = self._channel(key, name, {"key_expr": key})
             self._writer.add_message(channel, log_time_ns, codec.to_json(msg), stamp, self.count)
             self.count += 1
+            for view in self._views.views(msg, log_time_ns):
+                channel = self._channel(view.topic, view.schema, {"key_expr": key, "derived": "true"})
+                self._writer.add_message(channel, log_time_ns, _json.encode(view.message), stamp, self.count)
+            if isinstance(msg, m.BuildResult):
+                self._requests.append(msg.request)
+            if time.monotonic() - self._flushed >= FLUSH_EVERY_S:
+                self._writer.flush()
+                self._flushed = time.monotonic()
 
-    def _schema(self, type_: type[m.Message]) -> int:
-        schema = self._schemas.get(type_)
+    def _channel(self, topic: str, schema_name: str, metadata: dict[str, str]) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._schema(schema_name), metadata=metadata
+            )
+        return channel
+
+    def _schema(self, name: str) -> int:
+        schema = self._schemas.get(name)
         if schema is None:
-            schema = self._schemas[type_] = self._writer.register_schema(
-                name=SCHEMA_PREFIX + type_.__name__,
-                encoding="jsonschema",
-                data=json.dumps(codec.json_schema(type_)).encode(),
+            if name.startswith(SCHEMA_PREFIX):
+                topic_type = next(
+                    t.type for t in keys.TOPICS if t.type.__name__ == name.removeprefix(SCHEMA_PREFIX)
+                )
+                body = inline_schema(codec.json_schema(topic_type))
+            else:
+                body = FOXGLOVE_SCHEMAS[name]
+            schema = self._schemas[name] = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(body).encode()
             )
         return schema
 
@@ -68,31 +215,105 @@ class McapRecorder:
         with self._lock:
             if not self._closed:
                 self._closed = True
-                self._writer.finish()
-                self._file.close()
+                self._finish_file()
 
 
-class RecordingError(ValueError):
-    """A file that is not a readable MCAP recording of ours."""
+# --- reading ---------------------------------------------------------------------------------------
+
+
+def _raw_channel(channel: Channel) -> bool:
+    return channel.metadata.get("derived") != "true"
+
+
+def iter_raw(path: Path) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    """The raw bus channels' records of a recording, in log-time order."""
+    try:
+        with path.open("rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+                if _raw_channel(channel):
+                    yield schema, channel, message
+    except (McapError, struct.error, EOFError) as exc:
+        raise RecordingError(
+            f"{path} is not a readable recording: {exc}. If it was cut short, try `llmdrone record recover`."
+        ) from exc
 
 
 def read_messages(path: Path) -> Iterator[tuple[str, m.Message, int]]:
-    """Every message of a recording as ``(key, message, log_time_ns)``, in log-time order.
-    Channels whose key is not one of ours are skipped."""
-    with path.open("rb") as f:
+    """Every bus message of a recording as ``(key, message, log_time_ns)``, in log-time order.
+    Raw channels whose key is not one of ours are skipped."""
+    for _, channel, message in iter_raw(path):
+        topic = keys.topic_of(channel.topic)
+        if topic is None:
+            continue
         try:
-            for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-                topic = keys.topic_of(channel.topic)
-                if topic is not None:
-                    yield channel.topic, codec.from_json(message.data, topic.type), message.log_time
-        except (McapError, codec.DecodeError, struct.error, EOFError) as exc:
-            raise RecordingError(f"{path} is not a readable recording: {exc}") from exc
+            yield channel.topic, codec.from_json(message.data, topic.type), message.log_time
+        except codec.DecodeError as exc:
+            raise RecordingError(f"{path}: a message on {channel.topic} does not decode: {exc}") from exc
 
 
-def summary(path: Path) -> dict[str, Any]:
+def summary(path: Path) -> dict[str, int]:
     """Message counts per channel, from the file's summary section."""
-    with path.open("rb") as f:
-        info = make_reader(f).get_summary()
+    try:
+        with path.open("rb") as f:
+            info = make_reader(f).get_summary()
+    except (McapError, struct.error, EOFError) as exc:
+        raise RecordingError(f"{path} is not a readable recording: {exc}") from exc
     if info is None or info.statistics is None:
         return {}
-    return {info.channels[cid].topic: count for cid, count in info.statistics.channel_message_counts.items()}
+    return {info.channels[cid].topic: n for cid, n in info.statistics.channel_message_counts.items()}
+
+
+@dataclass(frozen=True)
+class Recovered:
+    messages: int
+    lost_bytes: int
+    """Bytes after the last complete record: the partial chunk the writer had started."""
+    error: str
+
+
+def recover(source: Path, target: Path) -> Recovered:
+    """Copy every complete record of a damaged recording into a valid file."""
+    size = source.stat().st_size
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    out_schema: dict[int, int] = {}
+    out_channel: dict[int, int] = {}
+    count, error = 0, ""
+    with source.open("rb") as f, target.open("wb") as out:
+        writer = Writer(out)
+        writer.start(profile="", library="llmdrone recover")
+        reader = StreamReader(f, record_size_limit=256 * 2**20)
+        good_until = 0
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    if channel.id not in out_channel:
+                        schema = schemas.get(channel.schema_id)
+                        if schema is not None and schema.id not in out_schema:
+                            out_schema[schema.id] = writer.register_schema(
+                                schema.name, schema.encoding, schema.data
+                            )
+                        out_channel[channel.id] = writer.register_channel(
+                            channel.topic,
+                            channel.message_encoding,
+                            out_schema.get(channel.schema_id, 0),
+                            channel.metadata,
+                        )
+                    writer.add_message(
+                        out_channel[channel.id],
+                        record.log_time,
+                        record.data,
+                        record.publish_time,
+                        record.sequence,
+                    )
+                    count += 1
+                good_until = f.tell()
+        except (McapError, struct.error, EOFError, KeyError, ValueError) as exc:
+            error = str(exc) or type(exc).__name__
+        writer.finish()
+    return Recovered(count, max(0, size - good_until) if error else 0, error)

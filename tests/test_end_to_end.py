@@ -74,6 +74,8 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
         plans = []
         for schema, channel, message in reader.iter_messages():
             counts[schema.name] = counts.get(schema.name, 0) + 1
+            if channel.metadata.get("derived") == "true":
+                continue
             topic = keys.topic_of(channel.topic)
             assert topic is not None and channel.metadata["key_expr"] == channel.topic
             decoded = codec.from_json(message.data, topic.type)
@@ -81,6 +83,8 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
                 plans.append(decoded)
     assert summary is not None and summary.statistics.message_count == sum(counts.values())
     assert counts["llmdrone.Frame"] > 10
+    assert counts["foxglove.CompressedImage"] == counts["llmdrone.Frame"]
+    assert counts["foxglove.SceneUpdate"] == len(plans) + result.placed
     assert counts["llmdrone.Observation"] == result.placed
     assert counts["llmdrone.BuildResult"] == 1
     assert counts["llmdrone.LlmExchange"] == len(plans), "every plan's prompt and answer is recorded"

@@ -1,0 +1,251 @@
+"""Foxglove views of bus messages: camera frames as foxglove.CompressedImage, logs as foxglove.Log,
+the pad, its tags and the drone as foxglove.FrameTransform, and the planned and observed blocks
+as foxglove.SceneUpdate cubes. Field names follow Foxglove's published message schemas.
+
+These views are derived channels beside the raw ones; replay uses only the raw channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
+
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+    "required": ["sec", "nsec"],
+}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
+_POSE = {
+    "type": "object",
+    "properties": {"position": _VEC3, "orientation": _QUAT},
+    "required": ["position", "orientation"],
+}
+_CUBE = {
+    "type": "object",
+    "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
+    "required": ["pose", "size", "color"],
+}
+_ENTITY_ARRAYS = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
+
+
+def _object(title: str, properties: dict[str, Any]) -> dict[str, Any]:
+    return {"title": title, "type": "object", "properties": properties, "required": list(properties)}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.CompressedImage": _object(
+        "foxglove.CompressedImage",
+        {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string"},
+        },
+    ),
+    "foxglove.Log": _object(
+        "foxglove.Log",
+        {
+            "timestamp": _TIME,
+            "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
+            "message": {"type": "string"},
+            "name": {"type": "string"},
+            "file": {"type": "string"},
+            "line": {"type": "integer", "minimum": 0},
+        },
+    ),
+    "foxglove.FrameTransform": _object(
+        "foxglove.FrameTransform",
+        {
+            "timestamp": _TIME,
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": _VEC3,
+            "rotation": _QUAT,
+        },
+    ),
+    "foxglove.SceneUpdate": _object(
+        "foxglove.SceneUpdate",
+        {
+            "deletions": {
+                "type": "array",
+                "items": _object(
+                    "foxglove.SceneEntityDeletion",
+                    {
+                        "timestamp": _TIME,
+                        "type": {"type": "integer", "enum": [0, 1]},
+                        "id": {"type": "string"},
+                    },
+                ),
+            },
+            "entities": {
+                "type": "array",
+                "items": _object(
+                    "foxglove.SceneEntity",
+                    {
+                        "timestamp": _TIME,
+                        "frame_id": {"type": "string"},
+                        "id": {"type": "string"},
+                        "lifetime": _TIME,
+                        "frame_locked": {"type": "boolean"},
+                        "metadata": {
+                            "type": "array",
+                            "items": _object(
+                                "foxglove.KeyValuePair",
+                                {"key": {"type": "string"}, "value": {"type": "string"}},
+                            ),
+                        },
+                        **{
+                            name: {"type": "array", "items": _CUBE if name == "cubes" else {"type": "object"}}
+                            for name in _ENTITY_ARRAYS
+                        },
+                    },
+                ),
+            },
+        },
+    ),
+}
+
+_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4}
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+PLANNED_RGBA = {"r": 0.4, "g": 0.6, "b": 0.9, "a": 0.35}
+OBSERVED_RGBA = {"r": 0.85, "g": 0.15, "b": 0.1, "a": 1.0}
+
+
+def _time(stamp_ns: int) -> dict[str, int]:
+    return {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}
+
+
+def _transform(stamp_ns: int, parent: str, child: str, xyz: tuple[float, float, float]) -> dict[str, Any]:
+    return {
+        "timestamp": _time(stamp_ns),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": dict(zip("xyz", xyz, strict=True)),
+        "rotation": dict(_IDENTITY),
+    }
+
+
+@dataclass
+class View:
+    """One derived message: its channel's topic, its schema's name, and the message."""
+
+    topic: str
+    schema: str
+    message: dict[str, Any]
+
+
+@dataclass
+class FoxgloveViews:
+    """Turns bus messages into Foxglove views. Keeps the blocks vision has seen so far."""
+
+    site: str
+    layout: PadLayout
+    observed: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    _pad_sent: bool = False
+
+    def views(self, msg: m.Message, log_time_ns: int) -> list[View]:
+        out: list[View] = []
+        if not self._pad_sent:
+            self._pad_sent = True
+            out.extend(self._pad(log_time_ns))
+        if isinstance(msg, m.Frame):
+            out.append(
+                View(
+                    self._topic("camera/image"),
+                    "foxglove.CompressedImage",
+                    {
+                        "timestamp": _time(msg.stamp_ns),
+                        "frame_id": msg.camera,
+                        "data": msg.data,
+                        "format": msg.format,
+                    },
+                )
+            )
+        elif isinstance(msg, m.LogMessage):
+            out.append(
+                View(
+                    self._topic("log"),
+                    "foxglove.Log",
+                    {
+                        "timestamp": _time(msg.stamp_ns),
+                        "level": _LOG_LEVELS[msg.level],
+                        "message": msg.text,
+                        "name": msg.actor,
+                        "file": "",
+                        "line": 0,
+                    },
+                )
+            )
+        elif isinstance(msg, m.SimTruth | m.DroneEvent):
+            where = msg.drone_m if isinstance(msg, m.SimTruth) else msg.position_m
+            out.append(
+                View(
+                    self._topic("tf"),
+                    "foxglove.FrameTransform",
+                    _transform(msg.stamp_ns, "world", "drone", where),
+                )
+            )
+        elif isinstance(msg, m.Plan):
+            out.append(
+                self._cubes("scene/plan", f"plan-{msg.build_id}", msg.target, PLANNED_RGBA, log_time_ns)
+            )
+        elif isinstance(msg, m.Observation) and msg.cell is not None:
+            cells = self.observed.setdefault(msg.build_id, [])
+            cells.append(msg.cell)
+            out.append(
+                self._cubes("scene/observed", f"observed-{msg.build_id}", cells, OBSERVED_RGBA, msg.stamp_ns)
+            )
+        return out
+
+    def _topic(self, name: str) -> str:
+        return f"/{self.site}/{name}"
+
+    def _pad(self, stamp_ns: int) -> list[View]:
+        views = [
+            View(
+                self._topic("tf"), "foxglove.FrameTransform", _transform(stamp_ns, "world", "pad", (0, 0, 0))
+            )
+        ]
+        for tag_id, (x, y) in self.layout.tag_centres_m().items():
+            views.append(
+                View(
+                    self._topic("tf"),
+                    "foxglove.FrameTransform",
+                    _transform(stamp_ns, "pad", f"tag{tag_id}", (x, y, 0.0)),
+                )
+            )
+        return views
+
+    def _cubes(
+        self, name: str, entity: str, cells: list[tuple[int, int]], rgba: dict[str, float], stamp_ns: int
+    ) -> View:
+        size = self.layout.block_m
+        cubes = []
+        for cell in cells:
+            x, y = self.layout.cell_centre_m(cell)
+            cubes.append(
+                {
+                    "pose": {"position": {"x": x, "y": y, "z": size / 2}, "orientation": dict(_IDENTITY)},
+                    "size": {"x": size, "y": size, "z": size},
+                    "color": dict(rgba),
+                }
+            )
+        entity_message = {
+            "timestamp": _time(stamp_ns),
+            "frame_id": "pad",
+            "id": entity,
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": True,
+            "metadata": [],
+            **{a: [] for a in _ENTITY_ARRAYS},
+            "cubes": cubes,
+        }
+        return View(
+            self._topic(name), "foxglove.SceneUpdate", {"deletions": [], "entities": [entity_message]}
+        )
