@@ -133,6 +133,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def cmd_recover(args: argparse.Namespace) -> int:
+    from llmdrone.recorder.mcapfile import recover
+
+    target = args.output or args.file.with_suffix(".recovered.mcap")
+    try:
+        result = recover(args.file, target)
+    except OSError as exc:
+        print(f"recover: {exc}", file=sys.stderr)
+        return 2
+    lost = f"lost the last {result.lost_bytes} bytes ({result.error})" if result.error else "lost nothing"
+    print(f"recovered {result.messages} messages into {target}; {lost}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from llmdrone.recorder.replay import run_replay
+
+    return run_replay(args)
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from llmdrone.recorder.inspect import describe
+    from llmdrone.recorder.mcapfile import RecordingError
+
+    try:
+        print(describe(args.file))
+    except (OSError, RecordingError) as exc:
+        print(f"inspect: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_eval_plans(args: argparse.Namespace) -> int:
     from llmdrone.actors.planner.backends import PlanningError, make_backend
     from llmdrone.actors.planner.config import ConfigError, load_config
@@ -169,7 +201,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {png}")
+    print(f"wrote {png} and {png.with_suffix('.md')}")
     return 0
 
 
@@ -345,12 +377,81 @@ def build_parser() -> argparse.ArgumentParser:
 
     record = sub.add_parser(
         "record",
-        help="run the recorder on its own",
-        description="Record every message of a site to one MCAP file until Ctrl-C.",
+        help="run the recorder on its own, or recover a recording",
+        description="Record every message of a site to MCAP until Ctrl-C: raw channels for "
+        "replay plus Foxglove views (camera, logs, transforms, 3D scene). `llmdrone record "
+        "recover FILE` rewrites a recording cut short, by SIGKILL or a full disk, into a valid file.",
     )
     _module("recorder").add_arguments(record)
     _connection_arguments(record)
     record.set_defaults(func=cmd_record)
+    record_sub = record.add_subparsers(dest="record_command", metavar="{recover}")
+    recover = record_sub.add_parser(
+        "recover",
+        help="rewrite a damaged recording into a valid one",
+        description="Copy every complete record of a damaged MCAP file into a new, valid file, "
+        "and say what was lost.",
+    )
+    recover.add_argument("file", type=Path, help="the damaged recording")
+    recover.add_argument(
+        "-o", "--output", type=Path, default=None, help="where to write (default FILE with .recovered.mcap)"
+    )
+    recover.set_defaults(func=cmd_recover)
+
+    replay = sub.add_parser(
+        "replay",
+        help="publish a recording back on its keys",
+        description="Republish a recording's messages on their keys with their recorded timing. "
+        "--replace runs live actors in place of the recorded ones, and --compare reports where "
+        "their outputs differ. In a terminal, space pauses, s steps and q quits.",
+    )
+    replay.add_argument("file", type=Path, help="an MCAP recording")
+    replay.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    replay.add_argument("--loop", action="store_true", help="start again at the end")
+    replay.add_argument(
+        "--start-offset", type=float, default=0.0, metavar="S", help="skip the first S seconds"
+    )
+    replay.add_argument("--duration", type=float, default=0.0, metavar="S", help="play only S seconds")
+    _module("recorder").add_filter_arguments(replay)
+    replay.add_argument(
+        "--replace",
+        nargs="+",
+        default=[],
+        metavar="ACTOR",
+        choices=list(ACTOR_MODULES),
+        help="leave out these actors' messages and run them live instead",
+    )
+    replay.add_argument(
+        "--compare",
+        action="store_true",
+        help="report where the replaced actors' new outputs differ from the recording",
+    )
+    replay.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="join this router instead of hosting one",
+    )
+    replay.add_argument(
+        "--listen-router",
+        default=DEFAULT_LISTEN,
+        metavar="ENDPOINT",
+        help=f"where the hosted router listens (default {DEFAULT_LISTEN})",
+    )
+    replay.add_argument("--site", default=None, help="publish under this site (default: the recorded one)")
+    replay.add_argument("--log-dir", type=Path, default=None, help="write live actors' logs here")
+    replay.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    replay.set_defaults(func=cmd_replay)
+
+    inspect = sub.add_parser(
+        "inspect",
+        help="list a recording's channels, counts, rates and duration",
+        description="List a recording's channels, schemas, message counts, rates and "
+        "duration, like `mcap info`.",
+    )
+    inspect.add_argument("file", type=Path, help="an MCAP recording")
+    inspect.set_defaults(func=cmd_inspect)
 
     evaluation = sub.add_parser("eval", help="evaluate parts of the system offline")
     what = evaluation.add_subparsers(dest="what", required=True, metavar="WHAT")

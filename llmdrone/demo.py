@@ -46,7 +46,7 @@ def run_demo(args: argparse.Namespace) -> int:
         code = 0 if result.ok else 1
     try:
         write_report(mcap_path, png)
-        print(f"wrote {mcap_path} and {png}")
+        print(f"wrote {mcap_path}, {png} and {png.with_suffix('.md')}")
     except (OSError, ValueError) as exc:
         print(f"demo: no report: {exc}", file=sys.stderr)
     return code

@@ -1,5 +1,7 @@
-"""A build's report as a PNG, read back from its MCAP recording: the first plan, every replan with
-its cause, and the final structure, each drawn as the pad's grid."""
+"""A build's report, read back from its MCAP recording: a PNG of the first plan, every replan with
+its cause, and the final structure, each drawn as the pad's grid; and a markdown summary with the
+same and a timeline of pickups and drop-offs. This is the one report path: `llmdrone report` and
+`llmdrone demo` both write it."""
 
 from __future__ import annotations
 
@@ -9,9 +11,10 @@ from pathlib import Path
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from llmdrone.actors.planner.scene import render_scene
 from llmdrone.gridplot import draw_grid, fill_cells
 from llmdrone.recorder.mcapfile import read_messages
-from llmdrone.schemas.messages import BuildResult, Cell, Observation, Plan
+from llmdrone.schemas.messages import BuildResult, Cell, DroneEvent, Observation, Plan
 
 PLANNED = "#9ecae1"
 PLACED = "#31a354"
@@ -22,6 +25,7 @@ STRAY = "#de2d26"
 class BuildRecord:
     plans: list[Plan] = field(default_factory=list)
     observations: list[Observation] = field(default_factory=list)
+    events: list[DroneEvent] = field(default_factory=list)
     result: BuildResult | None = None
 
 
@@ -29,12 +33,14 @@ def load_build(path: Path, build_id: str | None = None) -> BuildRecord:
     """The plans, observations and result of one build in a recording (the last one by default)."""
     builds: dict[str, BuildRecord] = {}
     for _, msg, _ in read_messages(path):
-        if isinstance(msg, Plan | Observation | BuildResult):
+        if isinstance(msg, Plan | Observation | DroneEvent | BuildResult):
             record = builds.setdefault(msg.build_id, BuildRecord())
             if isinstance(msg, Plan):
                 record.plans.append(msg)
             elif isinstance(msg, Observation):
                 record.observations.append(msg)
+            elif isinstance(msg, DroneEvent):
+                record.events.append(msg)
             else:
                 record.result = msg
     if not builds:
@@ -53,9 +59,55 @@ def _fill_placed(ax: Axes, placed: list[Cell], target: set[Cell]) -> None:
 
 
 def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRecord:
+    """Write ``png`` and, beside it, the markdown summary (same name, .md)."""
     record = load_build(path, build_id)
     if not record.plans:
         raise ValueError(f"{path} holds no plan for the build")
+    _draw(record, png)
+    png.with_suffix(".md").write_text(markdown(record))
+    return record
+
+
+def markdown(record: BuildRecord) -> str:
+    grid = record.plans[0].grid
+    result = record.result
+    lines = [f"# Build report: {result.request if result else record.plans[0].title!r}", ""]
+    if result:
+        lines += [
+            f"- outcome: {'success' if result.ok else 'FAILED: ' + result.error}",
+            f"- grid: {grid}x{grid}; placed {result.placed}, misplaced {result.misplaced}, "
+            f"replanned {result.replans} time(s), in {result.elapsed_s:.1f} s",
+            f"- final IoU against the last plan: {result.iou_final:.3f}; against the first plan: "
+            f"{result.iou_first:.3f}",
+            f"- planner calls: {result.planner_calls}; invalid answers: {result.plan_failures or 'none'}; "
+            f"repairs: {result.plan_repairs or 'none'}",
+            "",
+        ]
+    for plan in record.plans:
+        heading = "First plan" if plan.revision == 0 else f"Replan {plan.revision}: {plan.cause}"
+        lines += [
+            f"## {heading}",
+            "",
+            f"{plan.title} ({plan.planner}): {plan.reasoning}",
+            "",
+            "```",
+            render_scene(grid, plan.target),
+            "```",
+            "",
+        ]
+    if result:
+        lines += ["## Final structure", "", "```", render_scene(grid, result.final_cells), "```", ""]
+    lines += ["## Timeline", "", "| t (s) | action | event |", "|---|---|---|"]
+    stamps = [e.stamp_ns for e in record.events] + [o.stamp_ns for o in record.observations]
+    start = min(stamps, default=0)
+    rows = [(e.stamp_ns, e.action_id, f"drone {e.phase}") for e in record.events]
+    rows += [(o.stamp_ns, o.action_id, f"vision saw the block in {o.cell}") for o in record.observations]
+    for stamp, action, text in sorted(rows):
+        lines.append(f"| {(stamp - start) / 1e9:.1f} | {action} | {text} |")
+    return "\n".join(lines) + "\n"
+
+
+def _draw(record: BuildRecord, png: Path) -> None:
     grid = record.plans[0].grid
     panels = len(record.plans) + 1
     fig = Figure(figsize=(2.8 * panels, 3.4))
@@ -83,4 +135,3 @@ def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRec
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
-    return record

@@ -1,0 +1,270 @@
+"""`llmdrone replay`: publish a recording's messages back on their keys with their timing.
+
+`--replace ACTOR` leaves out what those actors published and runs them live instead, against the
+recorded inputs; `--compare` then says where their new outputs differ from the recorded ones.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import sys
+import termios
+import threading
+import time
+import tty
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mcap.reader import make_reader
+
+from llmdrone.actors.runtime import Actor
+from llmdrone.recorder.actor import KeyFilter
+from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.schemas import codec, keys
+from llmdrone.schemas import messages as m
+
+ROUTES_SETTLE_S = 0.5
+"""Time for a new session's publishers to learn where the subscribers are."""
+SETTLE_S = 3.0
+"""How long --compare waits after the last message for the live actors to finish."""
+_VOLATILE = ("_ns", "elapsed_s", "latency_s")
+
+
+@dataclass(frozen=True)
+class Item:
+    log_time_ns: int
+    key: str
+    msg: m.Message
+
+
+@dataclass(frozen=True)
+class Options:
+    rate: float = 1.0
+    loop: bool = False
+    start_offset_s: float = 0.0
+    duration_s: float = 0.0
+    include: Sequence[str] = ()
+    exclude: Sequence[str] = ()
+    replace: Sequence[str] = ()
+    site: str | None = None
+
+
+def load(path: Path, options: Options) -> tuple[list[Item], list[Item]]:
+    """The messages to publish, and the recorded outputs of the replaced actors."""
+    wanted = KeyFilter(options.include, options.exclude)
+    play: list[Item] = []
+    replaced: list[Item] = []
+    start: int | None = None
+    for key, msg, log_time in read_messages(path):
+        start = log_time if start is None else start
+        offset_s = (log_time - start) / 1e9
+        if offset_s < options.start_offset_s:
+            continue
+        if options.duration_s and offset_s > options.start_offset_s + options.duration_s:
+            break
+        if not wanted(key):
+            continue
+        parsed = keys.split(key)
+        assert parsed is not None
+        _, actor, topic = parsed
+        if options.site:
+            key = f"{keys.ROOT}/{options.site}/{actor}/{topic}"
+        (replaced if actor in options.replace else play).append(Item(log_time, key, msg))
+    return play, replaced
+
+
+def recorded_grid(path: Path, default: int = 10) -> int:
+    """The pad size the recording's recorder was told, for live actors that need it."""
+    with path.open("rb") as f:
+        for record in make_reader(f).iter_metadata():
+            if record.name == "llmdrone":
+                config = json.loads(record.metadata.get("config", "{}"))
+                return int(config.get("grid", default))
+    return default
+
+
+@dataclass
+class Controls:
+    """Pause and single-step, driven from the keyboard when replay runs in a terminal."""
+
+    paused: threading.Event = field(default_factory=threading.Event)
+    steps: threading.Semaphore = field(default_factory=lambda: threading.Semaphore(0))
+    quit: threading.Event = field(default_factory=threading.Event)
+
+    def wait_turn(self) -> float | None:
+        """Block while paused, unless a step is asked for. Returns the seconds spent waiting, or
+        None once asked to quit."""
+        start = time.monotonic()
+        while self.paused.is_set() and not self.quit.is_set():
+            if self.steps.acquire(timeout=0.1):
+                break
+        return None if self.quit.is_set() else time.monotonic() - start
+
+
+@contextmanager
+def keyboard(controls: Controls) -> Iterator[None]:
+    """Space pauses and resumes, s steps one message while paused, q quits."""
+    if not sys.stdin.isatty():
+        yield
+        return
+    fd = sys.stdin.fileno()
+    saved = termios.tcgetattr(fd)
+    tty.setcbreak(fd)
+    done = threading.Event()
+
+    def read_keys() -> None:
+        while not done.is_set():
+            if not select.select([sys.stdin], [], [], 0.1)[0]:
+                continue
+            key = sys.stdin.read(1)
+            if key == " ":
+                if controls.paused.is_set():
+                    controls.paused.clear()
+                else:
+                    controls.paused.set()
+                print(
+                    "replay: paused (s steps, space resumes)"
+                    if controls.paused.is_set()
+                    else "replay: playing",
+                    file=sys.stderr,
+                )
+            elif key == "s":
+                controls.steps.release()
+            elif key == "q":
+                controls.quit.set()
+
+    thread = threading.Thread(target=read_keys, daemon=True)
+    thread.start()
+    print("replay: space pauses, s steps, q quits", file=sys.stderr)
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join(1.0)
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+def play(actor: Actor, items: list[Item], options: Options, controls: Controls) -> int:
+    """Publish the items with their recorded spacing divided by the rate. Returns how many."""
+    published = 0
+    while items:
+        base = items[0].log_time_ns
+        started = time.monotonic()
+        for item in items:
+            waited = controls.wait_turn()
+            if waited is None:
+                return published
+            started += waited  # the timeline resumes where it was paused
+            if not controls.paused.is_set():
+                delay = started + (item.log_time_ns - base) / 1e9 / options.rate - time.monotonic()
+                if delay > 0 and controls.quit.wait(delay):
+                    return published
+            actor.publish_bytes(item.key, codec.encode(item.msg))
+            published += 1
+        if not options.loop:
+            break
+    return published
+
+
+def _comparable(msg: m.Message) -> dict[str, Any]:
+    return {k: v for k, v in msgspec.structs.asdict(msg).items() if not k.endswith(_VOLATILE)}
+
+
+def compare(recorded: list[Item], live: list[Item]) -> list[str]:
+    """Lines that say, key by key, where the live outputs differ from the recorded ones."""
+    lines = []
+    topics = sorted({i.key.split("/", 2)[2] for i in [*recorded, *live]} - {f"{a}/log" for a in keys.ACTORS})
+    for topic in topics:
+        old = [_comparable(i.msg) for i in recorded if i.key.endswith(topic)]
+        new = [_comparable(i.msg) for i in live if i.key.endswith(topic)]
+        differ = [n for n, (a, b) in enumerate(zip(old, new, strict=False)) if a != b]
+        status = "same" if not differ and len(old) == len(new) else "DIFFERENT"
+        lines.append(f"{topic}: {len(old)} recorded, {len(new)} live, {len(differ)} differ: {status}")
+        for n in differ[:3]:
+            changed = {k: (old[n][k], new[n].get(k)) for k in old[n] if old[n][k] != new[n].get(k)}
+            lines.append(f"  #{n}: {changed}")
+    return lines
+
+
+def run_replay(args: Any) -> int:
+    """The `llmdrone replay` command: host a router (or join one), run the replacing actors,
+    play the recording, and compare."""
+    from llmdrone.actors.runtime import setup_logging, zenoh_config
+    from llmdrone.recorder.mcapfile import RecordingError
+    from llmdrone.supervisor import ActorSpec, Supervisor, local_endpoint
+
+    setup_logging(args.verbose)
+    options = Options(
+        args.rate,
+        args.loop,
+        args.start_offset,
+        args.duration,
+        args.include,
+        args.exclude,
+        args.replace,
+        args.site,
+    )
+    try:
+        items, replaced = load(args.file, options)
+        grid = recorded_grid(args.file)
+    except (OSError, RecordingError) as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 2
+    if not items:
+        print("replay: nothing to play with these filters", file=sys.stderr)
+        return 2
+    site = args.site or keys.split(items[0].key)[0]  # type: ignore[index]
+    supervisor = None
+    if not args.connect:
+        grid_args = ["--grid", str(grid)]
+        specs = [
+            ActorSpec(a, grid_args if a in ("vision", "sim", "coordsync", "drone") else [])
+            for a in args.replace
+        ]
+        supervisor = Supervisor(specs, listen=args.listen_router, site=site, log_dir=args.log_dir)
+        supervisor.start()
+    endpoint = args.connect or [local_endpoint(args.listen_router)]
+    live: list[Item] = []
+    controls = Controls()
+    try:
+        with Actor("replay", zenoh_config(connect=endpoint), site) as actor:
+            if args.replace:
+                missing = actor.wait_for(args.replace, 60)
+                if missing:
+                    print(f"replay: {', '.join(missing)} did not start", file=sys.stderr)
+                    return 2
+                for name in args.replace:
+                    actor.subscribe_raw(
+                        f"{keys.ROOT}/{site}/{name}/**",
+                        lambda s: _keep(live, s),
+                    )
+            time.sleep(ROUTES_SETTLE_S)
+            print(f"replay: {len(items)} messages from {args.file} at {args.rate:g}x", file=sys.stderr)
+            with keyboard(controls):
+                count = play(actor, items, options, controls)
+            if args.compare:
+                time.sleep(SETTLE_S)
+    finally:
+        if supervisor is not None:
+            supervisor.stop()
+    print(f"replay: published {count} messages")
+    if not args.compare:
+        return 0
+    lines = compare(replaced, live)
+    print("\n".join(lines) if lines else "replay: the replaced actors published nothing to compare")
+    return 1 if any("DIFFERENT" in line for line in lines) else 0
+
+
+def _keep(live: list[Item], sample: tuple[str, bytes]) -> None:
+    key, payload = sample
+    topic = keys.topic_of(key)
+    if topic is not None:
+        try:
+            live.append(Item(time.time_ns(), key, codec.decode(payload, topic.type)))
+        except codec.DecodeError:
+            return

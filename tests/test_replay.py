@@ -1,0 +1,239 @@
+"""Recording a simulated build, then reading it back: replay byte for byte, replay with a live
+vision actor, an independent JavaScript reader, reports, and damaged files."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.writer import Writer
+
+from llmdrone.cli import SIM_DEPLOYMENT
+from llmdrone.client import follow_build
+from llmdrone.recorder.mcapfile import RecordingError, read_messages, recover
+from tests.conftest import actor, free_endpoint, llmdrone_up, wait_until
+
+FOXGLOVE_FIELDS = {
+    "foxglove.CompressedImage": ["timestamp", "frame_id", "data", "format"],
+    "foxglove.Log": ["timestamp", "level", "message", "name", "file", "line"],
+    "foxglove.FrameTransform": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+    "foxglove.SceneUpdate": ["deletions", "entities"],
+}
+BUILD_TOPICS = (
+    "planner/plan",
+    "planner/progress",
+    "planner/result",
+    "planner/llm",
+    "vision/observation",
+    "drone/event",
+)
+
+
+def llmdrone(*args: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "llmdrone", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One simulated build with a misplacement, recorded, with the raw wire bytes seen on the bus."""
+    tmp = tmp_path_factory.mktemp("recorded")
+    endpoint, site = free_endpoint(), "rec" + os.urandom(3).hex()
+    path = tmp / "build.mcap"
+    wire: list[tuple[str, bytes]] = []
+    args = ("--grid", "4", "--misplace", "1", "--misplace-by", "0,1", "--record", str(path))
+    with llmdrone_up(endpoint, site, tmp / "logs", *args), actor("cli", endpoint, site) as cli:
+        assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
+        cli.subscribe_raw(f"llmdrone/{site}/**", wire.append)
+        time.sleep(1.0)
+        result = follow_build(cli, "a 3 by 1 rectangle", 4, timeout_s=180)
+        time.sleep(1.0)
+    assert result.ok and result.replans == 1
+    return path, wire, result
+
+
+def by_key(samples, topic: str) -> list[bytes]:
+    return [payload for key, payload in samples if key.endswith("/" + topic)]
+
+
+@pytest.mark.timeout(120)
+def test_replay_at_10x_is_byte_faithful(recorded, router, site):
+    path, wire, _ = recorded
+    seen: list[tuple[str, bytes]] = []
+    recorded_site = next(k for k, _ in wire).split("/")[1]
+    with actor("cli", router, recorded_site) as listener:
+        listener.subscribe_raw(f"llmdrone/{recorded_site}/**", seen.append, queue_size=100_000)
+        time.sleep(0.5)
+        start = time.monotonic()
+        done = llmdrone("replay", str(path), "--rate", "10", "--connect", router)
+        elapsed = time.monotonic() - start
+        assert done.returncode == 0, done.stderr
+        assert wait_until(lambda: len(by_key(seen, "planner/result")) == 1, 10)
+    recorded_span = [t for _, _, t in read_messages(path)]
+    assert elapsed < (recorded_span[-1] - recorded_span[0]) / 1e9 / 2, (
+        "10x must be much faster than real time"
+    )
+    for topic in BUILD_TOPICS:
+        assert by_key(seen, topic) == by_key(wire, topic), f"{topic} differs from the wire"
+    assert set(by_key(wire, "camera/frame")) <= set(by_key(seen, "camera/frame"))
+
+
+@pytest.mark.timeout(180)
+def test_replace_vision_gives_the_same_observations(recorded, tmp_path):
+    path, _, result = recorded
+    done = llmdrone(
+        "replay",
+        str(path),
+        "--rate",
+        "4",
+        "--replace",
+        "vision",
+        "--compare",
+        "--listen-router",
+        free_endpoint(),
+        "--log-dir",
+        str(tmp_path),
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (
+        f"vision/observation: {result.placed} recorded, {result.placed} live, 0 differ: same" in done.stdout
+    )
+
+
+def test_replay_filters_and_window(recorded, router):
+    path, _, _ = recorded
+    done = llmdrone(
+        "replay",
+        str(path),
+        "--rate",
+        "50",
+        "--connect",
+        router,
+        "--include",
+        "llmdrone/*/planner/**",
+        "--exclude",
+        "llmdrone/*/planner/progress",
+    )
+    assert done.returncode == 0, done.stderr
+    plans_and_more = sum(1 for k, _, _ in read_messages(path) if "/planner/" in k and "progress" not in k)
+    assert f"published {plans_and_more} messages" in done.stdout
+    short = llmdrone(
+        "replay", str(path), "--rate", "50", "--connect", router, "--start-offset", "1", "--duration", "2"
+    )
+    count = int(short.stdout.split("published ")[1].split()[0])
+    assert 0 < count < plans_and_more + 100
+
+
+@pytest.mark.timeout(180)
+def test_the_javascript_mcap_library_reads_and_validates_everything(recorded, tmp_path):
+    path, _, _ = recorded
+    if shutil.which("npm") is None or shutil.which("node") is None:
+        pytest.skip("node and npm are needed for the JavaScript reader")
+    js = Path(__file__).parent / "js"
+    work = tmp_path / "js"
+    shutil.copytree(js, work)
+    installed = subprocess.run(
+        ["npm", "install", "--no-audit", "--no-fund", "--silent"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    assert installed.returncode == 0, installed.stderr
+    checked = subprocess.run(
+        ["node", "check_mcap.js", str(path), json.dumps(FOXGLOVE_FIELDS)],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert checked.returncode == 0, checked.stderr
+    summary = json.loads(checked.stdout)
+    assert summary["invalid"] == [] and summary["wrongFields"] == []
+    for name in FOXGLOVE_FIELDS:
+        assert summary["counts"].get(name, 0) > 0, f"no {name} messages"
+    assert summary["counts"]["llmdrone.Frame"] == summary["counts"]["foxglove.CompressedImage"]
+
+
+def test_inspect_and_report(recorded, tmp_path):
+    path, _, result = recorded
+    info = llmdrone("inspect", str(path))
+    assert info.returncode == 0, info.stderr
+    assert "llmdrone.Frame" in info.stdout and "foxglove.SceneUpdate" in info.stdout and "zstd" in info.stdout
+    png = tmp_path / "r.png"
+    report = llmdrone("report", str(path), "-o", str(png))
+    assert report.returncode == 0, report.stderr
+    text = png.with_suffix(".md").read_text()
+    assert "## Replan 1: block meant for (0, 1) landed in (0, 2)" in text
+    assert f"final IoU against the last plan: {result.iou_final:.3f}" in text
+    assert text.count("drone picked") == result.placed and text.count("vision saw the block") == result.placed
+
+
+def test_bad_files_give_clear_errors(recorded, tmp_path):
+    path, _, _ = recorded
+    truncated = tmp_path / "cut.mcap"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    not_mcap = tmp_path / "notes.mcap"
+    not_mcap.write_text("just some text")
+    unknown = tmp_path / "unknown.mcap"
+    with unknown.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("acme.Widget", "jsonschema", b"{}")
+        channel = writer.register_channel("acme/widgets", "json", schema)
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    for command in ("inspect", "report", "replay"):
+        for bad, words in ((truncated, "record recover"), (not_mcap, "not a readable recording")):
+            done = llmdrone(
+                command, str(bad), *(["--connect", free_endpoint()] if command == "replay" else [])
+            )
+            assert done.returncode == 2, (command, bad, done.stdout)
+            assert words in done.stderr, (command, bad, done.stderr)
+    assert "holds no build" in llmdrone("report", str(unknown)).stderr
+    assert "nothing to play" in llmdrone("replay", str(unknown), "--connect", free_endpoint()).stderr
+
+
+@pytest.mark.timeout(120)
+def test_a_recorder_killed_mid_build_leaves_a_recoverable_file(tmp_path, site):
+    endpoint = free_endpoint()
+    path = tmp_path / "killed.mcap"
+    with (
+        llmdrone_up(endpoint, site, tmp_path / "logs", "--actors", "sim", "--grid", "4"),
+        actor("cli", endpoint, site) as cli,
+    ):
+        assert cli.wait_for(["sim"], 60) == []
+        recorder = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "llmdrone",
+                "record",
+                "-o",
+                str(path),
+                "--connect",
+                endpoint,
+                "--site",
+                site,
+            ]
+        )
+        assert cli.wait_for(["recorder"], 60) == []
+        time.sleep(4.0)
+        recorder.send_signal(signal.SIGKILL)
+        recorder.wait(10)
+    with pytest.raises(RecordingError, match="record recover"):
+        list(read_messages(path))
+    fixed = tmp_path / "fixed.mcap"
+    result = recover(path, fixed)
+    assert result.messages > 10, "frames from the seconds before the kill"
+    assert result.error
+    frames = [m for k, m, _ in read_messages(fixed) if k.endswith("camera/frame")]
+    assert len(frames) >= 10
+    done = llmdrone("record", "recover", str(path), "-o", str(tmp_path / "again.mcap"))
+    assert done.returncode == 0 and f"recovered {result.messages} messages" in done.stdout
