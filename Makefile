@@ -31,6 +31,7 @@ format: $(INSTALLED)
 bench: $(INSTALLED)
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/planner.py
+	$(BIN)/python bench/recorder.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

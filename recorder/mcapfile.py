@@ -225,11 +225,17 @@ def _raw_channel(channel: Channel) -> bool:
     return channel.metadata.get("derived") != "true"
 
 
-def iter_raw(path: Path) -> Iterator[tuple[Schema | None, Channel, Message]]:
-    """The raw bus channels' records of a recording, in log-time order."""
+def iter_raw(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    """The raw bus channels' records of a recording, in log-time order; only one topic's if given."""
     try:
         with path.open("rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            reader = make_reader(f)
+            topics = None
+            if only is not None:
+                summary = reader.get_summary()
+                channels = summary.channels.values() if summary else []
+                topics = [c.topic for c in channels if keys.topic_of(c.topic) is only]
+            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 if _raw_channel(channel):
                     yield schema, channel, message
     except (McapError, struct.error, EOFError) as exc:
@@ -238,10 +244,10 @@ def iter_raw(path: Path) -> Iterator[tuple[Schema | None, Channel, Message]]:
         ) from exc
 
 
-def read_messages(path: Path) -> Iterator[tuple[str, m.Message, int]]:
-    """Every bus message of a recording as ``(key, message, log_time_ns)``, in log-time order.
-    Raw channels whose key is not one of ours are skipped."""
-    for _, channel, message in iter_raw(path):
+def read_messages(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[str, m.Message, int]]:
+    """Every bus message of a recording (or of one topic) as ``(key, message, log_time_ns)``, in
+    log-time order. Raw channels whose key is not one of ours are skipped."""
+    for _, channel, message in iter_raw(path, only):
         topic = keys.topic_of(channel.topic)
         if topic is None:
             continue

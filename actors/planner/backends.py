@@ -17,6 +17,8 @@ from llmdrone.actors.planner import offline
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.layout import build_order
 from llmdrone.actors.planner.prompt import OUTPUT_SCHEMA, PlanningContext
+from llmdrone.schemas.keys import PLANNER_LLM
+from llmdrone.schemas.messages import LlmExchange
 
 BACKENDS = ("offline", "anthropic", "openai", "replay")
 TOOL_NAME = "submit_plan"
@@ -74,7 +76,7 @@ class AnthropicBackend:
     name = "anthropic"
 
     def __init__(self, config: PlannerConfig) -> None:
-        import anthropic
+        import anthropic  # loaded only when this backend is used
 
         if not os.environ.get("ANTHROPIC_API_KEY"):
             raise PlanningError("the anthropic planner needs ANTHROPIC_API_KEY in the environment")
@@ -120,7 +122,7 @@ class OpenAIBackend:
     name = "openai"
 
     def __init__(self, config: PlannerConfig) -> None:
-        import openai
+        import openai  # loaded only when this backend is used
 
         settings = config.openai
         self.settings = settings
@@ -164,14 +166,18 @@ class ReplayBackend:
     name = "replay"
 
     def __init__(self, config: PlannerConfig) -> None:
-        from llmdrone.recorder.mcapfile import RecordingError, read_messages
-        from llmdrone.schemas.messages import LlmExchange
+        from llmdrone.recorder.mcapfile import (
+            RecordingError,
+            read_messages,
+        )  # the planner needs no mcap otherwise
 
         if not config.replay.file:
             raise PlanningError("the replay planner needs a recording: set [replay] file in the config")
         path = Path(config.replay.file)
         try:
-            exchanges = [msg for _, msg, _ in read_messages(path) if isinstance(msg, LlmExchange)]
+            exchanges = [
+                msg for _, msg, _ in read_messages(path, PLANNER_LLM) if isinstance(msg, LlmExchange)
+            ]
         except (OSError, RecordingError) as exc:
             raise PlanningError(f"the replay planner cannot read {path}: {exc}") from exc
         if not exchanges:
