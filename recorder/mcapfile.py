@@ -153,6 +153,7 @@ class McapRecorder:
         self._channels: dict[str, int] = {}
         self._opened = time.monotonic()
         self._flushed = time.monotonic()
+        self._pending = 0
 
     def _finish_file(self) -> None:
         if self._requests:
@@ -161,7 +162,8 @@ class McapRecorder:
         self._file.close()
 
     def _maybe_split(self) -> None:
-        too_big = self.split.max_bytes and self._file.tell() >= self.split.max_bytes
+        # The writer holds chunks in memory until it flushes, so count what it holds at full size.
+        too_big = self.split.max_bytes and self._file.tell() + self._pending >= self.split.max_bytes
         too_old = self.split.max_seconds and time.monotonic() - self._opened >= self.split.max_seconds
         if too_big or too_old:
             self._finish_file()
@@ -177,16 +179,21 @@ class McapRecorder:
             stamp = getattr(msg, "stamp_ns", log_time_ns)
             name = SCHEMA_PREFIX + type(msg).__name__
             channel = self._channel(key, name, {"key_expr": key})
-            self._writer.add_message(channel, log_time_ns, codec.to_json(msg), stamp, self.count)
+            data = codec.to_json(msg)
+            self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
+            self._pending += len(data)
             self.count += 1
             for view in self._views.views(msg, log_time_ns):
                 channel = self._channel(view.topic, view.schema, {"key_expr": key, "derived": "true"})
-                self._writer.add_message(channel, log_time_ns, _json.encode(view.message), stamp, self.count)
+                data = _json.encode(view.message)
+                self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
+                self._pending += len(data)
             if isinstance(msg, m.BuildResult):
                 self._requests.append(msg.request)
             if time.monotonic() - self._flushed >= FLUSH_EVERY_S:
                 self._writer.flush()
                 self._flushed = time.monotonic()
+                self._pending = 0
 
     def _channel(self, topic: str, schema_name: str, metadata: dict[str, str]) -> int:
         channel = self._channels.get(topic)

@@ -96,3 +96,43 @@ def test_a_truncated_or_empty_recording_is_a_clear_error(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(RecordingError):
         list(read_messages(path))
+
+
+def test_split_by_size_and_lz4_and_metadata(tmp_path):
+    from mcap.reader import make_reader
+
+    from llmdrone.recorder.mcapfile import Split
+
+    recorder = McapRecorder(
+        tmp_path / "big.mcap", compression="lz4", split=Split(max_bytes=20_000), chunk_size=4_000
+    )
+    frame = m.Frame(stamp_ns=1, camera="c", seq=0, format="jpeg", width_px=1, height_px=1, data=bytes(5000))
+    for i in range(20):
+        recorder.write(keys.CAMERA_FRAME.key("lab"), frame, i)
+    recorder.write(keys.PLANNER_RESULT.key("lab"), RESULT, 99)
+    recorder.close()
+    assert len(recorder.paths) > 2 and recorder.paths[0].name == "big_0.mcap"
+    frames = sum(1 for p in recorder.paths for k, _, _ in read_messages(p) if k.endswith("camera/frame"))
+    assert frames == 20
+    with recorder.paths[-1].open("rb") as f:
+        reader = make_reader(f)
+        chunks = reader.get_summary().chunk_indexes
+        metadata = {r.name: r.metadata for r in reader.iter_metadata()}
+    assert {c.compression for c in chunks} == {"lz4"}
+    assert {"versions", "git_revision", "host", "config"} <= set(metadata["llmdrone"])
+    assert "msgspec" in metadata["llmdrone"]["versions"]
+    assert metadata["build"]["requests"] == '["a bar"]'
+
+
+def test_split_by_duration(tmp_path, monkeypatch):
+    from llmdrone.recorder import mcapfile
+
+    clock = [0.0]
+    monkeypatch.setattr(mcapfile.time, "monotonic", lambda: clock[0])
+    recorder = McapRecorder(tmp_path / "t.mcap", split=mcapfile.Split(max_seconds=10))
+    for second in range(25):
+        clock[0] = float(second)
+        recorder.write(keys.PLANNER_PLAN.key("lab"), PLAN0, second)
+    recorder.close()
+    assert [p.name for p in recorder.paths] == ["t_0.mcap", "t_1.mcap", "t_2.mcap"]
+    assert [sum(1 for _ in read_messages(p)) for p in recorder.paths] == [10, 10, 5]

@@ -237,3 +237,57 @@ def test_a_recorder_killed_mid_build_leaves_a_recoverable_file(tmp_path, site):
     assert len(frames) >= 10
     done = llmdrone("record", "recover", str(path), "-o", str(tmp_path / "again.mcap"))
     assert done.returncode == 0 and f"recovered {result.messages} messages" in done.stdout
+
+
+def test_compare_names_what_differs():
+    from llmdrone.recorder.replay import Item, compare
+    from llmdrone.schemas import messages as msgs
+
+    def seen(cell, stamp):
+        return Item(
+            0,
+            "llmdrone/s/vision/observation",
+            msgs.Observation(
+                build_id="b", action_id=0, stamp_ns=stamp, pad_found=True, cell=cell, changed_px=50
+            ),
+        )
+
+    assert compare([seen((1, 1), 1)], [seen((1, 1), 2)]) == [
+        "vision/observation: 1 recorded, 1 live, 0 differ: same"
+    ]
+    lines = compare([seen((1, 1), 1)], [seen((2, 1), 1)])
+    assert lines[0].endswith("1 differ: DIFFERENT") and "(1, 1), (2, 1)" in lines[1]
+
+
+def test_pause_and_step(router, site):
+    import threading
+
+    from llmdrone.recorder.replay import Controls, Item, Options, play
+    from llmdrone.schemas import keys as k
+    from llmdrone.schemas import messages as msgs
+
+    got: list[bytes] = []
+    items = [
+        Item(
+            i * 1_000_000,
+            k.PLANNER_PLAN.key(site),
+            msgs.Plan(build_id="b", revision=i, title="t", grid=3, new=[], existing_used=[]),
+        )
+        for i in range(3)
+    ]
+    controls = Controls()
+    controls.paused.set()
+    with actor("cli", router, site) as listener, actor("replay", router, site) as player:
+        listener.subscribe_raw(k.PLANNER_PLAN.key(site), lambda s: got.append(s[1]))
+        time.sleep(0.5)
+        worker = threading.Thread(target=play, args=(player, items, Options(), controls))
+        worker.start()
+        time.sleep(0.5)
+        assert got == [], "nothing plays while paused"
+        controls.steps.release()
+        assert wait_until(lambda: len(got) == 1, 5)
+        time.sleep(0.3)
+        assert len(got) == 1, "a step plays exactly one message"
+        controls.paused.clear()
+        worker.join(5)
+    assert wait_until(lambda: len(got) == 3, 5)
