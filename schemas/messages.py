@@ -34,7 +34,8 @@ class Frame(Message):
     format: Literal["jpeg", "png"]
     width_px: int
     height_px: int
-    data: bytes
+    data: memoryview
+    """The encoded image. Decoding gives a view into the received payload, not a copy."""
 
 
 class CameraInfo(Message):
