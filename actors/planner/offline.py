@@ -110,7 +110,7 @@ def _part(text: str, grid: int, occupied: Cells, request: str) -> Design:
     rest = text
     for word in shape.words:
         rest = rest.replace(word, " ")
-    title = name if name in ("smiley face", "heart") else None
+    title = name if name in ("smiley face", "heart", "star") else None
     return _placed(
         title or name,
         shape.draw,

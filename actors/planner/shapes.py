@@ -85,6 +85,27 @@ heart = from_picture(
 )
 
 
+star = from_picture(
+    """
+    ...#...
+    ...#...
+    #######
+    .#####.
+    ..###..
+    .##.##.
+    ##...##
+    """
+)
+
+trapezoid = from_picture(
+    """
+    ..###..
+    .#####.
+    #######
+    """
+)
+
+
 def smiley(w: int, h: int) -> Cells:
     """Two eyes on the top row and a smiling mouth along the bottom."""
     eyes = {(round((w - 1) * 0.25), h - 1), (w - 1 - round((w - 1) * 0.25), h - 1)}
@@ -132,6 +153,8 @@ class Shape:
 SHAPES: dict[str, Shape] = {
     "smiley face": Shape(smiley, (5, 4), ("smiley", "smile", "happy face")),
     "heart": Shape(heart, (5, 5), ("heart",)),
+    "star": Shape(star, (7, 7), ("star",)),
+    "trapezoid": Shape(trapezoid, (7, 3), ("trapezoid", "trapezium"), square_box=False),
     "right triangle": Shape(right_triangle, (4, 4), ("right triangle", "right-angled triangle")),
     "triangle": Shape(triangle, (5, 3), ("triangle", "pyramid")),
     "diamond": Shape(diamond, (5, 5), ("diamond", "rhombus")),
