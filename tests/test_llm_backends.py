@@ -21,7 +21,7 @@ from tests.llm_server import (
     openai_text,
 )
 
-KEY = "sk-ant-test-0000000000000000000000000"
+KEY = "test-key-that-must-never-leak"
 GOOD = {"title": "bar", "new_cells": [[0, 0], [1, 0]], "existing_cells_used": [], "reasoning": "a bar"}
 CTX = PlanningContext("a 2 by 1 bar in the bottom left", 4)
 
