@@ -78,3 +78,32 @@ def test_report_of_a_file_that_is_not_mcap(tmp_path, capsys):
     bad.write_bytes(b"not an mcap file")
     assert main(["report", str(bad)]) == 2
     assert "report:" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_build_of_a_design_the_planner_cannot_plan_exits_1(tmp_path):
+    from tests.conftest import llmdrone_up
+
+    endpoint, site = free_endpoint(), "cli" + tmp_path.name[-6:].replace("-", "")
+    with llmdrone_up(endpoint, site, tmp_path, "--actors", "planner"):
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "llmdrone",
+                "build",
+                "a purple dragon",
+                "--grid",
+                "5",
+                "--connect",
+                endpoint,
+                "--site",
+                site,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "build FAILED: the offline planner does not understand" in result.stdout
+    assert "final IoU: 0.000" in result.stdout, "no plan scores nothing"
