@@ -12,12 +12,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import queue
 import signal
 import sys
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
@@ -34,6 +36,7 @@ R = TypeVar("R", bound=m.Message)
 log = logging.getLogger("llmdrone")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+SUPERVISED_ENV = "LLMDRONE_SUPERVISED"
 
 
 class QueryError(RuntimeError):
@@ -63,6 +66,14 @@ def zenoh_config(
     return config
 
 
+def _survive(work: Callable[[Any], None], item: Any, where: str) -> None:
+    """Run a handler; whatever it raises is logged, and the worker thread lives on."""
+    try:
+        work(item)
+    except Exception:
+        log.exception("%s: a handler failed; the message is dropped", where)
+
+
 class _Mailbox:
     """A queue drained by one worker thread. When full, the oldest item is dropped, so that a
     slow handler sees the newest data and never holds up Zenoh."""
@@ -90,7 +101,7 @@ class _Mailbox:
 
     def _drain(self) -> None:
         while (item := self._queue.get()) is not self._CLOSE:
-            self._work(item)
+            _survive(self._work, item, self._thread.name)
 
 
 class _Feed:
@@ -125,7 +136,7 @@ class _Feed:
             attachment = sample.attachment
             if attachment is not None and attachment.to_bytes() == self._stop_token:
                 return
-            self._handler((str(sample.key_expr), sample.payload.to_bytes()))
+            _survive(self._handler, (str(sample.key_expr), sample.payload.to_bytes()), self._thread.name)
 
     def close(self) -> None:
         concrete = "/".join(c if c != "*" else "_" for c in self._key.split("/") if c != "**")
@@ -151,7 +162,8 @@ class Actor:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._publish_lock = threading.Lock()
         self._log_topic = keys.LOGS.get(name)
-        self._alive: set[str] = set()
+        self._alive: Counter[str] = Counter()
+        """Tokens seen per actor: a restarted actor's new token can arrive before the old one's end."""
         self._liveliness = self.session.liveliness().declare_subscriber(
             keys.liveliness("*", site), self._on_liveliness, history=True
         )
@@ -276,14 +288,14 @@ class Actor:
             return
         actor = parsed[1]
         if sample.kind == zenoh.SampleKind.PUT:
-            self._alive.add(actor)
-        else:
-            self._alive.discard(actor)
-            log.debug("%s: %s is gone", self.name, actor)
+            self._alive[actor] += 1
+        elif self._alive[actor] > 0:
+            self._alive[actor] -= 1
+            log.debug("%s: a token of %s is gone", self.name, actor)
 
     def alive(self, actor: str) -> bool:
         """Whether an actor of this site holds its liveliness token now."""
-        return actor in self._alive
+        return self._alive[actor] > 0
 
     def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
         """Wait until the given actors are alive; return those still missing at the deadline."""
@@ -307,9 +319,12 @@ class Actor:
         return not self._stopping.wait(seconds)
 
     def stop_on_signals(self) -> None:
-        """Make SIGINT and SIGTERM ask the actor to stop. Call from the main thread."""
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: self.stop())
+        """Make SIGINT and SIGTERM ask the actor to stop. Call from the main thread. Under
+        `llmdrone up`, a terminal's Ctrl-C is left to the supervisor, which stops the actors in
+        order with SIGTERM."""
+        signal.signal(signal.SIGTERM, lambda *_: self.stop())
+        supervised = os.environ.get(SUPERVISED_ENV) == "1"
+        signal.signal(signal.SIGINT, signal.SIG_IGN if supervised else lambda *_: self.stop())
 
     def run_until_stopped(self) -> None:
         """Block the main thread until SIGINT or SIGTERM, then close."""

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import IO
 
 import zenoh
 
-from llmdrone.actors.runtime import deploy_config_path, zenoh_config
+from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
 
 STOP_GRACE_S = 10.0
 RESTART_WINDOW_S = 60.0
@@ -68,6 +69,9 @@ class Supervisor:
         self.children: dict[str, _Child] = {}
         self.failed: list[str] = []
         self._router: zenoh.Session | None = None
+        self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._watcher = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
     def start(self) -> None:
         config = zenoh_config(deploy_config_path("router-local.json5"), listen=[self.listen])
@@ -83,6 +87,12 @@ class Supervisor:
         for spec in self.specs:
             self.children[spec.name] = self._spawn(spec, restarts=0)
         self.report(f"started {', '.join(s.name for s in self.specs)} (router on {self.listen})")
+        self._watcher.start()
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(0.2):
+            with self._lock:
+                self.poll()
 
     def _spawn(self, spec: ActorSpec, restarts: int) -> _Child:
         command = [
@@ -105,7 +115,7 @@ class Supervisor:
             command,
             stdout=log,
             stderr=subprocess.STDOUT if log else None,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISED_ENV: "1"},
         )
         return _Child(spec, process, time.monotonic(), restarts, log)
 
@@ -130,6 +140,9 @@ class Supervisor:
             self.children[name] = self._spawn(child.spec, child.restarts + 1)
 
     def stop(self) -> None:
+        self._stopping.set()
+        if self._watcher.is_alive():
+            self._watcher.join()
         children = list(self.children.values())
         self._terminate([c for c in children if c.spec.name != "recorder"])
         self._terminate([c for c in children if c.spec.name == "recorder"])
@@ -164,7 +177,6 @@ class Supervisor:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
         while not stop and self.children:
-            self.poll()
             time.sleep(0.2)
         self.stop()
         return 1 if self.failed else 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 from collections.abc import Sequence
 from datetime import datetime
@@ -115,6 +116,12 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
     site = "*" if args.all_sites else actor.site
     actor.subscribe_raw(keys.everything(site), record, queue_size=100_000)
     actor.log("info", f"recording {keys.everything(site)} to {path}")
+
+    def tick() -> None:  # close chunks in quiet periods too, so that a crash loses at most a second
+        while actor.sleep(0.5):
+            recorder.tick()
+
+    threading.Thread(target=tick, name="recorder-tick", daemon=True).start()
     try:
         actor.run_until_stopped()
     finally:

@@ -26,7 +26,7 @@ from typing import IO, Any
 import msgspec
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -132,6 +132,7 @@ class McapRecorder:
         self._views = FoxgloveViews(site, layout or PadLayout())
         self._session_info = {**environment(), "config": json.dumps(config or {})}
         self._requests: list[str] = []
+        """The design requests whose builds ended in the current file."""
         self._lock = threading.Lock()
         self._closed = False
         self._open_next()
@@ -154,6 +155,7 @@ class McapRecorder:
         self._opened = time.monotonic()
         self._flushed = time.monotonic()
         self._pending = 0
+        self._requests = []
 
     def _finish_file(self) -> None:
         if self._requests:
@@ -190,10 +192,19 @@ class McapRecorder:
                 self._pending += len(data)
             if isinstance(msg, m.BuildResult):
                 self._requests.append(msg.request)
-            if time.monotonic() - self._flushed >= FLUSH_EVERY_S:
-                self._writer.flush()
-                self._flushed = time.monotonic()
-                self._pending = 0
+            self._flush_if_due()
+
+    def tick(self) -> None:
+        """Close the chunk in progress if it is older than a second; call this when idle too."""
+        with self._lock:
+            if not self._closed:
+                self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        if time.monotonic() - self._flushed >= FLUSH_EVERY_S:
+            self._writer.flush()
+            self._flushed = time.monotonic()
+            self._pending = 0
 
     def _channel(self, topic: str, schema_name: str, metadata: dict[str, str]) -> int:
         channel = self._channels.get(topic)
@@ -303,6 +314,8 @@ def recover(source: Path, target: Path) -> Recovered:
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
                     channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, record.metadata)
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
                     if channel.id not in out_channel:

@@ -42,6 +42,8 @@ class Misplacement:
                 for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1))
                 if self.layout.contains((cell[0] + dx, cell[1] + dy))
             ]
+            if not options:
+                return None
             self.offset = self.rng.choice(options)
         return self.offset[0] * self.layout.cell_m, self.offset[1] * self.layout.cell_m
 
@@ -74,10 +76,12 @@ class Sim:
 
     def command(self, command: DroneCommand) -> DroneCommandResult:
         """Queryable handler: hand the command to the sim thread and wait until it is done."""
+        if command.kind == "goto" and not command.speed_m_s > 0:
+            return DroneCommandResult(ok=False, position_m=(0.0, 0.0, 0.0), error="speed_m_s must be above 0")
         pending = _Pending(command)
         self._commands.put(pending)
         while not pending.done.wait(0.1):
-            if self.actor.stopping:
+            if self.actor.stopping or not self._thread.is_alive():
                 raise RuntimeError("the sim is stopping")
         assert pending.result is not None
         return pending.result
@@ -138,6 +142,10 @@ class Sim:
                     next_truth = now + 0.5
                     self._publish_truth(world)
                 time.sleep(0.002)
+        except Exception as exc:
+            # The world is gone: stop the actor so that its supervisor restarts a fresh one.
+            self.actor.log("error", f"the sim loop failed: {exc!r}")
+            self.actor.stop()
         finally:
             world.close()
 

@@ -235,6 +235,10 @@ def test_a_recorder_killed_mid_build_leaves_a_recoverable_file(tmp_path, site):
     assert result.error
     frames = [m for k, m, _ in read_messages(fixed) if k.endswith("camera/frame")]
     assert len(frames) >= 10
+    from mcap.reader import make_reader
+
+    with fixed.open("rb") as f:
+        assert "llmdrone" in {r.name for r in make_reader(f).iter_metadata()}, "metadata survives recovery"
     done = llmdrone("record", "recover", str(path), "-o", str(tmp_path / "again.mcap"))
     assert done.returncode == 0 and f"recovered {result.messages} messages" in done.stdout
 

@@ -39,6 +39,13 @@ def test_a_good_answer_passes_as_text_or_tool_input():
         assert checked.repairs == []
 
 
+def test_other_json_in_prose_does_not_hide_the_plan():
+    import json
+
+    checked = read_answer(f"Start at [0, 0], then: {json.dumps(GOOD)}", 3, [])
+    assert checked.ok and checked.draft.new_cells == [(0, 0), (1, 0)]
+
+
 def test_occupied_new_cells_are_dropped_or_refused_when_strict():
     checked = read_answer(GOOD, 3, [(0, 0)])
     assert checked.ok and checked.draft.new_cells == [(1, 0)] and checked.repairs == ["dropped_occupied"]

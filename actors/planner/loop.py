@@ -85,6 +85,10 @@ class Build:
         except (BuildFailed, PlanningError) as exc:
             error = str(exc)
             self._progress("failed", error)
+        except Exception as exc:  # a bug or an SDK surprise still ends the build with a result
+            error = f"the planner failed unexpectedly: {exc!r}"
+            self.actor.log("error", error)
+            self._progress("failed", error)
         result = self._result(error)
         self.actor.publish(keys.PLANNER_RESULT, result)
         if result.ok:

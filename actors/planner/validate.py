@@ -61,7 +61,8 @@ def read_answer(
     objects = _json_objects(answer) if isinstance(answer, str) else answer
     if isinstance(objects, dict):
         objects = [objects]
-    if not objects or not all(isinstance(o, dict) for o in objects):
+    objects = [o for o in objects if isinstance(o, dict)]  # prose may hold other JSON, like "[0, 0]"
+    if not objects:
         return Checked(None, [Problem("unparseable", "the answer holds no JSON object")])
     if len(objects) > 1:
         repairs.append("merged_split")
