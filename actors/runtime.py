@@ -31,11 +31,9 @@ from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 
 M = TypeVar("M", bound=m.Message)
-R = TypeVar("R", bound=m.Message)
 
 log = logging.getLogger("llmdrone")
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 SUPERVISED_ENV = "LLMDRONE_SUPERVISED"
 
 

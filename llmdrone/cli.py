@@ -36,8 +36,6 @@ ACTOR_HELP = {
     "recorder": "writes every message to an MCAP file",
 }
 SIM_DEPLOYMENT = ("sim", "vision", "planner", "coordsync", "drone", "recorder")
-PAD_ACTORS = ("sim", "vision", "coordsync", "drone", "recorder")
-"""Actors that need the pad's size."""
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
@@ -209,7 +207,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[ActorSpec]:
-    from llmdrone.supervisor import ActorSpec
+    from llmdrone.supervisor import PAD_ACTORS, ActorSpec
 
     names = [n.strip() for n in args.actors.split(",") if n.strip()]
     unknown = sorted(set(names) - set(ACTOR_MODULES))

@@ -21,6 +21,8 @@ import zenoh
 
 from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
 
+PAD_ACTORS = ("sim", "vision", "coordsync", "drone", "recorder")
+"""Actors that take the pad's size as --grid."""
 STOP_GRACE_S = 10.0
 RESTART_WINDOW_S = 60.0
 

@@ -27,7 +27,6 @@ FAILURES = (
     "overlaps_existing",
     "empty_plan",
 )
-REPAIRS = ("merged_split", "dropped_occupied")
 CELL_FIELDS = ("new_cells", "existing_cells_used")
 _FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.DOTALL)
 
