@@ -139,7 +139,7 @@ def main() -> None:
 
     direct = workdir / "direct.mcap"
     start = time.process_time()
-    writer = McapRecorder(direct, site=SITE)
+    writer = McapRecorder(direct)
     for offset, topic, msg in schedule:
         writer.write(topic.key(SITE), msg, int(offset * 1e9))
     writer.close()

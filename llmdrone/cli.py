@@ -225,7 +225,7 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
         if name == "recorder":
             if record_to is None:
                 continue
-            extra += ["--output", str(record_to)]
+            extra += ["--output", str(record_to), "--this-site-only"]
         specs.append(ActorSpec(name, extra))
     return specs
 

@@ -29,7 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="MCAP file to write (default runs/<timestamp>/build.mcap)",
     )
-    parser.add_argument("--all-sites", action="store_true", help="record every site, not only this one")
+    parser.add_argument(
+        "--this-site-only",
+        action="store_true",
+        help="record only this actor's --site (default: every site under llmdrone/)",
+    )
     add_filter_arguments(parser)
     parser.add_argument(
         "--compression", choices=sorted(COMPRESSIONS), default="zstd", help="chunk compression (default zstd)"
@@ -90,7 +94,6 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
     config = {k: str(v) for k, v in vars(args).items() if k != "func"}
     recorder = McapRecorder(
         path,
-        site=actor.site,
         layout=PadLayout(cells=args.grid),
         compression=args.compression,
         split=Split(int(args.split_size * 1e6), args.split_duration),
@@ -113,7 +116,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         if msg is not None:
             recorder.write(key, msg, time.time_ns())
 
-    site = "*" if args.all_sites else actor.site
+    site = actor.site if args.this_site_only else "*"
     actor.subscribe_raw(keys.everything(site), record, queue_size=100_000)
     actor.log("info", f"recording {keys.everything(site)} to {path}")
 

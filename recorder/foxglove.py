@@ -117,6 +117,10 @@ PLANNED_RGBA = {"r": 0.4, "g": 0.6, "b": 0.9, "a": 0.35}
 OBSERVED_RGBA = {"r": 0.85, "g": 0.15, "b": 0.1, "a": 1.0}
 
 
+def _topic(site: str, name: str) -> str:
+    return f"/{site}/{name}"
+
+
 def _time(stamp_ns: int) -> dict[str, int]:
     return {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}
 
@@ -144,20 +148,20 @@ class View:
 class FoxgloveViews:
     """Turns bus messages into Foxglove views. Keeps the blocks vision has seen so far."""
 
-    site: str
     layout: PadLayout
     observed: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
-    _pad_sent: bool = False
+    _pads_sent: set[str] = field(default_factory=set)
 
-    def views(self, msg: m.Message, log_time_ns: int) -> list[View]:
+    def views(self, site: str, msg: m.Message, log_time_ns: int) -> list[View]:
+        """The views of a message published on a site; the pad's transforms come with the first."""
         out: list[View] = []
-        if not self._pad_sent:
-            self._pad_sent = True
-            out.extend(self._pad(log_time_ns))
+        if site not in self._pads_sent:
+            self._pads_sent.add(site)
+            out.extend(self._pad(site, log_time_ns))
         if isinstance(msg, m.Frame):
             out.append(
                 View(
-                    self._topic("camera/image"),
+                    _topic(site, "camera/image"),
                     "foxglove.CompressedImage",
                     {
                         "timestamp": _time(msg.stamp_ns),
@@ -170,7 +174,7 @@ class FoxgloveViews:
         elif isinstance(msg, m.LogMessage):
             out.append(
                 View(
-                    self._topic("log"),
+                    _topic(site, "log"),
                     "foxglove.Log",
                     {
                         "timestamp": _time(msg.stamp_ns),
@@ -186,36 +190,35 @@ class FoxgloveViews:
             where = msg.drone_m if isinstance(msg, m.SimTruth) else msg.position_m
             out.append(
                 View(
-                    self._topic("tf"),
+                    _topic(site, "tf"),
                     "foxglove.FrameTransform",
                     _transform(msg.stamp_ns, "world", "drone", where),
                 )
             )
         elif isinstance(msg, m.Plan):
             out.append(
-                self._cubes("scene/plan", f"plan-{msg.build_id}", msg.target, PLANNED_RGBA, log_time_ns)
+                self._cubes(site, "scene/plan", f"plan-{msg.build_id}", msg.target, PLANNED_RGBA, log_time_ns)
             )
         elif isinstance(msg, m.Observation) and msg.cell is not None:
             cells = self.observed.setdefault(msg.build_id, [])
             cells.append(msg.cell)
             out.append(
-                self._cubes("scene/observed", f"observed-{msg.build_id}", cells, OBSERVED_RGBA, msg.stamp_ns)
+                self._cubes(
+                    site, "scene/observed", f"observed-{msg.build_id}", cells, OBSERVED_RGBA, msg.stamp_ns
+                )
             )
         return out
 
-    def _topic(self, name: str) -> str:
-        return f"/{self.site}/{name}"
-
-    def _pad(self, stamp_ns: int) -> list[View]:
+    def _pad(self, site: str, stamp_ns: int) -> list[View]:
         views = [
             View(
-                self._topic("tf"), "foxglove.FrameTransform", _transform(stamp_ns, "world", "pad", (0, 0, 0))
+                _topic(site, "tf"), "foxglove.FrameTransform", _transform(stamp_ns, "world", "pad", (0, 0, 0))
             )
         ]
         for tag_id, (x, y) in self.layout.tag_centres_m().items():
             views.append(
                 View(
-                    self._topic("tf"),
+                    _topic(site, "tf"),
                     "foxglove.FrameTransform",
                     _transform(stamp_ns, "pad", f"tag{tag_id}", (x, y, 0.0)),
                 )
@@ -223,7 +226,13 @@ class FoxgloveViews:
         return views
 
     def _cubes(
-        self, name: str, entity: str, cells: list[tuple[int, int]], rgba: dict[str, float], stamp_ns: int
+        self,
+        site: str,
+        name: str,
+        entity: str,
+        cells: list[tuple[int, int]],
+        rgba: dict[str, float],
+        stamp_ns: int,
     ) -> View:
         size = self.layout.block_m
         cubes = []
@@ -247,5 +256,5 @@ class FoxgloveViews:
             "cubes": cubes,
         }
         return View(
-            self._topic(name), "foxglove.SceneUpdate", {"deletions": [], "entities": [entity_message]}
+            _topic(site, name), "foxglove.SceneUpdate", {"deletions": [], "entities": [entity_message]}
         )

@@ -115,7 +115,6 @@ class McapRecorder:
         self,
         path: Path,
         *,
-        site: str = keys.DEFAULT_SITE,
         layout: PadLayout | None = None,
         compression: str = "zstd",
         split: Split = Split(),
@@ -123,13 +122,12 @@ class McapRecorder:
         chunk_size: int = 256 * 1024,
     ) -> None:
         self.base = path
-        self.site = site
         self.compression = COMPRESSIONS[compression]
         self.split = split
         self.chunk_size = chunk_size
         self.paths: list[Path] = []
         self.count = 0
-        self._views = FoxgloveViews(site, layout or PadLayout())
+        self._views = FoxgloveViews(layout or PadLayout())
         self._session_info = {**environment(), "config": json.dumps(config or {})}
         self._requests: list[str] = []
         """The design requests whose builds ended in the current file."""
@@ -185,7 +183,8 @@ class McapRecorder:
             self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
             self._pending += len(data)
             self.count += 1
-            for view in self._views.views(msg, log_time_ns):
+            site = key.split("/")[1]  # llmdrone/<site>/...: only declared keys reach the recorder
+            for view in self._views.views(site, msg, log_time_ns):
                 channel = self._channel(view.topic, view.schema, {"key_expr": key, "derived": "true"})
                 data = _json.encode(view.message)
                 self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
