@@ -49,6 +49,9 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
         out = io.StringIO()
         result = follow_build(cli, "a 3 by 1 rectangle", 4, out=out, timeout_s=180)
         assert up.poll() is None, "llmdrone up exited during the build"
+        second_plans: list[m.Plan] = []
+        cli.subscribe(keys.PLANNER_PLAN, second_plans.append)
+        second = follow_build(cli, "a 1 by 1 square at (3, 3)", 4, out=io.StringIO(), timeout_s=120)
         time.sleep(1.0)
 
     complaints: dict[str, list[str]] = {}
@@ -64,8 +67,10 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
     assert result.final_target == [(0, 2), (1, 2), (2, 2)], "the offline replan shifts up one"
     assert result.final_cells == result.final_target
     assert result.iou_final == 1.0
-    assert truth[-1].blocks_on_pad == result.final_cells, "vision and the sim's ground truth disagree"
+    assert truth[-1].blocks_on_pad == sorted([*result.final_cells, (3, 3)]), "vision and the sim disagree"
     assert "replan 1" in out.getvalue()
+    assert second.ok and second.final_cells == [(3, 3)] and second.misplaced == 0
+    assert second_plans[0].occupied == result.final_cells, "the planner knows the first build's blocks"
 
     with mcap.open("rb") as f:
         reader = make_reader(f)
@@ -84,12 +89,13 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
     assert summary is not None and summary.statistics.message_count == sum(counts.values())
     assert counts["llmdrone.Frame"] > 10
     assert counts["foxglove.CompressedImage"] == counts["llmdrone.Frame"]
-    assert counts["foxglove.SceneUpdate"] == len(plans) + result.placed
-    assert counts["llmdrone.Observation"] == result.placed
-    assert counts["llmdrone.BuildResult"] == 1
+    assert counts["foxglove.SceneUpdate"] == len(plans) + result.placed + second.placed
+    assert counts["llmdrone.Observation"] == result.placed + second.placed
+    assert counts["llmdrone.BuildResult"] == 2
     assert counts["llmdrone.LlmExchange"] == len(plans), "every plan's prompt and answer is recorded"
-    assert [p.revision for p in plans] == list(range(len(plans))) and len(plans) >= 2
-    assert plans[-1].target == result.final_target
+    first_build = [p for p in plans if p.build_id == result.build_id]
+    assert [p.revision for p in first_build] == list(range(len(first_build))) and len(first_build) >= 2
+    assert first_build[-1].target == result.final_target
 
 
 def test_build_fails_clearly_without_a_planner(router, site):

@@ -13,7 +13,7 @@ from llmdrone.actors.planner.config import ConfigError, PlannerConfig, ReplaySet
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import BuildAccepted, DesignRequest
+from llmdrone.schemas.messages import BuildAccepted, Cell, DesignRequest
 
 MAX_GRID = 50
 
@@ -24,6 +24,8 @@ class PlannerActor:
         self.config = config
         self.observations = Observations()
         self._busy = threading.Lock()
+        self._on_pad: set[Cell] = set()
+        """Blocks placed by earlier builds: the pad is not cleared between builds."""
 
     def start(self) -> None:
         self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add)
@@ -42,13 +44,15 @@ class PlannerActor:
         if not self._busy.acquire(blocking=False):
             return self._refuse(request, "another build is running")
         self.actor.log("info", f"build {request.build_id}: {request.text!r} on {request.grid}x{request.grid}")
-        build = Build(self.actor, request, backend, self.config, self.observations)
+        existing = tuple(sorted(c for c in self._on_pad if max(c) < request.grid))
+        build = Build(self.actor, request, backend, self.config, self.observations, existing)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
         return BuildAccepted(build_id=request.build_id, ok=True)
 
     def _run(self, build: Build) -> None:
         try:
             result = build.run()
+            self._on_pad |= set(build.placed)
             level = "info" if result.ok else "error"
             self.actor.log(level, f"build {result.build_id} ended: {result.error or 'ok'}")
         finally:

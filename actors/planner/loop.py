@@ -66,9 +66,12 @@ class Build:
         backend: PlannerBackend,
         config: PlannerConfig,
         observations: Observations,
+        existing: tuple[Cell, ...] = (),
     ) -> None:
         self.actor = actor
         self.request = request
+        self.existing = existing
+        """Blocks already on the pad when the build starts, from earlier builds."""
         self.planner = Planner(backend, config, on_exchange=self.record_exchange)
         self.observations = observations
         self.started = time.monotonic()
@@ -80,7 +83,9 @@ class Build:
     def run(self) -> BuildResult:
         error = ""
         try:
-            self._plan(PlanningContext(self.request.text, self.request.grid), cause="")
+            self._plan(
+                PlanningContext(self.request.text, self.request.grid, occupied=self.existing), cause=""
+            )
             self._place_all()
         except (BuildFailed, PlanningError) as exc:
             error = str(exc)
@@ -121,7 +126,7 @@ class Build:
                 PlanningContext(
                     self.request.text,
                     self.request.grid,
-                    occupied=tuple(self.placed),
+                    occupied=tuple(sorted({*self.existing, *self.placed})),
                     misplaced=Misplacement(desired=cell, actual=observation.cell),
                     previous_target=tuple(self.plans[-1].target),
                 ),
@@ -210,9 +215,10 @@ class Build:
         )
 
     def _result(self, error: str) -> BuildResult:
-        final_cells = sorted(set(self.placed))
         first = self.plans[0].target if self.plans else []
         last = self.plans[-1].target if self.plans else []
+        kept = set(self.existing) & set(last)  # earlier blocks the design uses belong to it
+        final_cells = sorted(set(self.placed) | kept)
         return BuildResult(
             build_id=self.request.build_id,
             ok=not error,
