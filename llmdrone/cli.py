@@ -417,7 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="ACTOR",
         choices=list(ACTOR_MODULES),
-        help="leave out these actors' messages and run them live instead",
+        help="leave out these actors' messages and run them live instead (put FILE before this)",
     )
     replay.add_argument(
         "--compare",
