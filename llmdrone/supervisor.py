@@ -88,7 +88,8 @@ class Supervisor:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         for spec in self.specs:
             self.children[spec.name] = self._spawn(spec, restarts=0)
-        self.report(f"started {', '.join(s.name for s in self.specs)} (router on {self.listen})")
+        names = ", ".join(s.name for s in self.specs) or "no actors"
+        self.report(f"started {names} (router on {self.listen})")
         self._watcher.start()
 
     def _watch(self) -> None:
