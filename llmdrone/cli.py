@@ -190,6 +190,20 @@ def cmd_eval_plans(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_planner_check(args: argparse.Namespace) -> int:
+    from llmdrone.actors.planner.check import check
+    from llmdrone.actors.planner.config import ConfigError, load_config
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"planner check: {exc}", file=sys.stderr)
+        return 2
+    report = check(args.planner, config)
+    print(report)
+    return 0 if report.ok else 1
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from llmdrone.recorder.report import write_report
 
@@ -464,7 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
     plans.add_argument(
         "--planner",
         default="offline",
-        choices=["offline", "anthropic", "openai", "replay"],
+        choices=BACKENDS,
         help="the backend to score (default offline)",
     )
     plans.add_argument("--trials", type=int, default=5, help="trials per case (default 5)")
@@ -475,6 +489,26 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=Path, default=None, metavar="TOML", help="planner settings (see deploy/planner.toml)"
     )
     plans.set_defaults(func=cmd_eval_plans)
+
+    planner = sub.add_parser("planner", help="check the LLM planner's set-up")
+    planner_what = planner.add_subparsers(dest="what", required=True, metavar="WHAT")
+    check = planner_what.add_parser(
+        "check",
+        help="send one small real request to the model, and report what works",
+        description="Plan a one-block design twice with your key and planner config, and report "
+        "the model that answered, whether its answer format and prompt caching work, the latency "
+        "of each request and the cost (well under a cent). Run it first on a machine with a key.",
+    )
+    check.add_argument(
+        "--planner",
+        default="anthropic",
+        choices=["anthropic", "openai"],
+        help="the backend (default anthropic)",
+    )
+    check.add_argument(
+        "--config", type=Path, default=None, metavar="TOML", help="planner settings (see deploy/planner.toml)"
+    )
+    check.set_defaults(func=cmd_planner_check)
 
     report = sub.add_parser(
         "report",

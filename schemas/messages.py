@@ -127,6 +127,13 @@ class BuildResult(Message):
     plan_failures: dict[str, int] = msgspec.field(default_factory=dict)
     """Invalid answers by kind (unparseable, out_of_bounds, ...), each followed by a reprompt."""
     plan_repairs: dict[str, int] = msgspec.field(default_factory=dict)
+    planner_attempts: int = 0
+    """HTTP requests to the model, failed ones included."""
+    input_tokens: int = 0
+    output_tokens: int = 0
+    cache_read_tokens: int = 0
+    cache_write_tokens: int = 0
+    cost_usd: float = 0.0
 
 
 class LlmExchange(Message):
@@ -144,8 +151,18 @@ class LlmExchange(Message):
     answer: str
     """The model's text, or the arguments of its tool call as JSON."""
     input_tokens: int = 0
+    """Input tokens charged at the full rate: without those read from or written to the cache."""
     output_tokens: int = 0
     latency_s: float = 0.0
+    """Of the attempt that answered; back-off waits and failed attempts are not in it."""
+    cache_read_tokens: int = 0
+    cache_write_tokens: int = 0
+    attempts: int = 1
+    """HTTP requests this answer took, failed ones included."""
+    stop: str = "end"
+    """end, truncated (cut off at the token limit) or refused."""
+    max_tokens: int = 0
+    """The answer's token limit."""
 
 
 # --- placing ---------------------------------------------------------------------------------------

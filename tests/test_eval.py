@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from tests.llm_server import LlmServer, anthropic_tool
+from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Usage
+from tests.llm_server import TEST_KEY, LlmServer, plan
 
 SUITE = [
     {
@@ -60,32 +61,40 @@ def test_offline_eval_writes_json_markdown_and_pictures(tmp_path):
 
 def test_anthropic_eval_counts_tokens_and_cost(tmp_path):
     answers = [
-        anthropic_tool(
+        plan(
             {
                 "title": "r",
                 "new_cells": [[0, 0], [1, 0], [2, 0], [3, 0]],
                 "existing_cells_used": [],
                 "reasoning": "",
+                "recoverable": True,
             }
         ),
-        anthropic_tool(
+        plan(
             {
                 "title": "c",
                 "new_cells": [[1, 0], [1, 1], [1, 2]],
                 "existing_cells_used": [[1, 0]],
                 "reasoning": "",
+                "recoverable": True,
             }
         ),
     ]
     with LlmServer(answers) as server:
-        env = {"ANTHROPIC_API_KEY": "sk-ant-test", "ANTHROPIC_BASE_URL": server.url}
+        env = {"ANTHROPIC_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
         result, out = eval_plans(
             tmp_path, [json.dumps(c) for c in SUITE[:2]], "--planner", "anthropic", "--trials", "1", env=env
         )
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "results.json").read_text())
-    assert report["input_tokens"] == 240 and report["output_tokens"] == 80
-    assert report["cost_usd"] == pytest.approx(2 * (120 * 3 + 40 * 15) / 1e6)
+    assert report["attempts"] == 2
+    assert report["cache_write_tokens"] > 4096 and report["cache_read_tokens"] == report["cache_write_tokens"]
+    price = DEFAULT_PRICES["claude-sonnet-5"]
+    tokens = {
+        k: report[k] for k in ("input_tokens", "output_tokens", "cache_read_tokens", "cache_write_tokens")
+    }
+    assert report["cost_usd"] == pytest.approx(Usage(**tokens).cost_usd(price))
+    assert 0 < report["input_tokens"] < report["cache_read_tokens"]
     assert report["repairs"] == {"dropped_occupied": 1}
     assert report["mean_iou"] == pytest.approx((1 + 2 / 3) / 2)
 

@@ -1,31 +1,27 @@
 """Planning backends behind one small interface: given the prompt and its context, answer.
 
 Every backend's answer goes through the same validation (validate.py), the offline planner's too.
-Network faults (timeouts, 429 and 529 answers, dropped connections) are retried by the SDKs with
-exponential backoff, a bounded number of times, each attempt under a timeout: a build never hangs.
+The network backends (anthropic_backend.py, openai_backend.py) retry through llm.py, under the
+plan's deadline, and say how each answer ended: complete, cut off at its token limit, or refused.
 """
 
 from __future__ import annotations
 
 import json
-import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from llmdrone.actors.planner import offline
 from llmdrone.actors.planner.config import PlannerConfig
-from llmdrone.actors.planner.layout import build_order
-from llmdrone.actors.planner.prompt import OUTPUT_SCHEMA, PlanningContext
+from llmdrone.actors.planner.errors import PlanningError
+from llmdrone.actors.planner.llm import Call
+from llmdrone.actors.planner.pricing import Usage
+from llmdrone.actors.planner.prompt import PlanningContext, system_prompt
 from llmdrone.schemas.keys import PLANNER_LLM
 from llmdrone.schemas.messages import LlmExchange
 
 BACKENDS = ("offline", "anthropic", "openai", "replay")
-TOOL_NAME = "submit_plan"
-
-
-class PlanningError(RuntimeError):
-    """No plan could be had; the text says why, for the user."""
 
 
 @dataclass(frozen=True)
@@ -33,8 +29,11 @@ class Answer:
     content: str | dict[str, Any]
     """The model's text, or the arguments of its tool call."""
     model: str
-    input_tokens: int = 0
-    output_tokens: int = 0
+    """The model id the service answered with, often dated (gpt-4o-2024-08-06)."""
+    usage: Usage = field(default_factory=Usage)
+    stop: Literal["end", "truncated", "refused"] = "end"
+    stop_reason: str = ""
+    """The provider's own word for how the answer ended (end_turn, max_tokens, length, ...)."""
 
     def text(self) -> str:
         return self.content if isinstance(self.content, str) else json.dumps(self.content)
@@ -42,134 +41,48 @@ class Answer:
 
 class PlannerBackend(Protocol):
     name: str
+    system: str
+    """The fixed system prompt, with this backend's output instructions."""
 
-    def ask(self, system: str, prompt: str, ctx: PlanningContext) -> Answer: ...
+    def answer_budget(self, grid: int) -> int:
+        """The token limit of an answer for a grid x grid pad; 0 where there is none."""
+        ...
+
+    max_answer_tokens: int
+    """The most the token limit may be raised to after a cut-off answer."""
+
+    def ask(self, prompt: str, ctx: PlanningContext, call: Call) -> Answer: ...
 
 
 class OfflineBackend:
     """The embedded planner: reads the request itself and ignores the prompt text."""
 
     name = "offline"
+    system = system_prompt("json")
+    max_answer_tokens = 0
 
-    def ask(self, system: str, prompt: str, ctx: PlanningContext) -> Answer:
+    def answer_budget(self, grid: int) -> int:
+        return 0
+
+    def ask(self, prompt: str, ctx: PlanningContext, call: Call) -> Answer:
         try:
-            design = offline.design_for(ctx.request, ctx.grid, ctx.occupied)
+            plan = offline.plan_answer(
+                ctx.request, ctx.grid, ctx.occupied, ctx.misplaced is not None, ctx.previous_target
+            )
         except offline.NotUnderstood as exc:
             raise PlanningError(str(exc)) from exc
-        placed = set(ctx.occupied)
-        if ctx.misplaced is None:
-            reasoning, target = f"drew {design.title} from the offline vocabulary", design.cells
-        else:
-            reasoning, target = offline.replan(design, placed, ctx.grid, set(ctx.previous_target))
-        plan = {
-            "title": design.title,
-            "new_cells": [list(c) for c in build_order(target - placed)],
-            "existing_cells_used": [list(c) for c in build_order(target & placed)],
-            "reasoning": reasoning,
-        }
         return Answer(plan, model="offline")
-
-
-class AnthropicBackend:
-    """Claude through the Messages API, answering through a forced tool call."""
-
-    name = "anthropic"
-
-    def __init__(self, config: PlannerConfig) -> None:
-        import anthropic  # loaded only when this backend is used
-
-        if not os.environ.get("ANTHROPIC_API_KEY"):
-            raise PlanningError("the anthropic planner needs ANTHROPIC_API_KEY in the environment")
-        settings = config.anthropic
-        self.settings = settings
-        self._errors = anthropic.APIError
-        self._client = anthropic.Anthropic(
-            base_url=settings.base_url or None, max_retries=settings.max_retries, timeout=settings.timeout_s
-        )
-
-    def ask(self, system: str, prompt: str, ctx: PlanningContext) -> Answer:
-        try:
-            response = self._client.messages.create(
-                model=self.settings.model,
-                max_tokens=self.settings.max_tokens,
-                system=[{"type": "text", "text": system, "cache_control": {"type": "ephemeral"}}],
-                tools=[
-                    {
-                        "name": TOOL_NAME,
-                        "description": "Submit the build plan.",
-                        "input_schema": OUTPUT_SCHEMA,
-                    }
-                ],
-                tool_choice={"type": "tool", "name": TOOL_NAME},
-                messages=[{"role": "user", "content": prompt}],
-            )
-        except self._errors as exc:
-            raise PlanningError(f"the Anthropic API failed after retries: {exc}") from exc
-        tool_inputs = [b.input for b in response.content if b.type == "tool_use"]
-        texts = [b.text for b in response.content if b.type == "text"]
-        content: str | dict[str, Any] = (
-            tool_inputs[0]
-            if len(tool_inputs) == 1
-            else "\n".join([*texts, *(json.dumps(i) for i in tool_inputs)])
-        )
-        usage = response.usage
-        return Answer(content, response.model, usage.input_tokens, usage.output_tokens)
-
-
-class OpenAIBackend:
-    """Any OpenAI-compatible chat completions endpoint: OpenAI, Gemini's, vLLM, llama.cpp, Ollama."""
-
-    name = "openai"
-
-    def __init__(self, config: PlannerConfig) -> None:
-        import openai  # loaded only when this backend is used
-
-        settings = config.openai
-        self.settings = settings
-        self._errors = openai.APIError
-        self._client = openai.OpenAI(
-            base_url=settings.base_url,
-            api_key=os.environ.get(settings.api_key_env) or "not-needed",
-            max_retries=settings.max_retries,
-            timeout=settings.timeout_s,
-        )
-
-    def ask(self, system: str, prompt: str, ctx: PlanningContext) -> Answer:
-        extra: dict[str, Any] = (
-            {"response_format": {"type": "json_object"}} if self.settings.json_mode else {}
-        )
-        try:
-            response = self._client.chat.completions.create(
-                model=self.settings.model,
-                max_tokens=self.settings.max_tokens,
-                messages=[{"role": "system", "content": system}, {"role": "user", "content": prompt}],
-                **extra,
-            )
-        except self._errors as exc:
-            raise PlanningError(
-                f"the OpenAI-compatible API at {self.settings.base_url} failed: {exc}"
-            ) from exc
-        if not response.choices:
-            raise PlanningError("the OpenAI-compatible API answered with no choices")
-        usage = response.usage
-        return Answer(
-            response.choices[0].message.content or "",
-            response.model or self.settings.model,
-            usage.prompt_tokens if usage else 0,
-            usage.completion_tokens if usage else 0,
-        )
 
 
 class ReplayBackend:
     """Answers each prompt with the answer a recorded build got for the same prompt."""
 
     name = "replay"
+    system = system_prompt("json")
+    max_answer_tokens = 0
 
     def __init__(self, config: PlannerConfig) -> None:
-        from llmdrone.recorder.mcapfile import (
-            RecordingError,
-            read_messages,
-        )  # the planner needs no mcap otherwise
+        from llmdrone.recorder.mcapfile import RecordingError, read_messages  # only replay needs mcap
 
         if not config.replay.file:
             raise PlanningError("the replay planner needs a recording: set [replay] file in the config")
@@ -186,12 +99,22 @@ class ReplayBackend:
         for exchange in exchanges:
             self._answers.setdefault(exchange.prompt, []).append(exchange)
 
-    def ask(self, system: str, prompt: str, ctx: PlanningContext) -> Answer:
+    def answer_budget(self, grid: int) -> int:
+        return 0
+
+    def ask(self, prompt: str, ctx: PlanningContext, call: Call) -> Answer:
         recorded = self._answers.get(prompt)
         if not recorded:
             raise PlanningError("the recording holds no answer to this prompt; the build has diverged")
         exchange = recorded.pop(0) if len(recorded) > 1 else recorded[0]
-        return Answer(exchange.answer, exchange.model, exchange.input_tokens, exchange.output_tokens)
+        usage = Usage(
+            exchange.input_tokens,
+            exchange.output_tokens,
+            exchange.cache_read_tokens,
+            exchange.cache_write_tokens,
+        )
+        stop = exchange.stop if exchange.stop in ("end", "truncated", "refused") else "end"
+        return Answer(exchange.answer, exchange.model, usage, stop)  # type: ignore[arg-type]
 
 
 def make_backend(name: str, config: PlannerConfig | None = None) -> PlannerBackend:
@@ -199,8 +122,12 @@ def make_backend(name: str, config: PlannerConfig | None = None) -> PlannerBacke
     if name == "offline":
         return OfflineBackend()
     if name == "anthropic":
+        from llmdrone.actors.planner.anthropic_backend import AnthropicBackend
+
         return AnthropicBackend(config)
     if name == "openai":
+        from llmdrone.actors.planner.openai_backend import OpenAIBackend
+
         return OpenAIBackend(config)
     if name == "replay":
         return ReplayBackend(config)

@@ -4,30 +4,23 @@ so no file is needed for the offline planner."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 
-
-class Price(msgspec.Struct, frozen=True):
-    input_per_mtok: float
-    output_per_mtok: float
-
-
-# US dollars per million tokens, from the providers' price lists.
-DEFAULT_PRICES = {
-    "claude-sonnet-4-5": Price(3.0, 15.0),
-    "claude-3-5-sonnet-20241022": Price(3.0, 15.0),
-    "gpt-4o": Price(2.5, 10.0),
-    "gemini-1.5-pro": Price(1.25, 5.0),
-}
+from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Price
 
 
 class AnthropicSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    model: str = "claude-sonnet-4-5"
+    model: str = "claude-sonnet-5"
     base_url: str = ""
     """Empty for Anthropic's API (or the ANTHROPIC_BASE_URL environment variable)."""
-    max_tokens: int = 2048
+    answer: Literal["auto", "tool", "structured"] = "auto"
+    """auto: a forced tool call with thinking off, or structured output for models that always think."""
+    max_tokens: int = 0
+    """The answer's token limit; 0 scales it with the pad. A cut-off answer raises it once."""
     timeout_s: float = 60.0
+    """For each attempt."""
     max_retries: int = 3
 
 
@@ -35,11 +28,19 @@ class OpenAISettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     base_url: str = "https://api.openai.com/v1"
     model: str = "gpt-4o"
     api_key_env: str = "OPENAI_API_KEY"
-    """The environment variable that holds the key; a local server may need none."""
-    json_mode: bool = True
-    """Ask for a JSON object with response_format; turn off for servers that refuse it."""
-    max_tokens: int = 2048
+    """The environment variable that holds the key. A server on this machine may go without one;
+    "" sends no key to any server."""
+    output: Literal["json_schema", "json_object", "text"] = "json_schema"
+    """json_schema: strict structured outputs, falling back to json_object (JSON mode) where the
+    server refuses them; text: no response_format, for servers that take neither."""
+    token_param: Literal["auto", "max_tokens", "max_completion_tokens"] = "auto"
+    """auto: max_completion_tokens for api.openai.com, max_tokens for other servers."""
+    max_tokens: int = 0
+    """The answer's token limit; 0 scales it with the pad. A cut-off answer raises it once."""
+    max_answer_tokens: int = 16384
+    """The most the model may answer; a raised limit stops here."""
     timeout_s: float = 60.0
+    """For each attempt."""
     max_retries: int = 3
 
 
@@ -53,10 +54,13 @@ class PlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """How many times to reprompt a model after an invalid answer before failing."""
     strict: bool = False
     """Treat occupied "new" cells as a failure instead of dropping them."""
+    deadline_s: float = 180.0
+    """The most one plan may take, over every attempt, back-off wait and reprompt."""
     anthropic: AnthropicSettings = AnthropicSettings()
     openai: OpenAISettings = OpenAISettings()
     replay: ReplaySettings = ReplaySettings()
     prices: dict[str, Price] = msgspec.field(default_factory=lambda: dict(DEFAULT_PRICES))
+    """US dollars per million tokens, by model family (see pricing.py)."""
 
 
 class ConfigError(ValueError):
@@ -67,8 +71,12 @@ def load_config(path: Path | None) -> PlannerConfig:
     if path is None:
         return PlannerConfig()
     try:
-        return msgspec.toml.decode(path.read_bytes(), type=PlannerConfig)
+        config = msgspec.toml.decode(path.read_bytes(), type=PlannerConfig)
     except OSError as exc:
         raise ConfigError(f"cannot read planner config {path}: {exc}") from exc
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise ConfigError(f"planner config {path} is invalid: {exc}") from exc
+    if config.deadline_s <= 0:
+        raise ConfigError(f"planner config {path}: deadline_s must be above 0")
+    # A [prices] table adds to the built-in prices and overrides them, family by family.
+    return msgspec.structs.replace(config, prices={**DEFAULT_PRICES, **config.prices})

@@ -80,9 +80,13 @@ class Trial:
     iou_with_existing: float
     planned: list[Cell]
     latency_s: float
+    """Of the attempts that got an answer, summed; back-off waits are not in it."""
     calls: int
+    attempts: int
     input_tokens: int
     output_tokens: int
+    cache_read_tokens: int
+    cache_write_tokens: int
     cost_usd: float
     failures: dict[str, int]
     repairs: dict[str, int]
@@ -128,8 +132,11 @@ def run_case(case: Case, backend: PlannerBackend, config: PlannerConfig) -> Tria
         planned=planned,
         latency_s=sum(stats.latencies_s),
         calls=stats.calls,
-        input_tokens=stats.input_tokens,
-        output_tokens=stats.output_tokens,
+        attempts=len(stats.attempts),
+        input_tokens=stats.usage.input_tokens,
+        output_tokens=stats.usage.output_tokens,
+        cache_read_tokens=stats.usage.cache_read_tokens,
+        cache_write_tokens=stats.usage.cache_write_tokens,
         cost_usd=stats.cost_usd,
         failures=dict(stats.failures),
         repairs=dict(stats.repairs),
@@ -185,6 +192,9 @@ def overall(results: list[CaseResult], planner: str) -> dict[str, Any]:
         "latency_p95_s": _percentile(latencies, 0.95),
         "input_tokens": sum(t.input_tokens for t in trials),
         "output_tokens": sum(t.output_tokens for t in trials),
+        "cache_read_tokens": sum(t.cache_read_tokens for t in trials),
+        "cache_write_tokens": sum(t.cache_write_tokens for t in trials),
+        "attempts": sum(t.attempts for t in trials),
         "cost_usd": sum(t.cost_usd for t in trials),
     }
 
@@ -205,7 +215,10 @@ def write_outputs(
         f"Mean IoU {summary['mean_iou']:.3f} (variance {summary['iou_variance']:.4f}); with existing blocks "
         f"{summary['mean_iou_with_existing']:.3f}; valid {summary['validity_rate']:.0%}; latency p50 "
         f"{summary['latency_p50_s'] * 1000:.1f} ms, p95 {summary['latency_p95_s'] * 1000:.1f} ms; "
-        f"{summary['input_tokens']} tokens in, {summary['output_tokens']} out; ${summary['cost_usd']:.4f}.",
+        f"{summary['input_tokens']} tokens in, {summary['output_tokens']} out, "
+        f"{summary['cache_read_tokens']} read from the cache and {summary['cache_write_tokens']} "
+        "written to it; "
+        f"{summary['attempts']} requests; ${summary['cost_usd']:.4f}.",
         "",
         "| case | request | IoU | variance | IoU with existing | valid |",
         "|---|---|---|---|---|---|",

@@ -8,7 +8,7 @@ import time
 
 from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
 from llmdrone.actors.planner.config import PlannerConfig
-from llmdrone.actors.planner.planning import SYSTEM_SHA256, Exchange, Planner
+from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
 from llmdrone.actors.runtime import Actor, QueryError
@@ -173,12 +173,17 @@ class Build:
                 stamp_ns=time.time_ns(),
                 backend=exchange.backend,
                 model=answer.model,
-                system_sha256=SYSTEM_SHA256,
+                system_sha256=exchange.system_sha256,
                 prompt=exchange.prompt,
                 answer=answer.text(),
-                input_tokens=answer.input_tokens,
-                output_tokens=answer.output_tokens,
+                input_tokens=answer.usage.input_tokens,
+                output_tokens=answer.usage.output_tokens,
                 latency_s=exchange.latency_s,
+                cache_read_tokens=answer.usage.cache_read_tokens,
+                cache_write_tokens=answer.usage.cache_write_tokens,
+                attempts=exchange.attempts,
+                stop=answer.stop,
+                max_tokens=exchange.max_tokens,
             ),
         )
 
@@ -219,6 +224,7 @@ class Build:
         last = self.plans[-1].target if self.plans else []
         kept = set(self.existing) & set(last)  # earlier blocks the design uses belong to it
         final_cells = sorted(set(self.placed) | kept)
+        stats = self.planner.stats
         return BuildResult(
             build_id=self.request.build_id,
             ok=not error,
@@ -237,4 +243,10 @@ class Build:
             planner_calls=self.planner.stats.calls,
             plan_failures=dict(self.planner.stats.failures),
             plan_repairs=dict(self.planner.stats.repairs),
+            planner_attempts=len(stats.attempts),
+            input_tokens=stats.usage.input_tokens,
+            output_tokens=stats.usage.output_tokens,
+            cache_read_tokens=stats.usage.cache_read_tokens,
+            cache_write_tokens=stats.usage.cache_write_tokens,
+            cost_usd=stats.cost_usd,
         )

@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from llmdrone.actors.planner.font import GLYPHS
-from llmdrone.actors.planner.layout import bounds, relayout, shifted
+from llmdrone.actors.planner.layout import bounds, build_order, relayout, shifted
 from llmdrone.actors.planner.shapes import SHAPES, Cells, Shape, border, from_picture
 from llmdrone.schemas.messages import Cell
 
@@ -233,3 +233,22 @@ def replan(design: Design, placed: Cells, grid: int, previous: Cells) -> tuple[s
     if target == previous:
         return f"continuing as planned; {kept} of {len(placed)} placed blocks fit the design", target
     return f"re-laid the design out {where} so that it keeps {kept} of {len(placed)} placed blocks", target
+
+
+def plan_answer(
+    request: str, grid: int, occupied: Iterable[Cell], replanning: bool, previous_target: Iterable[Cell]
+) -> dict[str, object]:
+    """The offline planner's answer, in the shape a model is asked for (see prompt.PLAN_SCHEMA)."""
+    placed = set(occupied)
+    design = design_for(request, grid, placed)
+    if replanning:
+        reasoning, target = replan(design, placed, grid, set(previous_target))
+    else:
+        reasoning, target = f"drew {design.title} from the offline vocabulary", design.cells
+    return {
+        "title": design.title,
+        "new_cells": [list(c) for c in build_order(target - placed)],
+        "existing_cells_used": [list(c) for c in build_order(target & placed)],
+        "reasoning": reasoning,
+        "recoverable": True,
+    }

@@ -1,14 +1,16 @@
 """The paper's five-part prompt: Task, Design Request, Current Scene, Rules, Output schema.
 
-Task, Rules and the Output schema never change between calls, so they go first, in the system
-prompt, byte for byte the same every time: that is what lets a provider cache them. The Design
-Request and the Current Scene follow in the user message.
+Task, Rules, the worked examples and the output instructions never change between calls, so they
+go first, in the system prompt, byte for byte the same every time: that is what lets a provider
+cache them. The Design Request and the Current Scene follow in the user message. Each answer
+format (a tool call, or JSON in the text) has its own output instructions.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 
@@ -29,7 +31,32 @@ class PlanDraft(msgspec.Struct, forbid_unknown_fields=False):
     """False when a replan finds that the design cannot be finished from the pad as it is."""
 
 
-OUTPUT_SCHEMA = msgspec.json.schema(PlanDraft)
+_CELL = {"type": "array", "items": {"type": "integer"}, "description": "[x, y]: two whole numbers"}
+
+# Written out rather than generated from PlanDraft: tool input schemas (Anthropic) and strict
+# structured outputs (OpenAI) both need an inline object schema with no $ref at its root, every
+# property required and no others allowed. A test checks that it describes PlanDraft.
+PLAN_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "title": {"type": "string", "description": "a short name for the design"},
+        "new_cells": {"type": "array", "items": _CELL, "description": "cells to place, in build order"},
+        "existing_cells_used": {
+            "type": "array",
+            "items": _CELL,
+            "description": "blocks already on the pad that the design keeps",
+        },
+        "reasoning": {"type": "string", "description": "one or two sentences on the layout"},
+        "recoverable": {
+            "type": "boolean",
+            "description": "false only when a replan cannot finish the design from the pad as it is",
+        },
+    },
+    "required": ["title", "new_cells", "existing_cells_used", "reasoning", "recoverable"],
+    "additionalProperties": False,
+}
+
+TOOL_NAME = "submit_plan"
 
 TASK = """# Task
 You plan structures that a drone builds by dropping magnetic blocks, one per cell, on a square
@@ -49,12 +76,12 @@ RULES = """# Rules
    so that it uses every block placed so far. If neither makes sense, set recoverable to false,
    list no new cells, and say why in the reasoning."""
 
-OUTPUT = (
-    "# Output\nAnswer by calling the submit_plan tool, or with one JSON object that follows this "
-    "schema and nothing else:\n" + json.dumps(OUTPUT_SCHEMA, indent=1, sort_keys=True)
-)
-
-SYSTEM = "\n\n".join((TASK, RULES, OUTPUT))
+OUTPUTS = {
+    "tool": f"# Output\nAnswer by calling the {TOOL_NAME} tool with the plan. Write nothing else.",
+    "json": "# Output\nAnswer with one JSON object that follows this JSON schema, and nothing else:\n"
+    + json.dumps(PLAN_SCHEMA, indent=1, sort_keys=True),
+}
+"""How each answer format is asked for: a tool call, or one JSON object as the whole text."""
 
 
 @dataclass(frozen=True)
@@ -96,3 +123,21 @@ def user_message(ctx: PlanningContext) -> str:
     if ctx.feedback:
         parts.append("# Problems with your last answer\n" + ctx.feedback)
     return "\n\n".join(parts)
+
+
+def system_prompt(output: str) -> str:
+    """The fixed part of every prompt for an answer format ("tool" or "json")."""
+    return _SYSTEMS[output]
+
+
+def _worked_examples() -> str:
+    from llmdrone.actors.planner.examples import EXAMPLES, answer_for
+
+    shown = [
+        f"## Example {n}\n{user_message(ctx)}\n\nThe plan:\n{json.dumps(answer_for(ctx), sort_keys=True)}"
+        for n, ctx in enumerate(EXAMPLES, 1)
+    ]
+    return "# Worked examples\nEach shows a request and its scene, then a good plan.\n\n" + "\n\n".join(shown)
+
+
+_SYSTEMS = {name: "\n\n".join((TASK, RULES, _worked_examples(), output)) for name, output in OUTPUTS.items()}
