@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -109,3 +110,30 @@ def test_anthropic_eval_counts_tokens_and_cost(tmp_path):
 def test_a_bad_suite_is_a_clear_error(tmp_path, line, message):
     result, _ = eval_plans(tmp_path, [line])
     assert result.returncode == 2 and message in result.stderr
+
+
+@pytest.mark.parametrize("planner", ["anthropic", "openai"])
+def test_the_shipped_suite_runs_against_the_strict_stand_in(tmp_path, planner):
+    """Every request of bench/suites/plans.jsonl, with its scene, is one the real API accepts; a
+    model that answers each with the expected design scores 1.0."""
+    lines = (Path(__file__).parents[1] / "bench" / "suites" / "plans.jsonl").read_text().splitlines()
+    cases = [json.loads(line) for line in lines if line.strip()]
+    answers = []
+    for case in cases:
+        existing = [tuple(c) for c in case.get("existing", [])]
+        new = [c for c in case["expected"] if tuple(c) not in existing]
+        used = [c for c in case["expected"] if tuple(c) in existing]
+        answers.append(plan({"title": case["id"], "new_cells": new, "existing_cells_used": used,
+                             "reasoning": "", "recoverable": True}))  # fmt: skip
+    with LlmServer(answers) as server:
+        config = tmp_path / "planner.toml"
+        config.write_text(f'[openai]\nbase_url = "{server.url}"\n')
+        env = {"ANTHROPIC_API_KEY": TEST_KEY, "OPENAI_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
+        result, out = eval_plans(
+            tmp_path, lines, "--planner", planner, "--trials", "1", "--config", str(config), env=env
+        )
+    assert result.returncode == 0, result.stderr
+    assert [r.status for r in server.requests] == [200] * len(cases)
+    report = json.loads((out / "results.json").read_text())
+    assert report["mean_iou"] == 1.0 and report["validity_rate"] == 1.0
+    assert report["cost_usd"] > 0 and report["cache_read_tokens"] > 0

@@ -495,3 +495,38 @@ def test_replay_answers_recorded_prompts_and_refuses_new_ones(tmp_path):
         planner.plan(PlanningContext("something else", 4))
     with pytest.raises(PlanningError, match="needs a recording"):
         ReplayBackend(PlannerConfig())
+
+
+# --- llmdrone planner check -----------------------------------------------------------------------
+
+
+def run_check(server: LlmServer, *args: str):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "ANTHROPIC_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
+    return subprocess.run(
+        [sys.executable, "-m", "llmdrone", "planner", "check", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+
+
+def test_planner_check_reports_model_caching_latency_and_cost():
+    dot = {**GOOD, "new_cells": [[1, 1]]}
+    with LlmServer([plan(dot), plan(dot)]) as server:
+        result = run_check(server)
+    assert result.returncode == 0, result.stdout + result.stderr
+    out = result.stdout
+    assert "model claude-sonnet-5" in out and "answered by claude-sonnet-5; the plan is as expected" in out
+    assert "prompt caching works" in out and "2 requests" in out and "cost $0.0" in out
+    assert TEST_KEY not in out
+
+
+def test_planner_check_fails_clearly():
+    with LlmServer([Fail(401, "authentication_error")]) as server:
+        result = run_check(server)
+    assert result.returncode == 1 and "refused the key" in result.stdout

@@ -133,11 +133,7 @@ def run_case(case: Case, backend: PlannerBackend, config: PlannerConfig) -> Tria
         latency_s=sum(stats.latencies_s),
         calls=stats.calls,
         attempts=len(stats.attempts),
-        input_tokens=stats.usage.input_tokens,
-        output_tokens=stats.usage.output_tokens,
-        cache_read_tokens=stats.usage.cache_read_tokens,
-        cache_write_tokens=stats.usage.cache_write_tokens,
-        cost_usd=stats.cost_usd,
+        **stats.totals(),  # type: ignore[arg-type]
         failures=dict(stats.failures),
         repairs=dict(stats.repairs),
         error=error,

@@ -244,9 +244,5 @@ class Build:
             plan_failures=dict(self.planner.stats.failures),
             plan_repairs=dict(self.planner.stats.repairs),
             planner_attempts=len(stats.attempts),
-            input_tokens=stats.usage.input_tokens,
-            output_tokens=stats.usage.output_tokens,
-            cache_read_tokens=stats.usage.cache_read_tokens,
-            cache_write_tokens=stats.usage.cache_write_tokens,
-            cost_usd=stats.cost_usd,
+            **stats.totals(),  # type: ignore[arg-type]
         )

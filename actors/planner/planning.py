@@ -40,6 +40,10 @@ class PlanningStats:
     repairs: Counter[str] = field(default_factory=Counter)
     truncated: int = 0
 
+    def totals(self) -> dict[str, float]:
+        """Tokens by kind and the cost, under the names that results use."""
+        return {**vars(self.usage), "cost_usd": self.cost_usd}
+
     @property
     def latencies_s(self) -> list[float]:
         """Of each attempt that got an answer."""
