@@ -64,7 +64,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
                 format="jpeg",
                 width_px=width,
                 height_px=height,
-                data=jpeg.tobytes(),
+                data=memoryview(jpeg.tobytes()),
             ),
         )
         if (seq - 1) % max(1, round(args.fps)) == 0:

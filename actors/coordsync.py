@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 
+from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import Cell, DroneTarget, PlaceRequest, PlaceResult, Vec3
@@ -58,7 +59,7 @@ def parse_point(text: str) -> Vec3:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--grid", type=int, default=10, help="cells per side of the pad (default 10)")
+    add_grid_argument(parser)
     parser.add_argument(
         "--pad-origin",
         type=parse_point,

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Protocol
+from typing import Literal, Protocol
 
+from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import DroneCommand, DroneEvent, DroneTarget, PlaceResult, Vec3
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
@@ -24,7 +26,7 @@ DROP_CLEARANCE_M = 0.012
 LEG_TIMEOUT_S = 30.0
 
 
-class LinkError(RuntimeError):
+class LinkError(LlmDroneError):
     """The vehicle did not do what it was told."""
 
 
@@ -94,7 +96,7 @@ class Drone:
         self.link.goto(above_supply, CRUISE_SPEED_M_S)
         self._event(target, "clear", above_supply)
 
-    def _event(self, target: DroneTarget, phase: str, at: Vec3) -> None:
+    def _event(self, target: DroneTarget, phase: Literal["picked", "released", "clear"], at: Vec3) -> None:
         self.actor.publish(
             keys.DRONE_EVENT,
             DroneEvent(
@@ -102,13 +104,13 @@ class Drone:
                 action_id=target.action_id,
                 stamp_ns=time.time_ns(),
                 phase=phase,
-                position_m=at,  # type: ignore[arg-type]
+                position_m=at,
             ),
         )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--grid", type=int, default=10, help="cells per side of the pad (default 10)")
+    add_grid_argument(parser)
     parser.add_argument(
         "--link", choices=["sim"], default="sim", help="how to reach the vehicle (default sim)"
     )

@@ -74,7 +74,7 @@ def changed_cell(before: np.ndarray, after: np.ndarray, layout: PadLayout) -> tu
     return (cell if layout.contains(cell) else None), area
 
 
-def decode_jpeg(data: bytes) -> np.ndarray | None:
+def decode_jpeg(data: bytes | memoryview) -> np.ndarray | None:
     """A BGR image, or None if the bytes are not an image."""
     if not data:
         return None

@@ -1,10 +1,13 @@
 """The small runtime every actor shares: a Zenoh session, typed pub/sub and queries, liveliness,
 logs that also go on the bus, and a clean stop on SIGINT or SIGTERM.
 
-Zenoh calls subscriber and queryable callbacks on its own threads, which must never block. Each
-subscription and queryable therefore gets a mailbox: the callback only enqueues the raw payload,
-and one worker thread per mailbox decodes it and runs the handler. Handlers of one key run in
-order; handlers of different keys run side by side.
+Zenoh calls subscriber and queryable callbacks on its own threads, which must never run Python
+for long. A subscription therefore takes its samples into a Zenoh ring buffer, with no Python
+callback at all, and one worker thread per subscription drains it, decodes and runs the handler. A
+queryable's callback only puts the query in a mailbox that a worker thread answers from. Handlers
+of one subscription run in order; handlers of different subscriptions run side by side.
+
+Actor logic takes a ``Bus``: ``Actor`` is one, and tests/fakes.py has an in-memory one.
 """
 
 from __future__ import annotations
@@ -23,10 +26,11 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 
@@ -37,8 +41,31 @@ log = logging.getLogger("llmdrone")
 SUPERVISED_ENV = "LLMDRONE_SUPERVISED"
 
 
-class QueryError(RuntimeError):
+class QueryError(LlmDroneError):
     """A query that got no valid answer: nobody answered, the answer was an error, or garbage."""
+
+
+class Bus(Protocol):
+    """What actor logic needs of the bus."""
+
+    name: str
+    site: str
+
+    def publish(self, topic: keys.Topic, msg: m.Message) -> None: ...
+
+    def subscribe(
+        self,
+        topics: keys.Topic | Sequence[keys.Topic],
+        handler: Callable[[Any], None],
+        *,
+        queue_size: int = 1000,
+    ) -> None: ...
+
+    def serve(self, topic: keys.Topic, handler: Callable[[Any], m.Message]) -> None: ...
+
+    def query(self, topic: keys.Topic, request: m.Message, *, timeout_s: float) -> Any: ...
+
+    def log(self, level: str, text: str, **fields: object) -> None: ...
 
 
 def deploy_config_path(name: str) -> Path:
@@ -199,7 +226,7 @@ class Actor:
         def work(sample: tuple[str, bytes]) -> None:
             sample_key, payload = sample
             topic = by_key.get(sample_key)
-            msg = topic and self.decode_or_drop(sample_key, payload, topic.type)
+            msg = None if topic is None else self.decode_or_drop(sample_key, payload, topic.message)
             if msg is not None:
                 self._guard(handler, msg, sample_key)
 
@@ -223,14 +250,15 @@ class Actor:
 
     def serve(self, topic: keys.Topic, handler: Callable[[Any], m.Message]) -> None:
         """Answer queries on the topic with ``handler(request)``, run on a worker thread."""
-        assert topic.kind == "query", f"{topic.key()} is not a query topic"
+        if topic.kind != "query":
+            raise TypeError(f"{topic.key()} is not a query topic")
         key = topic.key(self.site)
 
         def work(query: zenoh.Query) -> None:
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 try:
-                    request = codec.decode(payload, topic.type)
+                    request = codec.decode(payload, topic.message)
                 except codec.DecodeError as exc:
                     self.log("warning", f"rejected a query on {key}: {exc}", key=key)
                     query.reply_err(str(exc).encode())
@@ -250,12 +278,14 @@ class Actor:
 
     def query(self, topic: keys.Topic, request: m.Message, *, timeout_s: float) -> Any:
         """Send a request and wait for its typed answer. Raises QueryError on any failure."""
-        assert topic.kind == "query" and topic.reply is not None
+        if topic.kind != "query" or topic.reply is None:
+            raise TypeError(f"{topic.key()} is not a query topic")
         key = topic.key(self.site)
         replies = self.session.get(key, payload=codec.encode(request), timeout=timeout_s)
         for reply in replies:
             if reply.ok is None:
-                raise QueryError(f"{key} answered with an error: {_text(reply.err.payload)}")
+                detail = _text(reply.err.payload) if reply.err is not None else "no detail"
+                raise QueryError(f"{key} answered with an error: {detail}")
             try:
                 return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
             except codec.DecodeError as exc:

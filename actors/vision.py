@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from llmdrone.actors.padview import PadFinder, PadPose, changed_cell, decode_jpeg, rectify
+from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import DroneEvent, Frame, Observation
@@ -89,7 +90,7 @@ class Vision:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--grid", type=int, default=10, help="cells per side of the pad (default 10)")
+    add_grid_argument(parser)
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:

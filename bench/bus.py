@@ -9,6 +9,7 @@ hands the payload straight back from Zenoh's callback. Run: `python bench/bus.py
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import subprocess
@@ -45,7 +46,7 @@ def payloads() -> dict[str, m.Message]:
             format="jpeg",
             width_px=1280,
             height_px=720,
-            data=jpeg.tobytes(),
+            data=memoryview(jpeg.tobytes()),
         ),
     }
 
@@ -53,20 +54,22 @@ def payloads() -> dict[str, m.Message]:
 # --- the echo side, in its own process ---------------------------------------------------------
 
 
+def _forward(publisher: zenoh.Publisher, sample: zenoh.Sample) -> None:
+    publisher.put(sample.payload.to_bytes())
+
+
 def pong(mode: str, endpoint: str) -> None:
     config = zenoh_config(connect=[endpoint])
     if mode == "runtime":
         actor = Actor("pong", config, SITE)
         for kind in PING:
-            actor.subscribe(PING[kind], lambda msg, k=kind: actor.publish(PONG[k], msg), queue_size=100_000)
+            actor.subscribe(PING[kind], functools.partial(actor.publish, PONG[kind]), queue_size=100_000)
         close = actor.close
     else:
         session = zenoh.open(config)
         for kind in PING:
             publisher = session.declare_publisher(PONG[kind].key(SITE))
-            session.declare_subscriber(
-                PING[kind].key(SITE), lambda s, p=publisher: p.put(s.payload.to_bytes())
-            )
+            session.declare_subscriber(PING[kind].key(SITE), functools.partial(_forward, publisher))
         close = session.close
     print("ready", flush=True)
     sys.stdin.read()

@@ -7,6 +7,7 @@ the same run as the baseline. Target: p95 under 5 ms. Run: `python bench/planner
 
 from __future__ import annotations
 
+import functools
 import io
 import statistics
 import time
@@ -15,9 +16,9 @@ from pathlib import Path
 
 from llmdrone.actors.planner.backends import OfflineBackend
 from llmdrone.actors.planner.config import PlannerConfig
-from llmdrone.actors.planner.evaluate import evaluate, load_suite, overall
 from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanningContext, user_message
+from llmdrone.evaluate import evaluate, load_suite, overall
 
 SUITE = Path(__file__).parent / "suites" / "plans.jsonl"
 REQUESTS = [
@@ -59,9 +60,9 @@ def main() -> None:
             misplaced=Misplacement(draft.new_cells[0], placed),
             previous_target=tuple(draft.new_cells),
         )
-        baseline = sorted(t for c in first for t in timed(lambda c=c: user_message(c), 100))
-        plans = sorted(t for c in first for t in timed(lambda c=c: planner.plan(c), 100))
-        replans = timed(lambda ctx=replan: planner.plan(ctx), 300)
+        baseline = sorted(t for c in first for t in timed(functools.partial(user_message, c), 100))
+        plans = sorted(t for c in first for t in timed(functools.partial(planner.plan, c), 100))
+        replans = timed(functools.partial(planner.plan, replan), 300)
         base = statistics.median(baseline)
         for what, samples in (("plan", plans), ("replan", replans)):
             ms50, ms95 = statistics.median(samples) * 1000, p95(samples) * 1000

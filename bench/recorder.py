@@ -31,18 +31,19 @@ SITE = "benchrec"
 FPS = 30
 
 
-def jpeg_frame() -> bytes:
+def jpeg_frame() -> memoryview:
     rng = np.random.default_rng(1)
     image = cv2.GaussianBlur(rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8), (9, 9), 0)
     ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
-    assert ok
-    return data.tobytes()
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode the bench frame")
+    return memoryview(data.tobytes())
 
 
 def traffic(seconds: float) -> list[tuple[float, keys.Topic, m.Message]]:
     """The schedule: (time offset, topic, message) for frames and control traffic."""
     data = jpeg_frame()
-    plan = [
+    plan: list[tuple[float, keys.Topic, m.Message]] = [
         (
             t / FPS,
             keys.CAMERA_FRAME,
@@ -147,8 +148,8 @@ def main() -> None:
 
     print(
         f"published {len(schedule)} messages in {wall:.1f} s ({args.seconds * FPS:.0f} frames of "
-        f"{len(schedule[0][2].data) / 1e3:.0f} KB)"
-    )  # type: ignore[attr-defined]
+        f"{len(jpeg_frame()) / 1e3:.0f} KB)"
+    )
     print(f"recorded  {written}, dropped {len(schedule) - written}")
     print(f"file      {size_mb:.1f} MB, {size_mb / wall:.1f} MB/s")
     print(

@@ -3,44 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
-from datetime import datetime
 from pathlib import Path
-from types import ModuleType
 from typing import TYPE_CHECKING
 
+from llmdrone.actors import registry
 from llmdrone.actors.planner.backends import BACKENDS
+from llmdrone.actors.planner.config import add_config_argument
+from llmdrone.deployment import deployment_specs
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 
 if TYPE_CHECKING:
     from llmdrone.actors.runtime import Actor
-    from llmdrone.supervisor import ActorSpec
 
-ACTOR_MODULES = {
-    "sim": "llmdrone.sim.actor",
-    "camera": "llmdrone.actors.camera",
-    "vision": "llmdrone.actors.vision",
-    "planner": "llmdrone.actors.planner.actor",
-    "coordsync": "llmdrone.actors.coordsync",
-    "drone": "llmdrone.actors.drone",
-    "recorder": "llmdrone.recorder.actor",
-}
-ACTOR_HELP = {
-    "sim": "the pybullet world: stands in for the camera and the physical drone",
-    "camera": "publishes frames from an OpenCV device or a video file",
-    "vision": "finds the pad by its AprilTags and reports where each block landed",
-    "planner": "plans designs with an LLM or offline, and runs the build loop",
-    "coordsync": "turns pad cells into world coordinates for the drone",
-    "drone": "flies pickups and drop-offs",
-    "recorder": "writes every message to an MCAP file",
-}
-SIM_DEPLOYMENT = ("sim", "vision", "planner", "coordsync", "drone", "recorder")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-
-
-def _module(name: str) -> ModuleType:
-    return importlib.import_module(ACTOR_MODULES[name])
 
 
 def _connection_arguments(parser: argparse.ArgumentParser) -> None:
@@ -86,7 +63,7 @@ def _open_actor(name: str, args: argparse.Namespace) -> Actor:
 def cmd_actor(args: argparse.Namespace) -> int:
     # An open Zenoh session keeps the process alive, so it is closed however the actor ends.
     with _open_actor(args.actor, args) as actor:
-        _module(args.actor).run(actor, args)
+        registry.load(args.actor).run(actor, args)
     return 0
 
 
@@ -132,7 +109,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from llmdrone.recorder.mcapfile import recover
+    from llmdrone.recorder.recover import recover
 
     target = args.output or args.file.with_suffix(".recovered.mcap")
     try:
@@ -166,7 +143,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_eval_plans(args: argparse.Namespace) -> int:
     from llmdrone.actors.planner.backends import PlanningError, make_backend
     from llmdrone.actors.planner.config import ConfigError, load_config
-    from llmdrone.actors.planner.evaluate import (
+    from llmdrone.evaluate import (
         SuiteError,
         default_out_dir,
         evaluate,
@@ -175,7 +152,7 @@ def cmd_eval_plans(args: argparse.Namespace) -> int:
     )
 
     try:
-        config = load_config(args.config)
+        config = load_config(args.planner_config)
         cases = load_suite(args.suite)
         results = evaluate(cases, lambda: make_backend(args.planner, config), config, args.trials)
     except (ConfigError, SuiteError, PlanningError) as exc:
@@ -195,7 +172,7 @@ def cmd_planner_check(args: argparse.Namespace) -> int:
     from llmdrone.actors.planner.config import ConfigError, load_config
 
     try:
-        config = load_config(args.config)
+        config = load_config(args.planner_config)
     except ConfigError as exc:
         print(f"planner check: {exc}", file=sys.stderr)
         return 2
@@ -210,38 +187,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     png = args.output or args.file.with_suffix(".png")
     try:
         write_report(args.file, png)
-    except (OSError, ValueError) as exc:
+    except (OSError, LlmDroneError) as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {png} and {png.with_suffix('.md')}")
     return 0
 
 
-# --- the deployment that `up` and `demo` start -----------------------------------------------
-
-
-def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[ActorSpec]:
-    from llmdrone.supervisor import PAD_ACTORS, ActorSpec
-
-    names = [n.strip() for n in args.actors.split(",") if n.strip()]
-    unknown = sorted(set(names) - set(ACTOR_MODULES))
-    if unknown:
-        raise SystemExit(f"up: unknown actor(s) {', '.join(unknown)}; known: {', '.join(ACTOR_MODULES)}")
-    specs = []
-    for name in names:
-        extra = ["--grid", str(args.grid)] if name in PAD_ACTORS else []
-        if name == "sim":
-            extra += ["--seed", str(args.seed), "--misplace", str(args.misplace)]
-            if args.misplace_by:
-                extra += ["--misplace-by", args.misplace_by]
-        if name == "planner" and args.planner_config:
-            extra += ["--planner-config", str(args.planner_config)]
-        if name == "recorder":
-            if record_to is None:
-                continue
-            extra += ["--output", str(record_to), "--this-site-only"]
-        specs.append(ActorSpec(name, extra))
-    return specs
+# --- options shared by several commands ---------------------------------------------------------
 
 
 def _deployment_arguments(
@@ -250,10 +203,10 @@ def _deployment_arguments(
     """Options of the sim deployment that `up` and `demo` start."""
     parser.add_argument(
         "--actors",
-        default=",".join(SIM_DEPLOYMENT),
-        help=f"comma-separated actors to run on this host (default {','.join(SIM_DEPLOYMENT)})",
+        default=",".join(registry.SIM_DEPLOYMENT),
+        help=f"comma-separated actors to run on this host (default {','.join(registry.SIM_DEPLOYMENT)})",
     )
-    parser.add_argument("--grid", type=int, default=grid, help=f"cells per side of the pad (default {grid})")
+    registry.add_grid_argument(parser, default=grid)
     parser.add_argument(
         "--misplace",
         type=int,
@@ -270,13 +223,7 @@ def _deployment_arguments(
         + ")",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sim's misplacement")
-    parser.add_argument(
-        "--planner-config",
-        type=Path,
-        default=None,
-        metavar="TOML",
-        help="planner settings for the planner actor (see deploy/planner.toml)",
-    )
+    add_config_argument(parser)
     parser.add_argument(
         "--listen-router",
         default=DEFAULT_LISTEN,
@@ -347,9 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
         "machines.",
     )
     actors = actor.add_subparsers(dest="actor", required=True, metavar="NAME")
-    for name in ACTOR_MODULES:
-        one = actors.add_parser(name, help=ACTOR_HELP[name], description=ACTOR_HELP[name].capitalize() + ".")
-        _module(name).add_arguments(one)
+    for entry in registry.REGISTRY:
+        one = actors.add_parser(entry.name, help=entry.help, description=entry.help.capitalize() + ".")
+        registry.load(entry.name).add_arguments(one)
         _connection_arguments(one)
     actor.set_defaults(func=cmd_actor)
 
@@ -394,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
         "replay plus Foxglove views (camera, logs, transforms, 3D scene). `llmdrone record "
         "recover FILE` rewrites a recording cut short, by SIGKILL or a full disk, into a valid file.",
     )
-    _module("recorder").add_arguments(record)
+    registry.load("recorder").add_arguments(record)
     _connection_arguments(record)
     record.set_defaults(func=cmd_record)
     record_sub = record.add_subparsers(dest="record_command", metavar="{recover}")
@@ -424,13 +371,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--start-offset", type=float, default=0.0, metavar="S", help="skip the first S seconds"
     )
     replay.add_argument("--duration", type=float, default=0.0, metavar="S", help="play only S seconds")
-    _module("recorder").add_filter_arguments(replay)
+    registry.load("recorder").add_filter_arguments(replay)
     replay.add_argument(
         "--replace",
         nargs="+",
         default=[],
         metavar="ACTOR",
-        choices=list(ACTOR_MODULES),
+        choices=registry.NAMES,
         help="leave out these actors' messages and run them live instead (put FILE before this)",
     )
     replay.add_argument(
@@ -485,9 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     plans.add_argument(
         "--out", type=Path, default=None, help="output folder (default runs/eval-<timestamp>/)"
     )
-    plans.add_argument(
-        "--config", type=Path, default=None, metavar="TOML", help="planner settings (see deploy/planner.toml)"
-    )
+    add_config_argument(plans, "--config")
     plans.set_defaults(func=cmd_eval_plans)
 
     planner = sub.add_parser("planner", help="check the LLM planner's set-up")
@@ -505,9 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["anthropic", "openai"],
         help="the backend (default anthropic)",
     )
-    check.add_argument(
-        "--config", type=Path, default=None, metavar="TOML", help="planner settings (see deploy/planner.toml)"
-    )
+    add_config_argument(check, "--config")
     check.set_defaults(func=cmd_planner_check)
 
     report = sub.add_parser(
@@ -519,10 +462,6 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("-o", "--output", type=Path, default=None, help="PNG to write (default FILE.png)")
     report.set_defaults(func=cmd_report)
     return parser
-
-
-def run_dir(runs: Path) -> Path:
-    return runs / datetime.now().strftime("%Y%m%d-%H%M%S")
 
 
 def main(argv: list[str] | None = None) -> int:

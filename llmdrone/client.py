@@ -9,6 +9,7 @@ import uuid
 from typing import TextIO
 
 from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import BuildProgress, BuildResult, DesignRequest, Plan
 
@@ -16,7 +17,7 @@ ACCEPT_TIMEOUT_S = 10.0
 PLANNER_WAIT_S = 30.0
 
 
-class BuildError(RuntimeError):
+class BuildError(LlmDroneError):
     pass
 
 

@@ -6,8 +6,9 @@ import argparse
 import sys
 
 from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
-from llmdrone.cli import deployment_specs, run_dir
 from llmdrone.client import BuildError, follow_build, summarise
+from llmdrone.deployment import deployment_specs, run_dir
+from llmdrone.errors import LlmDroneError
 from llmdrone.recorder.report import write_report
 from llmdrone.supervisor import Supervisor, local_endpoint
 
@@ -47,6 +48,6 @@ def run_demo(args: argparse.Namespace) -> int:
     try:
         write_report(mcap_path, png)
         print(f"wrote {mcap_path}, {png} and {png.with_suffix('.md')}")
-    except (OSError, ValueError) as exc:
+    except (OSError, LlmDroneError) as exc:
         print(f"demo: no report: {exc}", file=sys.stderr)
     return code

@@ -13,24 +13,17 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
 import zenoh
 
 from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
+from llmdrone.deployment import ActorSpec
 
-PAD_ACTORS = ("sim", "vision", "coordsync", "drone", "recorder")
-"""Actors that take the pad's size as --grid."""
 STOP_GRACE_S = 10.0
 RESTART_WINDOW_S = 60.0
-
-
-@dataclass
-class ActorSpec:
-    name: str
-    args: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -82,7 +75,7 @@ class Supervisor:
         except zenoh.ZError as exc:
             raise SystemExit(
                 f"up: cannot listen on {self.listen} ({exc}). Is another `llmdrone up` or zenohd "
-                "running? Pick another endpoint with --listen."
+                "running? Pick another endpoint with --listen-router."
             ) from None
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)

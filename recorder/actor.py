@@ -11,6 +11,7 @@ from pathlib import Path
 
 import zenoh
 
+from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.mcapfile import COMPRESSIONS, McapRecorder, Split
 from llmdrone.schemas import keys
@@ -52,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="start a new file after this many seconds",
     )
-    parser.add_argument("--grid", type=int, default=10, help="cells per side of the pad, for the 3D view")
+    add_grid_argument(parser)
 
 
 def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,7 +113,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
                 unknown.add(key)
                 actor.log("warning", f"not recording {key}: no message type is declared for it")
             return
-        msg = actor.decode_or_drop(key, payload, topic.type)
+        msg = actor.decode_or_drop(key, payload, topic.message)
         if msg is not None:
             recorder.write(key, msg, time.time_ns())
 

@@ -26,10 +26,10 @@ from typing import IO, Any
 import msgspec
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
+from llmdrone.errors import LlmDroneError
 from llmdrone.recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from llmdrone.recorder.foxglove import FoxgloveViews
 from llmdrone.schemas import codec, keys
@@ -42,7 +42,7 @@ COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 _json = msgspec.json.Encoder()
 
 
-class RecordingError(ValueError):
+class RecordingError(LlmDroneError):
     """A file that is not a readable MCAP recording of ours."""
 
 
@@ -218,7 +218,7 @@ class McapRecorder:
         if schema is None:
             if name.startswith(SCHEMA_PREFIX):
                 topic_type = next(
-                    t.type for t in keys.TOPICS if t.type.__name__ == name.removeprefix(SCHEMA_PREFIX)
+                    t.message for t in keys.TOPICS if t.message.__name__ == name.removeprefix(SCHEMA_PREFIX)
                 )
                 body = inline_schema(codec.json_schema(topic_type))
             else:
@@ -269,7 +269,7 @@ def read_messages(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[
         if topic is None:
             continue
         try:
-            yield channel.topic, codec.from_json(message.data, topic.type), message.log_time
+            yield channel.topic, codec.from_json(message.data, topic.message), message.log_time
         except codec.DecodeError as exc:
             raise RecordingError(f"{path}: a message on {channel.topic} does not decode: {exc}") from exc
 
@@ -284,61 +284,3 @@ def summary(path: Path) -> dict[str, int]:
     if info is None or info.statistics is None:
         return {}
     return {info.channels[cid].topic: n for cid, n in info.statistics.channel_message_counts.items()}
-
-
-@dataclass(frozen=True)
-class Recovered:
-    messages: int
-    lost_bytes: int
-    """Bytes after the last complete record: the partial chunk the writer had started."""
-    error: str
-
-
-def recover(source: Path, target: Path) -> Recovered:
-    """Copy every complete record of a damaged recording into a valid file."""
-    size = source.stat().st_size
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    out_schema: dict[int, int] = {}
-    out_channel: dict[int, int] = {}
-    count, error = 0, ""
-    with source.open("rb") as f, target.open("wb") as out:
-        writer = Writer(out)
-        writer.start(profile="", library="llmdrone recover")
-        reader = StreamReader(f, record_size_limit=256 * 2**20)
-        good_until = 0
-        try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, record.metadata)
-                elif isinstance(record, Message):
-                    channel = channels[record.channel_id]
-                    if channel.id not in out_channel:
-                        schema = schemas.get(channel.schema_id)
-                        if schema is not None and schema.id not in out_schema:
-                            out_schema[schema.id] = writer.register_schema(
-                                schema.name, schema.encoding, schema.data
-                            )
-                        out_channel[channel.id] = writer.register_channel(
-                            channel.topic,
-                            channel.message_encoding,
-                            out_schema.get(channel.schema_id, 0),
-                            channel.metadata,
-                        )
-                    writer.add_message(
-                        out_channel[channel.id],
-                        record.log_time,
-                        record.data,
-                        record.publish_time,
-                        record.sequence,
-                    )
-                    count += 1
-                good_until = f.tell()
-        except (McapError, struct.error, EOFError, KeyError, ValueError) as exc:
-            error = str(exc) or type(exc).__name__
-        writer.finish()
-    return Recovered(count, max(0, size - good_until) if error else 0, error)

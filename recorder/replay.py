@@ -178,7 +178,10 @@ def _comparable(msg: m.Message) -> dict[str, Any]:
 def compare(recorded: list[Item], live: list[Item]) -> list[str]:
     """Lines that say, key by key, where the live outputs differ from the recorded ones."""
     lines = []
-    topics = sorted({i.key.split("/", 2)[2] for i in [*recorded, *live]} - {f"{a}/log" for a in keys.ACTORS})
+    topics = sorted(
+        {i.key.split("/", 2)[2] for i in [*recorded, *live]}
+        - {t.key().split("/", 2)[2] for t in keys.LOGS.values()}
+    )
     for topic in topics:
         old = [_comparable(i.msg) for i in recorded if i.key.endswith(topic)]
         new = [_comparable(i.msg) for i in live if i.key.endswith(topic)]
@@ -195,8 +198,9 @@ def run_replay(args: Any) -> int:
     """The `llmdrone replay` command: host a router (or join one), run the replacing actors,
     play the recording, and compare."""
     from llmdrone.actors.runtime import setup_logging, zenoh_config
+    from llmdrone.deployment import ActorSpec
     from llmdrone.recorder.mcapfile import RecordingError
-    from llmdrone.supervisor import ActorSpec, Supervisor, local_endpoint
+    from llmdrone.supervisor import Supervisor, local_endpoint
 
     setup_logging(args.verbose)
     options = Options(
@@ -265,6 +269,6 @@ def _keep(live: list[Item], sample: tuple[str, bytes]) -> None:
     topic = keys.topic_of(key)
     if topic is not None:
         try:
-            live.append(Item(time.time_ns(), key, codec.decode(payload, topic.type)))
+            live.append(Item(time.time_ns(), key, codec.decode(payload, topic.message)))
         except codec.DecodeError:
             return

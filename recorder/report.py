@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from llmdrone.actors.planner.scene import render_scene
 from llmdrone.gridplot import draw_grid, fill_cells
-from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.schemas.messages import BuildResult, Cell, DroneEvent, Observation, Plan
 
 PLANNED = "#9ecae1"
@@ -44,11 +44,11 @@ def load_build(path: Path, build_id: str | None = None) -> BuildRecord:
             else:
                 record.result = msg
     if not builds:
-        raise ValueError(f"{path} holds no build")
+        raise RecordingError(f"{path} holds no build")
     if build_id is None:
         return list(builds.values())[-1]
     if build_id not in builds:
-        raise ValueError(f"{path} holds no build {build_id!r}; it has {', '.join(builds)}")
+        raise RecordingError(f"{path} holds no build {build_id!r}; it has {', '.join(builds)}")
     return builds[build_id]
 
 
@@ -62,7 +62,7 @@ def write_report(path: Path, png: Path, build_id: str | None = None) -> BuildRec
     """Write ``png`` and, beside it, the markdown summary (same name, .md)."""
     record = load_build(path, build_id)
     if not record.plans:
-        raise ValueError(f"{path} holds no plan for the build")
+        raise RecordingError(f"{path} holds no plan for the build")
     _draw(record, png)
     png.with_suffix(".md").write_text(markdown(record))
     return record

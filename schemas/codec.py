@@ -7,6 +7,8 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from llmdrone.errors import LlmDroneError
+
 from .messages import Message
 
 T = TypeVar("T", bound=Message)
@@ -15,7 +17,7 @@ _encoder = msgspec.msgpack.Encoder()
 _json_encoder = msgspec.json.Encoder()
 
 
-class DecodeError(ValueError):
+class DecodeError(LlmDroneError):
     """A payload that is not a valid message of the expected type."""
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from llmdrone.actors.registry import NAMES
+
 from . import messages as m
 
 ROOT = "llmdrone"
@@ -23,7 +25,8 @@ class Topic:
     actor: str
     """The actor that publishes on this key, or that answers queries on it."""
     name: str
-    type: type[m.Message]
+    message: type[m.Message]
+    """The type of what travels on the key: the request, for a query topic."""
     kind: Kind = "pub"
     reply: type[m.Message] | None = None
     """For a query topic, the type of the answer."""
@@ -46,10 +49,8 @@ VISION_OBSERVATION = Topic("vision", "observation", m.Observation)
 SIM_DRONE_COMMAND = Topic("sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult)
 SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
 
-ACTORS = ("camera", "vision", "planner", "coordsync", "drone", "sim", "recorder")
-"""Every actor name. Each one also publishes LogMessage on ``<actor>/log``."""
-
-LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in ACTORS}
+LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in NAMES}
+"""Every actor publishes LogMessage on ``<actor>/log``."""
 
 TOPICS: tuple[Topic, ...] = (
     CAMERA_FRAME,

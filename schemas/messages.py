@@ -25,7 +25,7 @@ class Message(msgspec.Struct, frozen=True, tag=True, kw_only=True, forbid_unknow
 # --- camera ----------------------------------------------------------------------------------------
 
 
-class Frame(Message):
+class Frame(Message, frozen=True):
     """One encoded camera image."""
 
     stamp_ns: int
@@ -38,7 +38,7 @@ class Frame(Message):
     """The encoded image. Decoding gives a view into the received payload, not a copy."""
 
 
-class CameraInfo(Message):
+class CameraInfo(Message, frozen=True):
     """Pinhole intrinsics of a camera. Distortion follows OpenCV's (k1, k2, p1, p2, k3) order."""
 
     stamp_ns: int
@@ -55,7 +55,7 @@ class CameraInfo(Message):
 # --- planner ---------------------------------------------------------------------------------------
 
 
-class DesignRequest(Message):
+class DesignRequest(Message, frozen=True):
     """Ask the planner to plan and build a design. Sent as a query; answered by BuildAccepted."""
 
     build_id: str
@@ -65,13 +65,13 @@ class DesignRequest(Message):
     planner: str = "offline"
 
 
-class BuildAccepted(Message):
+class BuildAccepted(Message, frozen=True):
     build_id: str
     ok: bool
     error: str = ""
 
 
-class Plan(Message):
+class Plan(Message, frozen=True):
     """A design laid out on the pad: the blocks the structure should end with, and the build order."""
 
     build_id: str
@@ -96,7 +96,7 @@ class Plan(Message):
         return sorted({*self.existing_used, *self.new})
 
 
-class BuildProgress(Message):
+class BuildProgress(Message, frozen=True):
     build_id: str
     stamp_ns: int
     phase: Literal["planning", "placing", "verifying", "replanning", "done", "failed"]
@@ -108,7 +108,7 @@ class BuildProgress(Message):
     text: str = ""
 
 
-class BuildResult(Message):
+class BuildResult(Message, frozen=True):
     build_id: str
     ok: bool
     request: str
@@ -136,7 +136,7 @@ class BuildResult(Message):
     cost_usd: float = 0.0
 
 
-class LlmExchange(Message):
+class LlmExchange(Message, frozen=True):
     """One prompt and answer between the planner and a model. The replay planner answers from
     these. API keys are never part of it."""
 
@@ -168,7 +168,7 @@ class LlmExchange(Message):
 # --- placing ---------------------------------------------------------------------------------------
 
 
-class PlaceRequest(Message):
+class PlaceRequest(Message, frozen=True):
     """Planner to coordsync: put one block on a cell. Sent as a query; answered by PlaceResult."""
 
     build_id: str
@@ -176,7 +176,7 @@ class PlaceRequest(Message):
     cell: Cell
 
 
-class DroneTarget(Message):
+class DroneTarget(Message, frozen=True):
     """Coordsync to drone: pick a block from supply and drop it at a world point."""
 
     build_id: str
@@ -184,14 +184,14 @@ class DroneTarget(Message):
     drop_m: Vec3
 
 
-class PlaceResult(Message):
+class PlaceResult(Message, frozen=True):
     build_id: str
     action_id: int
     ok: bool
     error: str = ""
 
 
-class DroneEvent(Message):
+class DroneEvent(Message, frozen=True):
     """A step of a pickup and drop-off. Vision frames its before and after images on these."""
 
     build_id: str
@@ -203,7 +203,7 @@ class DroneEvent(Message):
     position_m: Vec3
 
 
-class DroneCommand(Message):
+class DroneCommand(Message, frozen=True):
     """Drone actor to the flying vehicle (here the sim). Sent as a query; answered when done."""
 
     kind: Literal["goto", "grab", "release"]
@@ -211,7 +211,7 @@ class DroneCommand(Message):
     speed_m_s: float = 0.5
 
 
-class DroneCommandResult(Message):
+class DroneCommandResult(Message, frozen=True):
     ok: bool
     position_m: Vec3
     error: str = ""
@@ -220,7 +220,7 @@ class DroneCommandResult(Message):
 # --- vision ----------------------------------------------------------------------------------------
 
 
-class Observation(Message):
+class Observation(Message, frozen=True):
     """What vision saw change on the pad across one drop-off."""
 
     build_id: str
@@ -237,7 +237,7 @@ class Observation(Message):
 # --- sim ground truth (never read by vision) --------------------------------------------------------
 
 
-class SimTruth(Message):
+class SimTruth(Message, frozen=True):
     stamp_ns: int
     blocks_on_pad: list[Cell]
     drone_m: Vec3
@@ -247,7 +247,7 @@ class SimTruth(Message):
 # --- every actor -----------------------------------------------------------------------------------
 
 
-class LogMessage(Message):
+class LogMessage(Message, frozen=True):
     stamp_ns: int
     actor: str
     level: Literal["debug", "info", "warning", "error"]

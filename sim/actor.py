@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import argparse
 
+from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas.messages import Cell
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--grid", type=int, default=10, help="cells per side of the pad (default 10)")
+    add_grid_argument(parser)
     parser.add_argument("--fps", type=float, default=5.0, help="camera frames per second (default 5)")
     parser.add_argument("--width", type=int, default=640, help="camera image width in pixels")
     parser.add_argument("--height", type=int, default=480, help="camera image height in pixels")

@@ -153,7 +153,8 @@ class Sim:
         cam = self.camera
         rgb = world.render(cam.width_px, cam.height_px, cam.view(), cam.projection())
         ok, jpeg = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 92])
-        assert ok, "OpenCV failed to encode a frame"
+        if not ok:
+            raise RuntimeError("OpenCV failed to encode a frame")
         stamp = time.time_ns()
         self.actor.publish(
             keys.CAMERA_FRAME,
@@ -164,7 +165,7 @@ class Sim:
                 format="jpeg",
                 width_px=cam.width_px,
                 height_px=cam.height_px,
-                data=jpeg.tobytes(),
+                data=memoryview(jpeg.tobytes()),
             ),
         )
         if (seq - 1) % max(1, round(self.fps)) == 0:

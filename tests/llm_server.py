@@ -454,6 +454,7 @@ def _anthropic_answer(
     if _thinking(body.get("thinking"), model, body["max_tokens"]) != "off" and not tool:
         content.append({"type": "thinking", "thinking": "", "signature": secrets.token_hex(16)})
     limit = body["max_tokens"]
+    stop: str | None
     if reply.refuse:
         stop, output = "refusal", 12
     elif tool:

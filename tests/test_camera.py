@@ -15,7 +15,7 @@ from tests.conftest import actor
 
 
 def write_video(path, frames: int = 10) -> None:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 10, (160, 120))
     assert writer.isOpened()
     for i in range(frames):
         image = np.full((120, 160, 3), 20 * i, np.uint8)

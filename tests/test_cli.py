@@ -3,7 +3,8 @@ import sys
 
 import pytest
 
-from llmdrone.cli import ACTOR_MODULES, main
+from llmdrone.actors.registry import NAMES
+from llmdrone.cli import main
 from tests.conftest import free_endpoint
 
 SUBCOMMANDS = ["up", "actor", "build", "demo", "record", "report", "eval"]
@@ -23,7 +24,7 @@ def test_top_level_help_lists_every_subcommand(capsys):
 
 
 @pytest.mark.parametrize(
-    "argv", [[s] for s in SUBCOMMANDS] + [["actor", a] for a in ACTOR_MODULES] + [["eval", "plans"]]
+    "argv", [[s] for s in SUBCOMMANDS] + [["actor", a] for a in NAMES] + [["eval", "plans"]]
 )
 def test_every_subcommand_explains_itself(argv, capsys):
     text = help_of(argv, capsys)

@@ -7,8 +7,8 @@ import time
 import pytest
 from mcap.reader import make_reader
 
+from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.actors.runtime import QueryError
-from llmdrone.cli import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
@@ -83,7 +83,7 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
                 continue
             topic = keys.topic_of(channel.topic)
             assert topic is not None and channel.metadata["key_expr"] == channel.topic
-            decoded = codec.from_json(message.data, topic.type)
+            decoded = codec.from_json(message.data, topic.message)
             if isinstance(decoded, m.Plan):
                 plans.append(decoded)
     assert summary is not None and summary.statistics.message_count == sum(counts.values())

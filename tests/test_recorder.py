@@ -90,7 +90,7 @@ def test_a_truncated_or_empty_recording_is_a_clear_error(tmp_path):
     path = tmp_path / "b.mcap"
     recorder = McapRecorder(path)
     recorder.close()
-    with pytest.raises(ValueError, match="holds no build"):
+    with pytest.raises(RecordingError, match="holds no build"):
         load_build(path)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
@@ -106,7 +106,9 @@ def test_split_by_size_and_lz4_and_metadata(tmp_path):
     recorder = McapRecorder(
         tmp_path / "big.mcap", compression="lz4", split=Split(max_bytes=20_000), chunk_size=4_000
     )
-    frame = m.Frame(stamp_ns=1, camera="c", seq=0, format="jpeg", width_px=1, height_px=1, data=bytes(5000))
+    frame = m.Frame(
+        stamp_ns=1, camera="c", seq=0, format="jpeg", width_px=1, height_px=1, data=memoryview(bytes(5000))
+    )
     for i in range(20):
         recorder.write(keys.CAMERA_FRAME.key("lab"), frame, i)
     recorder.write(keys.PLANNER_RESULT.key("lab"), RESULT, 99)

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from llmdrone.cli import SIM_DEPLOYMENT
+from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
-from llmdrone.recorder.mcapfile import RecordingError, read_messages, recover
+from llmdrone.recorder.mcapfile import RecordingError, read_messages
+from llmdrone.recorder.recover import recover
 from tests.conftest import actor, free_endpoint, llmdrone_up, wait_until
 
 FOXGLOVE_FIELDS = {

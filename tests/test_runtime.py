@@ -133,10 +133,9 @@ def test_garbage_is_logged_and_dropped_and_the_actor_keeps_running(router, site)
         pub.publish_bytes(keys.PLANNER_PROGRESS.key(site), b"\x93garbage")
         warning = logs.get(timeout=5)
         assert warning.level == "warning" and keys.PLANNER_PROGRESS.key(site) in warning.text
-        with pytest.raises(QueryError, match="not a valid DesignRequest"):
-            pub.session.get(keys.PLANNER_BUILD.key(site), payload=b"junk", timeout=5)
-            for reply in pub.session.get(keys.PLANNER_BUILD.key(site), payload=b"junk", timeout=5):
-                raise QueryError(reply.err.payload.to_bytes().decode())
+        (reply,) = list(pub.session.get(keys.PLANNER_BUILD.key(site), payload=b"junk", timeout=5))
+        assert reply.ok is None, "garbage gets an error reply, not an answer"
+        assert "not a valid DesignRequest" in reply.err.payload.to_bytes().decode()
         pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
         assert got.get(timeout=5) == PROGRESS
         assert got.empty()

@@ -7,7 +7,9 @@ from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 
 SAMPLES: list[m.Message] = [
-    m.Frame(stamp_ns=1, camera="c", seq=2, format="jpeg", width_px=4, height_px=3, data=b"\xff\xd8"),
+    m.Frame(
+        stamp_ns=1, camera="c", seq=2, format="jpeg", width_px=4, height_px=3, data=memoryview(b"\xff\xd8")
+    ),
     m.CameraInfo(
         stamp_ns=1,
         camera="c",
@@ -95,7 +97,7 @@ def test_msgpack_and_json_round_trip(msg):
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda s: type(s).__name__)
 def test_messages_are_frozen_and_tagged(msg):
     with pytest.raises(AttributeError):
-        msg.stamp_ns = 0  # type: ignore[misc]
+        msg.stamp_ns = 0
     assert msgspec.msgpack.decode(codec.encode(msg))["type"] == type(msg).__name__
 
 

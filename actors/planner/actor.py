@@ -9,7 +9,13 @@ from pathlib import Path
 import msgspec
 
 from llmdrone.actors.planner.backends import BACKENDS, PlanningError, make_backend
-from llmdrone.actors.planner.config import ConfigError, PlannerConfig, ReplaySettings, load_config
+from llmdrone.actors.planner.config import (
+    ConfigError,
+    PlannerConfig,
+    ReplaySettings,
+    add_config_argument,
+    load_config,
+)
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
@@ -64,13 +70,7 @@ class PlannerActor:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--planner-config",
-        type=Path,
-        default=None,
-        metavar="TOML",
-        help="planner settings: models, endpoints, retries, repairs (see deploy/planner.toml)",
-    )
+    add_config_argument(parser)
     parser.add_argument(
         "--replay",
         type=Path,

@@ -16,7 +16,7 @@ import json
 import os
 from typing import Any
 
-from llmdrone.actors.planner.backends import Answer
+from llmdrone.actors.planner.backends import Answer, Stop
 from llmdrone.actors.planner.config import AnthropicSettings, PlannerConfig
 from llmdrone.actors.planner.errors import PlanningError
 from llmdrone.actors.planner.llm import Call, Provider, call_with_retries
@@ -27,7 +27,11 @@ KEY_ENV = "ANTHROPIC_API_KEY"
 ALWAYS_THINKING = ("claude-fable-5", "claude-mythos-5")
 # The largest max_tokens each model accepts, from Anthropic's model overview; 128K otherwise.
 MAX_OUTPUT = {"claude-haiku-4-5": 64_000, "claude-sonnet-4-5": 64_000, "claude-opus-4-1": 32_000}
-STOPS = {"max_tokens": "truncated", "model_context_window_exceeded": "truncated", "refusal": "refused"}
+STOPS: dict[str, Stop] = {
+    "max_tokens": "truncated",
+    "model_context_window_exceeded": "truncated",
+    "refusal": "refused",
+}
 
 
 def answer_format(settings: AnthropicSettings) -> str:

@@ -22,6 +22,8 @@ from llmdrone.schemas.keys import PLANNER_LLM
 from llmdrone.schemas.messages import LlmExchange
 
 BACKENDS = ("offline", "anthropic", "openai", "replay")
+Stop = Literal["end", "truncated", "refused"]
+"""How an answer ended: complete, cut off at its token limit, or refused."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,7 @@ class Answer:
     model: str
     """The model id the service answered with, often dated (gpt-4o-2024-08-06)."""
     usage: Usage = field(default_factory=Usage)
-    stop: Literal["end", "truncated", "refused"] = "end"
+    stop: Stop = "end"
     stop_reason: str = ""
     """The provider's own word for how the answer ended (end_turn, max_tokens, length, ...)."""
 
@@ -113,8 +115,14 @@ class ReplayBackend:
             exchange.cache_read_tokens,
             exchange.cache_write_tokens,
         )
-        stop = exchange.stop if exchange.stop in ("end", "truncated", "refused") else "end"
-        return Answer(exchange.answer, exchange.model, usage, stop)  # type: ignore[arg-type]
+        stop: Stop = (
+            "truncated"
+            if exchange.stop == "truncated"
+            else "refused"
+            if exchange.stop == "refused"
+            else "end"
+        )
+        return Answer(exchange.answer, exchange.model, usage, stop)
 
 
 def make_backend(name: str, config: PlannerConfig | None = None) -> PlannerBackend:

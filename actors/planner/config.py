@@ -3,12 +3,14 @@ so no file is needed for the offline planner."""
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 from typing import Literal
 
 import msgspec
 
 from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Price
+from llmdrone.errors import LlmDroneError
 
 
 class AnthropicSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -63,7 +65,7 @@ class PlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """US dollars per million tokens, by model family (see pricing.py)."""
 
 
-class ConfigError(ValueError):
+class ConfigError(LlmDroneError):
     pass
 
 
@@ -80,3 +82,17 @@ def load_config(path: Path | None) -> PlannerConfig:
         raise ConfigError(f"planner config {path}: deadline_s must be above 0")
     # A [prices] table adds to the built-in prices and overrides them, family by family.
     return msgspec.structs.replace(config, prices={**DEFAULT_PRICES, **config.prices})
+
+
+def add_config_argument(parser: argparse.ArgumentParser, *flags: str) -> None:
+    """--planner-config (and any other flags given), declared once for every command that plans."""
+    parser.add_argument(
+        "--planner-config",
+        *flags,
+        dest="planner_config",
+        type=Path,
+        default=None,
+        metavar="TOML",
+        help="planner settings: models, endpoints, deadline, retries, repairs, prices "
+        "(see deploy/planner.toml)",
+    )

@@ -3,8 +3,10 @@ Every message is written for the user: what happened, and what to do."""
 
 from __future__ import annotations
 
+from llmdrone.errors import LlmDroneError
 
-class PlanningError(RuntimeError):
+
+class PlanningError(LlmDroneError):
     """No plan could be had; the text says why."""
 
 

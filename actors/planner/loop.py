@@ -6,12 +6,15 @@ from __future__ import annotations
 import threading
 import time
 
+import msgspec
+
 from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
 from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     BuildProgress,
@@ -29,7 +32,7 @@ OBSERVATION_TIMEOUT_S = 20.0
 MAX_REPLANS = 10
 
 
-class BuildFailed(RuntimeError):
+class BuildFailed(LlmDroneError):
     pass
 
 
@@ -190,17 +193,11 @@ class Build:
     def _continue_plan(self, done: Cell) -> None:
         """The block landed where planned: the same plan goes on without that cell."""
         plan = self.plans[-1]
-        self.plans[-1] = Plan(
-            build_id=plan.build_id,
-            revision=plan.revision,
-            title=plan.title,
-            grid=plan.grid,
+        self.plans[-1] = msgspec.structs.replace(
+            plan,
             new=[c for c in plan.new if c != done],
             existing_used=[*plan.existing_used, done],
             occupied=sorted({*plan.occupied, done}),
-            reasoning=plan.reasoning,
-            cause=plan.cause,
-            planner=plan.planner,
         )
 
     def _progress(self, phase: str, text: str) -> None:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from llmdrone.actors.planner.font import GLYPHS
 from llmdrone.actors.planner.layout import bounds, build_order, relayout, shifted
 from llmdrone.actors.planner.shapes import SHAPES, Cells, Shape, border, from_picture
+from llmdrone.errors import LlmDroneError
 from llmdrone.schemas.messages import Cell
 
 _NUMBERS = (
@@ -35,7 +36,7 @@ _WHOLE_PAD = re.compile(r"\b(grid|pad|edge|edges|perimeter)\b")
 _LARGEST = re.compile(r"\b(largest|biggest|as large as|as big as|fill|whole|entire|full)\b")
 
 
-class NotUnderstood(ValueError):
+class NotUnderstood(LlmDroneError):
     """A request outside the offline planner's vocabulary, or one that cannot fit the grid."""
 
 
@@ -84,9 +85,9 @@ def _normalise(text: str) -> str:
 def _part(text: str, grid: int, occupied: Cells, request: str) -> Design:
     """One part of a request: the first reading below that matches, or NotUnderstood."""
     explicit = [(int(x), int(y)) for x, y in _CELL.findall(text)]
-    name, shape = _find_shape(text)
+    found = _find_shape(text)
     if _AROUND.search(text) and not explicit:
-        return _around(text, grid, occupied, name)
+        return _around(text, grid, occupied, found[0] if found else None)
     if match := _GLYPH.search(text):
         char = (match.group(1) or match.group(2)).upper()
         rest = _GLYPH.sub(" ", text)
@@ -100,13 +101,14 @@ def _part(text: str, grid: int, occupied: Cells, request: str) -> Design:
         )
     if line := _line(text, grid, explicit):
         return line
-    if shape is None:
+    if found is None:
         if explicit:
             return Design("explicit cells", set(explicit))
         raise NotUnderstood(
             f"the offline planner does not understand {text!r} in {request!r}. It knows {vocabulary()}. "
             "Use an LLM planner for anything else."
         )
+    name, shape = found
     rest = text
     for word in shape.words:
         rest = rest.replace(word, " ")
@@ -139,11 +141,11 @@ def _placed(
     return Design(title, shifted(draw(w, h), dx, dy))
 
 
-def _find_shape(text: str) -> tuple[str, Shape] | tuple[None, None]:
+def _find_shape(text: str) -> tuple[str, Shape] | None:
     for name, shape in SHAPES.items():
         if any(re.search(rf"\b{re.escape(word)}", text) for word in shape.words):
             return name, shape
-    return None, None
+    return None
 
 
 def _line(text: str, grid: int, explicit: list[Cell]) -> Design | None:

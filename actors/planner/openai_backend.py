@@ -15,7 +15,7 @@ import re
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
-from llmdrone.actors.planner.backends import Answer
+from llmdrone.actors.planner.backends import Answer, Stop
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.errors import LlmRejected, PlanningError
 from llmdrone.actors.planner.llm import Call, Provider, call_with_retries
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 OPENAI_HOST = "api.openai.com"
 # OpenAI's reasoning models refuse max_tokens and spend part of the limit on reasoning.
 REASONING_MODELS = re.compile(r"^(o\d|gpt-5)")
-STOPS = {"length": "truncated", "content_filter": "refused"}
+STOPS: dict[str, Stop] = {"length": "truncated", "content_filter": "refused"}
 
 
 def normalise_base_url(url: str) -> str:

@@ -32,6 +32,7 @@ from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import PlanningContext
 from llmdrone.actors.planner.scene import iou
+from llmdrone.errors import LlmDroneError
 from llmdrone.gridplot import draw_grid, fill_cells
 from llmdrone.schemas.messages import Cell
 
@@ -44,7 +45,7 @@ class Case(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     existing: list[Cell] = msgspec.field(default_factory=list)
 
 
-class SuiteError(ValueError):
+class SuiteError(LlmDroneError):
     pass
 
 

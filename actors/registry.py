@@ -1,0 +1,93 @@
+"""Every actor of the system, once. The CLI's `actor` commands, `up` and `demo`, the supervisor,
+replay's --replace and the key module all take their lists from here."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from dataclasses import dataclass
+from types import ModuleType
+
+
+@dataclass(frozen=True)
+class ActorEntry:
+    name: str
+    module: str
+    """Holds the actor's add_arguments and run (see the package docstring of actors/)."""
+    help: str
+    takes_grid: bool
+    """Takes the pad's size as --grid; `up` passes its own."""
+    in_sim_deployment: bool
+    """Started by `up` and `demo` on one host by default."""
+
+
+REGISTRY: tuple[ActorEntry, ...] = (
+    ActorEntry(
+        "sim",
+        "llmdrone.sim.actor",
+        "the pybullet world: stands in for the camera and the physical drone",
+        takes_grid=True,
+        in_sim_deployment=True,
+    ),
+    ActorEntry(
+        "camera",
+        "llmdrone.actors.camera",
+        "publishes frames from an OpenCV device or a video file",
+        takes_grid=False,
+        in_sim_deployment=False,
+    ),
+    ActorEntry(
+        "vision",
+        "llmdrone.actors.vision",
+        "finds the pad by its AprilTags and reports where each block landed",
+        takes_grid=True,
+        in_sim_deployment=True,
+    ),
+    ActorEntry(
+        "planner",
+        "llmdrone.actors.planner.actor",
+        "plans designs with an LLM or offline, and runs the build loop",
+        takes_grid=False,
+        in_sim_deployment=True,
+    ),
+    ActorEntry(
+        "coordsync",
+        "llmdrone.actors.coordsync",
+        "turns pad cells into world coordinates for the drone",
+        takes_grid=True,
+        in_sim_deployment=True,
+    ),
+    ActorEntry(
+        "drone",
+        "llmdrone.actors.drone",
+        "flies pickups and drop-offs",
+        takes_grid=True,
+        in_sim_deployment=True,
+    ),
+    ActorEntry(
+        "recorder",
+        "llmdrone.recorder.actor",
+        "writes every message to an MCAP file",
+        takes_grid=True,
+        in_sim_deployment=True,
+    ),
+)
+ACTORS = {entry.name: entry for entry in REGISTRY}
+NAMES = tuple(ACTORS)
+SIM_DEPLOYMENT = tuple(entry.name for entry in REGISTRY if entry.in_sim_deployment)
+DEFAULT_GRID = 10
+
+
+def load(name: str) -> ModuleType:
+    return importlib.import_module(ACTORS[name].module)
+
+
+def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GRID) -> None:
+    """The pad's size, declared the same way by every actor that takes it, and by `up`."""
+    parser.add_argument(
+        "--grid",
+        type=int,
+        default=default,
+        metavar="N",
+        help=f"cells per side of the pad (default {default})",
+    )
