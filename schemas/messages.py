@@ -160,7 +160,7 @@ class LlmExchange(Message, frozen=True):
     attempts: int = 1
     """HTTP requests this answer took, failed ones included."""
     stop: str = "end"
-    """end, truncated (cut off at the token limit) or refused."""
+    """end, truncated (cut off at the token limit), refused, or overflow (context window full)."""
     max_tokens: int = 0
     """The answer's token limit."""
 

@@ -119,20 +119,25 @@ class ClaudeModel:
     sampling: bool
     """Accepts non-default temperature, top_p and top_k."""
     prefill: bool
+    effort: bool
+    """Accepts output_config.effort."""
 
 
+_HAIKU = ClaudeModel("claude-haiku-4-5-20251001", 64_000, 4096, "off", True, True, True, False)
+_FABLE = ClaudeModel("claude-fable-5", 128_000, 2048, "always", False, False, False, True)
 CLAUDE_MODELS = {
     # Sonnet 5's minimum cacheable prefix is not in the caching table; assumed as for Opus 4.7,
     # whose tokenizer it shares.
-    "claude-sonnet-5": ClaudeModel("claude-sonnet-5", 128_000, 4096, "adaptive", False, False, False),
-    "claude-sonnet-4-6": ClaudeModel("claude-sonnet-4-6", 128_000, 2048, "off", True, True, False),
-    "claude-opus-4-8": ClaudeModel("claude-opus-4-8", 128_000, 4096, "off", False, False, False),
-    "claude-opus-4-7": ClaudeModel("claude-opus-4-7", 128_000, 4096, "off", False, False, False),
-    "claude-haiku-4-5": ClaudeModel("claude-haiku-4-5-20251001", 64_000, 4096, "off", True, True, True),
-    "claude-haiku-4-5-20251001": ClaudeModel(
-        "claude-haiku-4-5-20251001", 64_000, 4096, "off", True, True, True
-    ),
-    "claude-fable-5": ClaudeModel("claude-fable-5", 128_000, 2048, "always", False, False, False),
+    "claude-sonnet-5": ClaudeModel("claude-sonnet-5", 128_000, 4096, "adaptive", False, False, False, True),
+    "claude-sonnet-4-6": ClaudeModel("claude-sonnet-4-6", 128_000, 2048, "off", True, True, False, True),
+    "claude-opus-4-8": ClaudeModel("claude-opus-4-8", 128_000, 4096, "off", False, False, False, True),
+    "claude-opus-4-7": ClaudeModel("claude-opus-4-7", 128_000, 4096, "off", False, False, False, True),
+    "claude-opus-4-6": ClaudeModel("claude-opus-4-6", 128_000, 4096, "off", True, True, False, True),
+    "claude-opus-4-5": ClaudeModel("claude-opus-4-5-20251101", 64_000, 4096, "off", True, True, True, True),
+    "claude-haiku-4-5": _HAIKU,
+    "claude-haiku-4-5-20251001": _HAIKU,
+    "claude-fable-5": _FABLE,
+    "claude-mythos-5": dataclasses.replace(_FABLE, served_as="claude-mythos-5"),
 }
 """Served today. Retired models, claude-sonnet-4-5 (end of November 2026) among them, answer 404."""
 
@@ -164,7 +169,8 @@ def _anthropic_validate(body: Any) -> ClaudeModel:
     names = _anthropic_tools(tools)
     choice = body.get("tool_choice")
     forced = _anthropic_tool_choice(choice, names)
-    _output_config(body.get("output_config"))
+    config = body.get("output_config")
+    _output_config(config)
     if _cache_breakpoints(body) > 4:
         raise Rejected(
             400, "invalid_request_error", "A maximum of 4 blocks with cache_control may be provided."
@@ -178,6 +184,10 @@ def _anthropic_validate(body: Any) -> ClaudeModel:
             "invalid_request_error",
             f"max_tokens: {max_tokens} > {model.max_output}, which is the maximum allowed number of "
             f"output tokens for {body['model']}",
+        )
+    if config and config.get("effort") is not None and not model.effort:
+        raise Rejected(
+            400, "invalid_request_error", f"output_config.effort: is not supported for {body['model']}"
         )
     thinking = _thinking(body.get("thinking"), model, max_tokens)
     if forced and thinking in ("enabled", "adaptive"):
@@ -538,6 +548,8 @@ class Profile:
     json_schema: bool = True
     cached_tokens: bool = False
     max_output: int = 32_768
+    model_max_output: tuple[tuple[str, int], ...] = ()
+    """Models whose output limit is not max_output."""
     unknown_model: tuple[int, dict[str, Any]] = (404, {})
 
 
@@ -554,6 +566,7 @@ PROFILES = {
         ("max_tokens", "max_completion_tokens"),
         cached_tokens=True,
         max_output=16_384,
+        model_max_output=(("gpt-5", 128_000), ("o3", 100_000)),
         unknown_model=(
             404,
             {
@@ -619,6 +632,23 @@ PROFILES = {
     ),
 }
 REASONING = re.compile(r"^(o\d|gpt-5)")
+GEMINI_BAD_KEY = [
+    {
+        "error": {
+            "code": 400,
+            "message": "API key not valid. Please pass a valid API key.",
+            "status": "INVALID_ARGUMENT",
+            "details": [
+                {
+                    "@type": "type.googleapis.com/google.rpc.ErrorInfo",
+                    "reason": "API_KEY_INVALID",
+                    "domain": "googleapis.com",
+                }
+            ],
+        }
+    }
+]
+"""Gemini's answer to a missing or wrong key: HTTP 400, not 401, wrapped in a list."""
 OPENAI_FIELDS = {
     "model", "messages", "max_tokens", "max_completion_tokens", "response_format", "temperature",
     "top_p", "n", "stream", "stop", "seed", "tools", "tool_choice", "reasoning_effort", "user",
@@ -680,11 +710,12 @@ def _openai_validate(body: Any, profile: Profile) -> str:
                 f"Invalid '{name}': integer below minimum value.",
                 "integer_below_min_value",
             )
-        if value > profile.max_output:
+        most = dict(profile.model_max_output).get(model, profile.max_output)
+        if value > most:
             raise Rejected(
                 400,
                 "invalid_request_error",
-                f"{name} is too large: {value}. This model supports at most {profile.max_output} completion "
+                f"{name} is too large: {value}. This model supports at most {most} completion "
                 f"tokens, whereas you provided {value}.",
                 "invalid_value",
             )
@@ -937,6 +968,8 @@ class LlmServer:
         key = auth.removeprefix("Bearer ") if auth.startswith("Bearer ") else ""
         try:
             needed = self.profile.key == "required" or (self.profile.key == "optional" and self.api_key)
+            if needed and key != self.api_key and self.profile is PROFILES["gemini"]:
+                raise Rejected(400, "", json.dumps(GEMINI_BAD_KEY), "raw")
             if needed and not key:
                 raise Rejected(
                     401,

@@ -127,7 +127,7 @@ def test_the_shipped_suite_runs_against_the_strict_stand_in(tmp_path, planner):
                              "reasoning": "", "recoverable": True}))  # fmt: skip
     with LlmServer(answers) as server:
         config = tmp_path / "planner.toml"
-        config.write_text(f'[openai]\nbase_url = "{server.url}"\n')
+        config.write_text(f'[openai]\nbase_url = "{server.url}"\napi_key_env = "OPENAI_API_KEY"\n')
         env = {"ANTHROPIC_API_KEY": TEST_KEY, "OPENAI_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
         result, out = eval_plans(
             tmp_path, lines, "--planner", planner, "--trials", "1", "--config", str(config), env=env

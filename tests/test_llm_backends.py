@@ -64,9 +64,10 @@ def anthropic_planner(
     return Planner(AnthropicBackend(config), config, on_exchange=on_exchange)
 
 
-def openai_planner(server: LlmServer, base="/v1", **settings) -> Planner:
+def openai_planner(server: LlmServer, base="/v1", api_key_env="OPENAI_API_KEY", **settings) -> Planner:
+    settings = {"max_retries": 2, **settings}
     config = PlannerConfig(
-        openai=OpenAISettings(base_url=server.url + base, **{"max_retries": 2, **settings})
+        openai=OpenAISettings(base_url=server.url + base, api_key_env=api_key_env, **settings)
     )
     return Planner(OpenAIBackend(config), config)
 
@@ -176,9 +177,10 @@ def test_dated_model_ids_are_priced():
     assert price_for("claude-haiku-4-5-20251001", DEFAULT_PRICES) == DEFAULT_PRICES["claude-haiku-4-5"]
     assert price_for("gpt-4o-2024-08-06", DEFAULT_PRICES) == DEFAULT_PRICES["gpt-4o"]
     assert price_for("gpt-4o-mini-2024-07-18", DEFAULT_PRICES) == DEFAULT_PRICES["gpt-4o-mini"]
-    assert price_for("claude-opus-4-1-20250805", DEFAULT_PRICES).input_per_mtok == 15.0
-    assert price_for("claude-opus-4-8", DEFAULT_PRICES).input_per_mtok == 5.0
-    assert price_for("mystery-model", DEFAULT_PRICES) is None
+    assert price_for("claude-opus-4-1-20250805", DEFAULT_PRICES) == DEFAULT_PRICES["claude-opus-4-1"]
+    assert price_for("gpt-5-mini-2025-08-07", DEFAULT_PRICES) == DEFAULT_PRICES["gpt-5-mini"]
+    for cousin in ("claude-sonnet-5-5", "gpt-5-pro", "mystery-model"):
+        assert price_for(cousin, DEFAULT_PRICES) is None, "never priced as a cousin"
 
 
 # --- Anthropic: truncation -------------------------------------------------------------------------
@@ -211,6 +213,22 @@ def test_a_cut_off_answer_is_asked_again_with_a_larger_budget():
         draft = planner.plan(PlanningContext("fill the whole pad", 20))
     assert len(draft.new_cells) == 400
     assert [r.body["max_tokens"] for r in server.requests] == [2000, 4000]
+
+
+def test_effort_goes_only_to_models_that_take_it():
+    with LlmServer([plan(GOOD), plan(GOOD)]) as server:
+        anthropic_planner(server, model="claude-fable-5").plan(CTX)
+        anthropic_planner(server, model="claude-haiku-4-5", answer="structured").plan(CTX)
+    fable, haiku = (r.body["output_config"] for r in server.requests)
+    assert fable["effort"] == "low" and "effort" not in haiku
+    assert [r.status for r in server.requests] == [200, 200]
+
+
+def test_a_long_answer_gets_a_longer_timeout():
+    from llmdrone.actors.planner.llm import attempt_timeout
+
+    assert attempt_timeout(60, 2000) == 60
+    assert attempt_timeout(60, 1024 + 12 * 2500) == pytest.approx(31024 / 40)
 
 
 def test_a_refusal_is_its_own_error():
@@ -255,7 +273,7 @@ def test_latency_is_of_each_attempt_without_the_back_off():
 
 def test_a_timeout_fails_in_bounded_time():
     with LlmServer([plan(GOOD, delay_s=3.0)] * 3) as server:
-        planner = anthropic_planner(server, timeout_s=0.3, max_retries=1)
+        planner = anthropic_planner(server, timeout_s=0.3, max_retries=1, max_tokens=10)
         start = time.monotonic()
         with pytest.raises(
             LlmUnavailable, match=r"failed 2 times in a row; the last: no answer within 0\.3 s"
@@ -363,7 +381,7 @@ def test_openai_strict_structured_outputs():
 
 def test_a_server_without_structured_outputs_gets_json_mode(caplog):
     with LlmServer([plan(GOOD), plan(GOOD)], profile="llamacpp", api_key=None, json_schema=False) as server:
-        planner = openai_planner(server, model="local")
+        planner = openai_planner(server, model="local", api_key_env="")
         planner.plan(CTX)
         planner.plan(CTX)
     formats = [(r.status, r.body["response_format"]["type"]) for r in server.requests]
@@ -384,12 +402,38 @@ def test_no_key_for_a_remote_endpoint_is_an_error_before_any_request(monkeypatch
         OpenAIBackend(PlannerConfig())
 
 
-def test_a_local_server_needs_no_key_and_gets_none(monkeypatch):
-    monkeypatch.delenv("OPENAI_API_KEY")
+def test_the_openai_key_never_goes_to_another_host_by_default():
+    gemini = OpenAISettings(base_url="https://generativelanguage.googleapis.com/v1beta/openai/")
+    with pytest.raises(PlanningError, match=r"sends no key to https://generativelanguage.*set api_key_env"):
+        OpenAIBackend(PlannerConfig(openai=gemini))
+
+
+def test_a_local_server_needs_no_key_and_gets_none():
+    """OPENAI_API_KEY is set, and still not sent to a server on this machine."""
     with LlmServer([plan(GOOD)], profile="ollama", api_key=None) as server:
-        planner = openai_planner(server, model="llama3.1:8b")
+        planner = openai_planner(server, model="llama3.1:8b", api_key_env="auto")
         planner.plan(CTX)
     assert "authorization" not in server.requests[0].headers
+
+
+def test_a_password_in_the_base_url_stays_out_of_messages():
+    script = [Fail(500, "server_error", should_retry=False)]
+    with LlmServer(script, profile="vllm", api_key=None) as server:
+        url = server.url.replace("http://", "http://user:hunter2@")
+        settings = OpenAISettings(base_url=url, api_key_env="", model="Qwen/Qwen2.5-7B-Instruct")
+        config = PlannerConfig(openai=settings)
+        with pytest.raises(LlmUnavailable) as caught:
+            Planner(OpenAIBackend(config), config).plan(CTX)
+    assert "hunter2" not in str(caught.value) and server.url in str(caught.value)
+
+
+def test_a_wrong_gemini_key_is_an_auth_error():
+    """Gemini answers a bad key with HTTP 400 INVALID_ARGUMENT, reason API_KEY_INVALID."""
+    with LlmServer([plan(GOOD)], profile="gemini", api_key="AIza-the-right-one") as server:
+        planner = openai_planner(server, base="/v1beta/openai/", model="gemini-2.5-flash")
+        with pytest.raises(LlmAuthFailed, match=r"refused the key \(HTTP 400 INVALID_ARGUMENT\)"):
+            planner.plan(CTX)
+    assert len(server.requests) == 1
 
 
 def test_a_wrong_key_never_shows_its_masked_tail(caplog):

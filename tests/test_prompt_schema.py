@@ -37,7 +37,8 @@ def requests_sent(monkeypatch):
             Planner(AnthropicBackend(config), config).plan(PlanningContext("a dot", 3))
         bodies += [r.body for r in server.requests]
     with LlmServer([plan(GOOD)]) as server:
-        config = PlannerConfig(openai=OpenAISettings(base_url=server.url, model="gpt-4o"))
+        settings = OpenAISettings(base_url=server.url, model="gpt-4o", api_key_env="OPENAI_API_KEY")
+        config = PlannerConfig(openai=settings)
         Planner(OpenAIBackend(config), config).plan(PlanningContext("a dot", 3))
     bodies += [r.body for r in server.requests]
     assert os.environ["ANTHROPIC_API_KEY"] == TEST_KEY

@@ -19,17 +19,31 @@ from typing import Any
 from llmdrone.actors.planner.backends import Answer, Stop
 from llmdrone.actors.planner.config import AnthropicSettings, PlannerConfig
 from llmdrone.actors.planner.errors import PlanningError
-from llmdrone.actors.planner.llm import Call, Provider, call_with_retries
+from llmdrone.actors.planner.llm import (
+    CONNECT_TIMEOUT_S,
+    Call,
+    Provider,
+    attempt_timeout,
+    call_with_retries,
+)
 from llmdrone.actors.planner.pricing import Usage
 from llmdrone.actors.planner.prompt import PLAN_SCHEMA, TOOL_NAME, PlanningContext, system_prompt
 
 KEY_ENV = "ANTHROPIC_API_KEY"
 ALWAYS_THINKING = ("claude-fable-5", "claude-mythos-5")
+# Models that take output_config.effort, from Anthropic's migration guide; others answer 400.
+TAKES_EFFORT = ("claude-fable-5", "claude-mythos-5", "claude-sonnet-5", "claude-sonnet-4-6", "claude-opus-4-")
+NO_EFFORT = ("claude-opus-4-0", "claude-opus-4-1")
 # The largest max_tokens each model accepts, from Anthropic's model overview; 128K otherwise.
-MAX_OUTPUT = {"claude-haiku-4-5": 64_000, "claude-sonnet-4-5": 64_000, "claude-opus-4-1": 32_000}
+MAX_OUTPUT = {
+    "claude-haiku-4-5": 64_000,
+    "claude-sonnet-4-5": 64_000,
+    "claude-opus-4-5": 64_000,
+    "claude-opus-4-1": 32_000,
+}
 STOPS: dict[str, Stop] = {
     "max_tokens": "truncated",
-    "model_context_window_exceeded": "truncated",
+    "model_context_window_exceeded": "overflow",
     "refusal": "refused",
 }
 
@@ -38,6 +52,10 @@ def answer_format(settings: AnthropicSettings) -> str:
     if settings.answer != "auto":
         return settings.answer
     return "structured" if settings.model.startswith(ALWAYS_THINKING) else "tool"
+
+
+def takes_effort(model: str) -> bool:
+    return model.startswith(TAKES_EFFORT) and not model.startswith(NO_EFFORT)
 
 
 def max_output(model: str) -> int:
@@ -68,6 +86,7 @@ class AnthropicBackend:
         self._client = anthropic.Anthropic(
             api_key=key, base_url=self.settings.base_url or None, max_retries=0
         )
+        self._timeout = anthropic.Timeout
 
     def answer_budget(self, grid: int) -> int:
         """Room for every cell of the pad, ~12 tokens each, and the rest of the plan."""
@@ -88,16 +107,17 @@ class AnthropicBackend:
             request["tool_choice"] = {"type": "tool", "name": TOOL_NAME}
             request["thinking"] = {"type": "disabled"}
         else:
-            request["output_config"] = {
-                "format": {"type": "json_schema", "schema": PLAN_SCHEMA},
-                "effort": "low",
-            }
+            request["output_config"] = {"format": {"type": "json_schema", "schema": PLAN_SCHEMA}}
+            if takes_effort(self.settings.model):
+                request["output_config"]["effort"] = "low"  # a plan needs little thought
         response = call_with_retries(
-            lambda timeout: self._client.messages.create(**request, timeout=timeout),
+            lambda timeout: self._client.messages.create(
+                **request, timeout=self._timeout(timeout, connect=min(CONNECT_TIMEOUT_S, timeout))
+            ),
             call,
             self._provider,
             max_retries=self.settings.max_retries,
-            timeout_s=self.settings.timeout_s,
+            timeout_s=attempt_timeout(self.settings.timeout_s, call.max_tokens),
         )
         tool_inputs = [b.input for b in response.content if b.type == "tool_use" and b.name == TOOL_NAME]
         texts = [b.text for b in response.content if b.type == "text"]

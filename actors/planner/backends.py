@@ -22,8 +22,9 @@ from llmdrone.schemas.keys import PLANNER_LLM
 from llmdrone.schemas.messages import LlmExchange
 
 BACKENDS = ("offline", "anthropic", "openai", "replay")
-Stop = Literal["end", "truncated", "refused"]
-"""How an answer ended: complete, cut off at its token limit, or refused."""
+Stop = Literal["end", "truncated", "refused", "overflow"]
+"""How an answer ended: complete, cut off at its token limit, refused, or with the model's
+context window full."""
 
 
 @dataclass(frozen=True)
@@ -115,14 +116,8 @@ class ReplayBackend:
             exchange.cache_read_tokens,
             exchange.cache_write_tokens,
         )
-        stop: Stop = (
-            "truncated"
-            if exchange.stop == "truncated"
-            else "refused"
-            if exchange.stop == "refused"
-            else "end"
-        )
-        return Answer(exchange.answer, exchange.model, usage, stop)
+        stops: dict[str, Stop] = {"truncated": "truncated", "refused": "refused", "overflow": "overflow"}
+        return Answer(exchange.answer, exchange.model, usage, stops.get(exchange.stop, "end"))
 
 
 def make_backend(name: str, config: PlannerConfig | None = None) -> PlannerBackend:

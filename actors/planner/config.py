@@ -29,9 +29,10 @@ class AnthropicSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
 class OpenAISettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     base_url: str = "https://api.openai.com/v1"
     model: str = "gpt-4o"
-    api_key_env: str = "OPENAI_API_KEY"
-    """The environment variable that holds the key. A server on this machine may go without one;
-    "" sends no key to any server."""
+    api_key_env: str = "auto"
+    """The environment variable that holds the key. auto: OPENAI_API_KEY for api.openai.com, no
+    key for a server on this machine, and an error for any other server, so that an OpenAI key
+    never goes to another host by default. "" sends no key."""
     output: Literal["json_schema", "json_object", "text"] = "json_schema"
     """json_schema: strict structured outputs, falling back to json_object (JSON mode) where the
     server refuses them; text: no response_format, for servers that take neither."""

@@ -24,6 +24,10 @@ from llmdrone.actors.planner.errors import (
 
 T = TypeVar("T")
 RETRYABLE = frozenset({408, 409, 429, 500, 502, 503, 504, 529})
+SLOWEST_TOKENS_PER_S = 40.0
+"""How slowly a model may write before an attempt times out: an answer of N tokens gets at least
+N / 40 seconds (the SDKs assume 128K tokens in an hour, 36 per second, at worst)."""
+CONNECT_TIMEOUT_S = 5.0
 BACKOFF_BASE_S = 0.5
 BACKOFF_CAP_S = 8.0
 
@@ -74,12 +78,18 @@ class Provider:
     secrets: tuple[str, ...] = ()
 
 
+def attempt_timeout(timeout_s: float, max_tokens: int) -> float:
+    """An attempt's timeout: the configured one, or longer where the answer may be long."""
+    return max(timeout_s, max_tokens / SLOWEST_TOKENS_PER_S)
+
+
 def call_with_retries(
     send: Callable[[float], T], call: Call, provider: Provider, *, max_retries: int, timeout_s: float
 ) -> T:
     """send(timeout) until it answers, retrying what the service says may be retried, never past
     the deadline. Each attempt gets timeout_s, or what is left of the deadline if that is less, and
-    is recorded in call.attempts."""
+    is recorded in call.attempts. send() must not take longer than the timeout it is given, so
+    backends cap the connect phase too (CONNECT_TIMEOUT_S)."""
     last = ""
     for retry in range(max_retries + 1):
         remaining = call.deadline.remaining()
@@ -155,7 +165,7 @@ def _retry_after(headers: Any) -> float | None:
 
 def _final_error(status: int, kind: str, body: Any, provider: Provider) -> PlanningError:
     label = f"HTTP {status}{' ' + kind if kind else ''}"
-    if status in (401, 403):
+    if status in (401, 403) or _says_bad_key(body):
         # The provider's own text can quote part of the key: it is left out on purpose.
         return LlmAuthFailed(
             f"{provider.name} refused the key ({label}). Check that ${provider.key_env} holds a current key "
@@ -170,19 +180,29 @@ def _final_error(status: int, kind: str, body: Any, provider: Provider) -> Plann
     return error(f"{provider.name} rejected the request ({label}: {detail}); {advice}")
 
 
+def _inner(body: Any) -> dict[str, Any]:
+    """The error object of an error body: {"error": {...}}, or Google's [{"error": {...}}]."""
+    if isinstance(body, list) and body:
+        body = body[0]
+    inner = body.get("error", body) if isinstance(body, dict) else None
+    return inner if isinstance(inner, dict) else {}
+
+
 def error_type(body: Any) -> str:
     """The provider's error type from an error body of either API."""
-    inner = body.get("error", body) if isinstance(body, dict) else None
-    if isinstance(inner, dict):
-        return str(inner.get("type") or inner.get("code") or "")
-    return ""
+    inner = _inner(body)
+    return str(inner.get("type") or inner.get("status") or inner.get("code") or "")
 
 
 def error_message(body: Any) -> str:
-    inner = body.get("error", body) if isinstance(body, dict) else None
-    if isinstance(inner, dict) and inner.get("message"):
-        return str(inner["message"])[:300]
-    return "no detail given"
+    message = _inner(body).get("message")
+    return str(message)[:300] if message else "no detail given"
+
+
+def _says_bad_key(body: Any) -> bool:
+    """Gemini answers a bad key with HTTP 400 INVALID_ARGUMENT, reason API_KEY_INVALID."""
+    details = _inner(body).get("details") or []
+    return any(isinstance(d, dict) and d.get("reason") == "API_KEY_INVALID" for d in details)
 
 
 _KEYLIKE = re.compile(

@@ -18,7 +18,13 @@ from urllib.parse import urlsplit, urlunsplit
 from llmdrone.actors.planner.backends import Answer, Stop
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.errors import LlmRejected, PlanningError
-from llmdrone.actors.planner.llm import Call, Provider, call_with_retries
+from llmdrone.actors.planner.llm import (
+    CONNECT_TIMEOUT_S,
+    Call,
+    Provider,
+    attempt_timeout,
+    call_with_retries,
+)
 from llmdrone.actors.planner.pricing import Usage
 from llmdrone.actors.planner.prompt import PLAN_SCHEMA, PlanningContext, system_prompt
 
@@ -50,6 +56,27 @@ def is_local(url: str) -> bool:
         return False
 
 
+def key_variable(setting: str, base_url: str) -> str:
+    """The environment variable to read the key from, or "" for no key."""
+    if setting != "auto":
+        return setting
+    if urlsplit(base_url).hostname == OPENAI_HOST:
+        return "OPENAI_API_KEY"
+    if is_local(base_url):
+        return ""
+    raise PlanningError(
+        f"the openai planner sends no key to {_shown(base_url)} unless told which: set api_key_env in "
+        'the planner config (GEMINI_API_KEY for Gemini, say), or api_key_env = "" for a server that '
+        "needs none"
+    )
+
+
+def _shown(url: str) -> str:
+    """The URL without any user name or password in it, for messages and logs."""
+    parts = urlsplit(url)
+    return urlunsplit(parts._replace(netloc=parts.netloc.rpartition("@")[2]))
+
+
 def token_param(setting: str, base_url: str) -> str:
     """OpenAI's own API takes max_completion_tokens (its reasoning models refuse max_tokens); the
     compatible servers take max_tokens."""
@@ -66,12 +93,13 @@ class OpenAIBackend:
 
         self.settings = settings = config.openai
         self.base_url = normalise_base_url(settings.base_url)
-        key = os.environ.get(settings.api_key_env, "") if settings.api_key_env else ""
-        if not key and settings.api_key_env and not is_local(self.base_url):
+        key_env = key_variable(settings.api_key_env, self.base_url)
+        key = os.environ.get(key_env, "") if key_env else ""
+        if not key and key_env:
             raise PlanningError(
-                f"the openai planner needs ${settings.api_key_env} to use {self.base_url}. A server on "
-                'this machine needs no key; for a server of your own elsewhere, set api_key_env = "" '
-                "in the planner config to send none"
+                f"the openai planner needs ${key_env} to use {_shown(self.base_url)}. A server on this "
+                'machine needs no key; for a server of your own elsewhere, set api_key_env = "" in the '
+                "planner config to send none"
             )
         self.system = system_prompt("json")
         self.output = settings.output
@@ -79,16 +107,17 @@ class OpenAIBackend:
         self._token_param = token_param(settings.token_param, self.base_url)
         self._reasoning = bool(REASONING_MODELS.match(settings.model))
         self._provider = Provider(
-            name=f"the OpenAI-compatible API at {self.base_url}",
+            name=f"the OpenAI-compatible API at {_shown(self.base_url)}",
             status_error=openai.APIStatusError,
             timeout_error=openai.APITimeoutError,
             connection_error=openai.APIConnectionError,
-            key_env=settings.api_key_env or "(no key)",
+            key_env=key_env or "(no key)",
             secrets=(key,),
         )
         # The SDK insists on a key; with none, a placeholder satisfies it and the header is omitted.
         self._client = openai.OpenAI(base_url=self.base_url, api_key=key or "unsent", max_retries=0)
         self._headers: dict[str, Any] = {} if key else {"Authorization": openai.Omit()}
+        self._timeout = openai.Timeout
 
     def answer_budget(self, grid: int) -> int:
         """Room for every cell of the pad, ~12 tokens each, the rest of the plan, and reasoning."""
@@ -102,7 +131,9 @@ class OpenAIBackend:
             about_format = "response_format" in str(exc) or "json_schema" in str(exc)
             if self.output != "json_schema" or not about_format:
                 raise
-            log.warning("%s refused structured outputs; asking for JSON mode from now on", self.base_url)
+            log.warning(
+                "%s refused structured outputs; asking for JSON mode from now on", _shown(self.base_url)
+            )
             self.output = "json_object"
             response = self._create(prompt, call)
         if not response.choices:
@@ -139,10 +170,12 @@ class OpenAIBackend:
             request["response_format"] = {"type": "json_object"}
         return call_with_retries(
             lambda timeout: self._client.chat.completions.create(
-                **request, timeout=timeout, extra_headers=self._headers
+                **request,
+                timeout=self._timeout(timeout, connect=min(CONNECT_TIMEOUT_S, timeout)),
+                extra_headers=self._headers,
             ),
             call,
             self._provider,
             max_retries=self.settings.max_retries,
-            timeout_s=self.settings.timeout_s,
+            timeout_s=attempt_timeout(self.settings.timeout_s, call.max_tokens),
         )

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from llmdrone.actors.planner.backends import Answer, PlannerBackend
 from llmdrone.actors.planner.config import PlannerConfig
-from llmdrone.actors.planner.errors import PlanningError, RefusedAnswer, TruncatedAnswer
+from llmdrone.actors.planner.errors import LlmRejected, PlanningError, RefusedAnswer, TruncatedAnswer
 from llmdrone.actors.planner.llm import Attempt, Call, Deadline
 from llmdrone.actors.planner.pricing import Usage, price_for
 from llmdrone.actors.planner.prompt import PlanDraft, PlanningContext, user_message
@@ -115,6 +115,11 @@ class Planner:
                 f"the model's answer was cut off at its limit of {budget} tokens "
                 f"({answer.stop_reason}), so it was not used. Set a larger max_tokens in the planner "
                 "config, or ask for a smaller design"
+            )
+        if answer.stop == "overflow":
+            raise LlmRejected(
+                "the prompt and the answer do not fit in the model's context window; "
+                "ask for a smaller pad or use a model with a larger window"
             )
         if answer.stop == "refused":
             raise RefusedAnswer(

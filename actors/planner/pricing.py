@@ -1,4 +1,4 @@
-"""Token use and what it costs, priced by model family so that the dated ids the APIs answer with
+"""Token use and what it costs, priced by model family, so that the dated ids the APIs answer with
 (claude-haiku-4-5-20251001, gpt-4o-2024-08-06) find their price."""
 
 from __future__ import annotations
@@ -26,33 +26,40 @@ def _anthropic(base_in: float, base_out: float) -> Price:
     return Price(base_in, base_out, round(base_in * 0.1, 4), round(base_in * 1.25, 4))
 
 
-# From the providers' price lists. Keys are model families: a key prices every id that is the key
-# itself or the key followed by "-" and more (a date, a snapshot); the longest matching key wins.
+# From the providers' price lists. A key prices the id that is the key itself, or the key followed
+# by a date ("-20251001", "-2024-08-06"); any other id is unpriced rather than priced as a cousin.
 DEFAULT_PRICES: dict[str, Price] = {
     "claude-fable-5": _anthropic(10.0, 50.0),
-    "claude-opus-4": _anthropic(5.0, 25.0),
+    "claude-mythos-5": _anthropic(10.0, 50.0),
+    "claude-opus-4-8": _anthropic(5.0, 25.0),
+    "claude-opus-4-7": _anthropic(5.0, 25.0),
+    "claude-opus-4-6": _anthropic(5.0, 25.0),
+    "claude-opus-4-5": _anthropic(5.0, 25.0),
     "claude-opus-4-1": _anthropic(15.0, 75.0),
     "claude-sonnet-5": _anthropic(3.0, 15.0),
-    "claude-sonnet-4": _anthropic(3.0, 15.0),
+    "claude-sonnet-4-6": _anthropic(3.0, 15.0),
+    "claude-sonnet-4-5": _anthropic(3.0, 15.0),
     "claude-haiku-4-5": _anthropic(1.0, 5.0),
     "gpt-4o": Price(2.5, 10.0, cache_read_per_mtok=1.25),
     "gpt-4o-mini": Price(0.15, 0.6, cache_read_per_mtok=0.075),
     "gpt-4.1": Price(2.0, 8.0, cache_read_per_mtok=0.5),
+    "gpt-4.1-mini": Price(0.4, 1.6, cache_read_per_mtok=0.1),
+    "gpt-4.1-nano": Price(0.1, 0.4, cache_read_per_mtok=0.025),
     "gpt-5": Price(1.25, 10.0, cache_read_per_mtok=0.125),
+    "gpt-5-mini": Price(0.25, 2.0, cache_read_per_mtok=0.025),
+    "gpt-5-nano": Price(0.05, 0.4, cache_read_per_mtok=0.005),
+    "o3": Price(2.0, 8.0, cache_read_per_mtok=0.5),
     "gemini-2.5-pro": Price(1.25, 10.0),
     "gemini-2.5-flash": Price(0.3, 2.5),
+    "gemini-2.5-flash-lite": Price(0.1, 0.4),
 }
 
 _DATE = re.compile(r"-(?:\d{8}|\d{4}-\d{2}-\d{2})$")
 
 
 def price_for(model: str, prices: Mapping[str, Price]) -> Price | None:
-    """The price of a model id, by its family: the longest key that the id is or extends."""
-    if model in prices:
-        return prices[model]
-    family = _DATE.sub("", model)
-    matches = [key for key in prices if family == key or family.startswith(key + "-")]
-    return prices[max(matches, key=len)] if matches else None
+    """The price of a model id: its own, or its family's once the date is taken off."""
+    return prices.get(model) or prices.get(_DATE.sub("", model))
 
 
 @dataclass
