@@ -1,12 +1,17 @@
-# `make demo` and `make test` work on a fresh machine with only Python 3.11, pip and make.
-PYTHON ?= python3
-VENV := .venv
+# `make demo` and `make test` work on a fresh machine with only Python 3.11 to 3.13, pip and make.
+# On 3.12 and 3.13 pybullet has no wheel: pip builds it from source, which needs a C++ compiler
+# and takes about 4 minutes the first time.
+PYTHON ?= $(shell for p in python3.11 python3.12 python3.13 python3; do \
+	$$p -c 'import sys; sys.exit(not (3, 11) <= sys.version_info[:2] <= (3, 13))' 2>/dev/null && echo $$p && break; \
+	done)
+VENV ?= .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test test-fast lint typecheck format bench clean
 
 $(INSTALLED): pyproject.toml
+	@test -n "$(PYTHON)" || { echo "make: needs Python 3.11, 3.12 or 3.13 on PATH (or PYTHON=...)"; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
@@ -15,14 +20,20 @@ $(INSTALLED): pyproject.toml
 demo: $(INSTALLED)
 	$(BIN)/llmdrone demo
 
-test: $(INSTALLED)
-	$(BIN)/ruff check .
-	$(BIN)/ruff format --check .
+# Everything: lint, format, types, and every test, multi-process and multi-host ones included.
+test: lint typecheck
 	$(BIN)/pytest
+
+# Unit tests only, on the in-memory bus and fakes: under 30 s.
+test-fast: $(INSTALLED)
+	$(BIN)/pytest -m "not integration and not live"
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+typecheck: $(INSTALLED)
+	$(BIN)/python tools/typecheck.py
 
 format: $(INSTALLED)
 	$(BIN)/ruff check --fix .
@@ -34,4 +45,4 @@ bench: $(INSTALLED)
 	$(BIN)/python bench/recorder.py
 
 clean:
-	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache .typecheck

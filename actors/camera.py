@@ -28,27 +28,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality, 1 to 100")
 
 
+REOPEN_EVERY_S = 2.0
+
+
 def open_source(source: str) -> cv2.VideoCapture:
     capture = cv2.VideoCapture(int(source) if source.isdigit() else source)
-    if not capture.isOpened():
-        raise SystemExit(f"camera: cannot open {source!r} (no such device or unreadable video)")
+    if not capture.isOpened() and not source.isdigit():
+        raise SystemExit(f"camera: cannot open {source!r} (no such file, or not a video OpenCV can read)")
     return capture
 
 
-def run(actor: Actor, args: argparse.Namespace) -> None:
-    capture = open_source(args.source)
-    is_file = not args.source.isdigit()
-    seq = 0
-    actor.stop_on_signals()
-    actor.log("info", f"camera streaming {args.source} at {args.fps:g} fps")
+def open_device(actor: Actor, source: str) -> cv2.VideoCapture | None:
+    """A device that is not there (yet, or any more) is retried until it is, or the actor stops."""
+    warned = False
     while not actor.stopping:
+        capture = open_source(source)
+        if capture.isOpened():
+            if warned:
+                actor.log("info", f"camera {source} is back")
+            return capture
+        if not warned:
+            actor.log(
+                "error", f"cannot open camera {source}: no such device; retrying every {REOPEN_EVERY_S:g} s"
+            )
+            warned = True
+        actor.sleep(REOPEN_EVERY_S)
+    return None
+
+
+def run(actor: Actor, args: argparse.Namespace) -> None:
+    actor.stop_on_signals()
+    is_file = not args.source.isdigit()
+    capture = open_source(args.source) if is_file else open_device(actor, args.source)
+    seq = 0
+    actor.log("info", f"camera streaming {args.source} at {args.fps:g} fps")
+    while capture is not None and not actor.stopping:
         ok, image = capture.read()
         if not ok:
             if is_file and args.loop:
                 capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
                 continue
-            actor.log("warning", f"{args.source} gave no more frames")
-            break
+            if is_file:
+                actor.log("warning", f"{args.source} gave no more frames")
+                break
+            actor.log("error", f"camera {args.source} stopped giving frames; reopening it")
+            capture.release()
+            capture = open_device(actor, args.source)
+            continue
         ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, args.jpeg_quality])
         if not ok:
             continue

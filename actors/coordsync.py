@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from llmdrone.actors.registry import add_grid_argument
-from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.actors.runtime import Actor, Bus, QueryError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import Cell, DroneTarget, PlaceRequest, PlaceResult, Vec3
 from llmdrone.schemas.pad import PadLayout
@@ -26,7 +26,7 @@ def cell_to_world(layout: PadLayout, cell: Cell, pad_origin_m: Vec3 = (0.0, 0.0,
 
 
 class CoordSync:
-    def __init__(self, actor: Actor, layout: PadLayout, pad_origin_m: Vec3) -> None:
+    def __init__(self, actor: Bus, layout: PadLayout, pad_origin_m: Vec3) -> None:
         self.actor = actor
         self.layout = layout
         self.pad_origin_m = pad_origin_m

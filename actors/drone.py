@@ -11,7 +11,7 @@ import time
 from typing import Literal, Protocol
 
 from llmdrone.actors.registry import add_grid_argument
-from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.actors.runtime import Actor, Bus, QueryError
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import DroneCommand, DroneEvent, DroneTarget, PlaceResult, Vec3
@@ -39,7 +39,7 @@ class DroneLink(Protocol):
 class SimLink:
     """Flies the sim's drone through queries on the sim's drone command key."""
 
-    def __init__(self, actor: Actor) -> None:
+    def __init__(self, actor: Bus) -> None:
         self.actor = actor
 
     def goto(self, position_m: Vec3, speed_m_s: float) -> Vec3:
@@ -62,7 +62,7 @@ class SimLink:
 
 
 class Drone:
-    def __init__(self, actor: Actor, link: DroneLink, layout: PadLayout) -> None:
+    def __init__(self, actor: Bus, link: DroneLink, layout: PadLayout) -> None:
         self.actor = actor
         self.link = link
         self.layout = layout

@@ -48,6 +48,19 @@ def actor(name: str, endpoint: str, site: str) -> Iterator[Actor]:
         a.close()
 
 
+def llmdrone(
+    *args: str, timeout: float = 120, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """The `llmdrone` command in a process of its own, as a user runs it; its output kept."""
+    return subprocess.run(
+        [sys.executable, "-m", "llmdrone", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
 def wait_until(predicate: Callable[[], object], timeout_s: float = 10.0, every_s: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

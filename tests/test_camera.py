@@ -11,7 +11,9 @@ import pytest
 from llmdrone.actors.padview import decode_jpeg
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor
+from tests.conftest import actor, llmdrone
+
+pytestmark = pytest.mark.integration
 
 
 def write_video(path, frames: int = 10) -> None:
@@ -65,23 +67,8 @@ def test_camera_streams_a_video_file(router, site, tmp_path):
 
 
 def test_a_missing_source_is_a_clear_error(router, site):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "llmdrone",
-            "actor",
-            "camera",
-            "--source",
-            "/nonexistent.mp4",
-            "--connect",
-            router,
-            "--site",
-            site,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
+    result = llmdrone(
+        "actor", "camera", "--source", "/nonexistent.mp4", "--connect", router, "--site", site, timeout=60
     )
     assert result.returncode != 0
     assert "cannot open '/nonexistent.mp4'" in result.stderr

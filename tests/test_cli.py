@@ -1,11 +1,10 @@
-import subprocess
-import sys
-
 import pytest
 
 from llmdrone.actors.registry import NAMES
 from llmdrone.cli import main
-from tests.conftest import free_endpoint
+from tests.conftest import free_endpoint, llmdrone
+
+pytestmark = pytest.mark.integration
 
 SUBCOMMANDS = ["up", "actor", "build", "demo", "record", "report", "eval"]
 
@@ -33,44 +32,15 @@ def test_every_subcommand_explains_itself(argv, capsys):
 
 
 def test_build_without_a_running_system_fails_clearly():
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "llmdrone",
-            "build",
-            "a heart",
-            "--wait",
-            "1",
-            "--connect",
-            free_endpoint(),
-            "--site",
-            "nobody",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
+    result = llmdrone(
+        "build", "a heart", "--wait", "1", "--connect", free_endpoint(), "--site", "nobody", timeout=60
     )
     assert result.returncode == 2
     assert "no planner is running on site 'nobody'" in result.stderr
 
 
 def test_unknown_actor_in_a_deployment_is_refused():
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "llmdrone",
-            "up",
-            "--actors",
-            "sim,telepathy",
-            "--listen-router",
-            free_endpoint(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = llmdrone("up", "--actors", "sim,telepathy", "--listen-router", free_endpoint(), timeout=60)
     assert result.returncode != 0 and "unknown actor(s) telepathy" in result.stderr
 
 
@@ -87,23 +57,8 @@ def test_build_of_a_design_the_planner_cannot_plan_exits_1(tmp_path):
 
     endpoint, site = free_endpoint(), "cli" + tmp_path.name[-6:].replace("-", "")
     with llmdrone_up(endpoint, site, tmp_path, "--actors", "planner"):
-        result = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "llmdrone",
-                "build",
-                "a purple dragon",
-                "--grid",
-                "5",
-                "--connect",
-                endpoint,
-                "--site",
-                site,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=90,
+        result = llmdrone(
+            "build", "a purple dragon", "--grid", "5", "--connect", endpoint, "--site", site, timeout=90
         )
     assert result.returncode == 1, result.stdout + result.stderr
     assert "build FAILED: the offline planner does not understand" in result.stdout

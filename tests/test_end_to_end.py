@@ -14,6 +14,8 @@ from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import actor, free_endpoint, llmdrone_up
 
+pytestmark = pytest.mark.integration
+
 GARBAGE = b"\xc1 not msgpack"
 LISTENERS = ("vision", "planner", "coordsync", "drone", "sim", "recorder")
 """Actors that receive at least one key, and so must survive garbage on it."""

@@ -2,15 +2,15 @@
 anthropic SDK against the local stand-in server."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Usage
+from tests.conftest import llmdrone
 from tests.llm_server import TEST_KEY, LlmServer, plan
+
+pytestmark = pytest.mark.integration
 
 SUITE = [
     {
@@ -35,13 +35,7 @@ def eval_plans(tmp_path, suite_lines, *args, env=None):
     suite = tmp_path / "suite.jsonl"
     suite.write_text("\n".join(suite_lines) + "\n")
     out = tmp_path / "out"
-    result = subprocess.run(
-        [sys.executable, "-m", "llmdrone", "eval", "plans", "--suite", str(suite), "--out", str(out), *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**os.environ, **(env or {})},
-    )
+    result = llmdrone("eval", "plans", "--suite", str(suite), "--out", str(out), *args, env=env)
     return result, out
 
 

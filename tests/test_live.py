@@ -3,10 +3,10 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
+
+from tests.conftest import llmdrone
 
 pytestmark = pytest.mark.live
 SUITE = [
@@ -20,12 +20,6 @@ KEYS = {"anthropic": "ANTHROPIC_API_KEY", "openai": "OPENAI_API_KEY"}
 def needs_key(planner: str) -> None:
     if not os.environ.get(KEYS[planner]):
         pytest.skip(f"{KEYS[planner]} is not set: the live tests reach the real service only with a key")
-
-
-def llmdrone(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "llmdrone", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 @pytest.mark.parametrize("planner", sorted(KEYS))

@@ -28,7 +28,10 @@ from llmdrone.actors.planner.prompt import PlanDraft, PlanningContext, user_mess
 from llmdrone.recorder.mcapfile import McapRecorder
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import LlmExchange
+from tests.conftest import llmdrone
 from tests.llm_server import TEST_KEY, Fail, LlmServer, approx_tokens, plan, refusal, text
+
+pytestmark = pytest.mark.integration
 
 GOOD = {
     "title": "bar",
@@ -545,18 +548,8 @@ def test_replay_answers_recorded_prompts_and_refuses_new_ones(tmp_path):
 
 
 def run_check(server: LlmServer, *args: str):
-    import os
-    import subprocess
-    import sys
-
-    env = {**os.environ, "ANTHROPIC_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
-    return subprocess.run(
-        [sys.executable, "-m", "llmdrone", "planner", "check", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=60,
-    )
+    env = {"ANTHROPIC_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
+    return llmdrone("planner", "check", *args, env=env)
 
 
 def test_planner_check_reports_model_caching_latency_and_cost():

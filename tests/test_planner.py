@@ -137,6 +137,7 @@ def test_prompt_has_five_parts_and_a_fixed_system_prompt():
     assert '"additionalProperties": false' in system_prompt("json")
 
 
+@pytest.mark.integration
 def test_the_system_prompt_is_the_same_bytes_in_every_process():
     """Caching needs the same prefix byte for byte: nothing in it may depend on the process, such
     as set order or hash seeds."""

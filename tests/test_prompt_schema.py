@@ -14,6 +14,8 @@ from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import PLAN_SCHEMA, PlanDraft, PlanningContext
 from tests.llm_server import TEST_KEY, LlmServer, plan
 
+pytestmark = pytest.mark.integration
+
 GOOD = {"title": "t", "new_cells": [[0, 0]], "existing_cells_used": [], "reasoning": "r", "recoverable": True}
 
 

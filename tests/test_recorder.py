@@ -43,6 +43,7 @@ RESULT = m.BuildResult(
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.integration
 def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_path):
     path = tmp_path / "rec.mcap"
     process = subprocess.Popen(

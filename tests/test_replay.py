@@ -17,7 +17,9 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
-from tests.conftest import actor, free_endpoint, llmdrone_up, wait_until
+from tests.conftest import actor, free_endpoint, llmdrone, llmdrone_up, wait_until
+
+pytestmark = pytest.mark.integration
 
 FOXGLOVE_FIELDS = {
     "foxglove.CompressedImage": ["timestamp", "frame_id", "data", "format"],
@@ -33,12 +35,6 @@ BUILD_TOPICS = (
     "vision/observation",
     "drone/event",
 )
-
-
-def llmdrone(*args: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "llmdrone", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,8 @@ from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from tests.conftest import actor, wait_until
 
+pytestmark = pytest.mark.integration
+
 PROGRESS = m.BuildProgress(
     build_id="b", stamp_ns=1, phase="placing", placed=0, planned=1, misplaced=0, replans=0, elapsed_s=0.0
 )

@@ -11,6 +11,8 @@ from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.engine import Misplacement
 from llmdrone.sim.world import World
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def layout() -> PadLayout:

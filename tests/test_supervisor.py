@@ -2,12 +2,13 @@
 
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import actor, free_endpoint, llmdrone_up, wait_until
+from tests.conftest import actor, free_endpoint, llmdrone, llmdrone_up, wait_until
+
+pytestmark = pytest.mark.integration
 
 
 def children(pid: int) -> list[int]:
@@ -59,11 +60,6 @@ def test_ctrl_c_stops_every_actor(tmp_path, site):
 
 
 def test_a_taken_endpoint_is_a_clear_error(router, tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "llmdrone", "up", "--listen-router", router, "--actors", "drone"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = llmdrone("up", "--listen-router", router, "--actors", "drone", timeout=60)
     assert result.returncode != 0
     assert f"cannot listen on {router}" in result.stderr

@@ -17,7 +17,7 @@ from llmdrone.actors.planner.config import (
     load_config,
 )
 from llmdrone.actors.planner.loop import Build, Observations
-from llmdrone.actors.runtime import Actor
+from llmdrone.actors.runtime import Actor, Bus
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import BuildAccepted, Cell, DesignRequest
 
@@ -25,7 +25,7 @@ MAX_GRID = 50
 
 
 class PlannerActor:
-    def __init__(self, actor: Actor, config: PlannerConfig) -> None:
+    def __init__(self, actor: Bus, config: PlannerConfig) -> None:
         self.actor = actor
         self.config = config
         self.observations = Observations()

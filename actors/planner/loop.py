@@ -13,7 +13,7 @@ from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
-from llmdrone.actors.runtime import Actor, QueryError
+from llmdrone.actors.runtime import Bus, QueryError
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
@@ -64,7 +64,7 @@ class Build:
 
     def __init__(
         self,
-        actor: Actor,
+        actor: Bus,
         request: DesignRequest,
         backend: PlannerBackend,
         config: PlannerConfig,
