@@ -22,9 +22,10 @@ def test_every_registered_actor_has_the_actor_contract():
 
 def test_keys_and_the_cli_follow_the_registry():
     assert set(keys.LOGS) == set(registry.NAMES)
-    choices = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
-    actor_command = choices["actor"]._subparsers._group_actions[0].choices  # type: ignore[union-attr]
-    assert list(actor_command) == list(registry.NAMES)
+    for name in registry.NAMES:
+        assert build_parser().parse_args(["actor", name]).actor == name
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["actor", "telepathy"])
     assert set(registry.SIM_DEPLOYMENT) <= set(registry.NAMES)
 
 
