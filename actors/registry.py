@@ -47,7 +47,7 @@ REGISTRY: tuple[ActorEntry, ...] = (
         "planner",
         "llmdrone.actors.planner.actor",
         "plans designs with an LLM or offline, and runs the build loop",
-        takes_grid=False,
+        takes_grid=True,
         in_sim_deployment=True,
     ),
     ActorEntry(

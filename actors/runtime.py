@@ -80,8 +80,10 @@ def zenoh_config(
     listen: Sequence[str] = (),
     mode: str | None = None,
 ) -> zenoh.Config:
-    """Load a Zenoh config file (the one-host peer config by default) and override its endpoints."""
-    config = zenoh.Config.from_file(str(path or deploy_config_path("peer-local.json5")))
+    """Load a Zenoh config file (a client of the local router by default) and override its
+    endpoints. A session told to listen is a peer, since a client cannot listen."""
+    config = zenoh.Config.from_file(str(path or deploy_config_path("client-local.json5")))
+    mode = mode or ("peer" if listen else None)
     if mode:
         config.insert_json5("mode", json.dumps(mode))
     if connect:

@@ -16,6 +16,7 @@ from llmdrone.schemas import keys
 
 if TYPE_CHECKING:
     from llmdrone.actors.runtime import Actor
+    from llmdrone.supervisor import Supervisor
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -26,7 +27,7 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
         "--config",
         type=Path,
         default=None,
-        help="a Zenoh config file (default: deploy/peer-local.json5, a peer on this host)",
+        help="a Zenoh config file (default: deploy/client-local.json5, a client of this host's router)",
     )
     group.add_argument(
         "--connect",
@@ -50,11 +51,35 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
 
 
-def _open_actor(name: str, args: argparse.Namespace) -> Actor:
+def _open_actor(name: str, args: argparse.Namespace, identity: str = "") -> Actor:
+    """A session for a command or an actor: from a deployment file and this host's name, from a
+    Zenoh config file, or from endpoints. A bad endpoint or file is a one-line error."""
+    import json
+
+    import zenoh
+
+    from llmdrone import deployment
     from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
 
     setup_logging(args.verbose)
-    return Actor(name, zenoh_config(args.config, connect=args.connect, listen=args.listen), args.site)
+    site = args.site
+    where = ", ".join(args.connect or args.listen) or str(args.config or "the local router")
+    try:
+        if getattr(args, "deployment", None):
+            d = deployment.load(args.deployment)
+            deployment.host_of(d, args.host or "")
+            config = zenoh.Config.from_json5(
+                json.dumps(deployment.session_config(d, args.host, identity or name))
+            )
+            site, where = d.site, d.endpoint(d.router_for(args.host))
+        else:
+            config = zenoh_config(args.config, connect=args.connect, listen=args.listen)
+        return Actor(name, config, site)
+    except LlmDroneError as exc:
+        raise SystemExit(f"{name}: {exc}") from None
+    except zenoh.ZError as exc:
+        reason = str(exc).split("  at ")[0]  # Zenoh appends its source location
+        raise SystemExit(f"{name}: cannot reach {where}: {reason}. Is `llmdrone up` running there?") from None
 
 
 # --- subcommands -------------------------------------------------------------------------------
@@ -75,22 +100,75 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_up(args: argparse.Namespace) -> int:
     from llmdrone.supervisor import Supervisor
 
-    supervisor = Supervisor(
-        deployment_specs(args, args.record),
-        listen=args.listen_router,
-        site=args.site,
+    if args.deployment:
+        supervisor = _host_supervisor(args)
+    else:
+        supervisor = Supervisor(
+            deployment_specs(args, args.record),
+            listen=args.listen_router,
+            site=args.site,
+            max_restarts=args.max_restarts,
+            log_dir=args.log_dir,
+            verbose=args.verbose,
+        )
+    supervisor.start()
+    return supervisor.run_until_stopped()
+
+
+def _host_supervisor(args: argparse.Namespace) -> Supervisor:
+    """The part of a deployment file that runs on this host."""
+    import json
+    import tempfile
+
+    import zenoh
+
+    from llmdrone import deployment
+    from llmdrone.supervisor import Supervisor
+
+    if not args.host:
+        raise SystemExit("up: --deployment needs --host, the name of this host in the file")
+    try:
+        d = deployment.load(args.deployment)
+        deployment.host_of(d, args.host)
+        router = d.router_for(args.host) == args.host
+        router_config = json.dumps(deployment.router_config(d, args.host)) if router else None
+        configs = deployment.write_configs(d, args.host, Path(tempfile.mkdtemp(prefix="llmdrone-zenoh-")))
+    except LlmDroneError as exc:
+        raise SystemExit(f"up: {exc}") from None
+    return Supervisor(
+        deployment.host_specs(d, args.host, configs, args.record),
+        listen=d.endpoint(d.router_for(args.host)),
+        site=d.site,
+        router=zenoh.Config.from_json5(router_config) if router_config else None,
+        secured=d.security == "tls",
         max_restarts=args.max_restarts,
         log_dir=args.log_dir,
         verbose=args.verbose,
     )
-    supervisor.start()
-    return supervisor.run_until_stopped()
+
+
+def cmd_deploy_certs(args: argparse.Namespace) -> int:
+    from llmdrone import deployment, security
+
+    try:
+        d = deployment.load(args.deployment)
+        routers = {h: [d.hosts[h].address] for h in d.router_hosts()}
+        written = security.make_certs(args.out or d.cert_dir, routers, d.site)
+    except LlmDroneError as exc:
+        print(f"deploy certs: {exc}", file=sys.stderr)
+        return 2
+    folder = args.out or d.cert_dir
+    print(
+        f"wrote {len(written) // 2} certificates in {folder}. Copy ca.pem, and each host's router-<host> "
+        "and actor certificates, to that host; keep ca.key off the hosts once you are done."
+    )
+    return 0
 
 
 def cmd_build(args: argparse.Namespace) -> int:
     from llmdrone.client import BuildError, follow_build, summarise
 
-    with _open_actor("cli", args) as actor:
+    with _open_actor("cli", args, identity="operator") as actor:
         try:
             result = follow_build(
                 actor, args.request, args.grid, args.planner, timeout_s=args.timeout, planner_wait_s=args.wait
@@ -240,6 +318,18 @@ def _deployment_arguments(
     parser.add_argument("-v", "--verbose", action="store_true", help="actors log debug messages")
 
 
+def _deployment_file_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("deployment file")
+    group.add_argument(
+        "--deployment",
+        type=Path,
+        default=None,
+        metavar="TOML",
+        help="a deployment file: hosts, their actors, routers, site and security (see deploy/)",
+    )
+    group.add_argument("--host", default="", help="this host's name in the deployment file")
+
+
 def _build_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of a build, shared by `build` and `demo`."""
     parser.add_argument(
@@ -278,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MCAP",
         help="where the recorder writes (default: no recorder)",
     )
+    _deployment_file_arguments(up)
     up.add_argument(
         "--log-dir",
         type=Path,
@@ -308,12 +399,20 @@ def build_parser() -> argparse.ArgumentParser:
         "not start.",
     )
     build.add_argument("request", help='the design, in words, e.g. "a 3 by 3 square in the top right"')
-    build.add_argument("--grid", type=int, default=10, help="cells per side of the build area (default 10)")
+    build.add_argument(
+        "--grid",
+        type=int,
+        default=0,
+        metavar="N",
+        help="cells per side of the build area, from the pad's bottom-left corner (default: the whole "
+        "pad of the running system)",
+    )
     _build_arguments(build)
     build.add_argument(
         "--wait", type=float, default=30.0, help="seconds to wait for a planner to appear (default 30)"
     )
     _connection_arguments(build)
+    _deployment_file_arguments(build)
     build.set_defaults(func=cmd_build)
 
     demo = sub.add_parser(
@@ -434,6 +533,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_argument(plans, "--config")
     plans.set_defaults(func=cmd_eval_plans)
+
+    deploy = sub.add_parser("deploy", help="set up a deployment across hosts")
+    deploy_what = deploy.add_subparsers(dest="what", required=True, metavar="WHAT")
+    certs = deploy_what.add_parser(
+        "certs",
+        help="make a site CA and the certificates of every router and role",
+        description="Make a site CA, a certificate for each host's router (valid for its address) "
+        "and one for each role (every actor, operator, viewer), for mutual TLS between hosts. "
+        "Existing files are kept, so the command adds what a changed file needs. To use your own "
+        "CA, put ca.pem and <name>.pem/<name>.key files with these common names in the folder.",
+    )
+    certs.add_argument("--deployment", type=Path, required=True, metavar="TOML", help="the deployment file")
+    certs.add_argument("--out", type=Path, default=None, help="folder (default: the file's certs setting)")
+    certs.set_defaults(func=cmd_deploy_certs)
 
     planner = sub.add_parser("planner", help="check the LLM planner's set-up")
     planner_what = planner.add_subparsers(dest="what", required=True, metavar="WHAT")

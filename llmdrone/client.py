@@ -56,8 +56,9 @@ def follow_build(
         raise BuildError(str(exc)) from exc
     if not accepted.ok:
         raise BuildError(f"the planner refused the build: {accepted.error}")
+    grid = accepted.grid or grid
     print(
-        f"build {build_id}: {text!r} on a {grid}x{grid} grid, {planner} planner",
+        f"build {build_id}: {_short(text)!r} on a {grid}x{grid} grid, {planner} planner",
         file=out,
         flush=True,
     )
@@ -75,6 +76,11 @@ def follow_build(
         if isinstance(msg, BuildResult):
             return msg
         print(describe(msg), file=out, flush=True)
+
+
+def _short(text: str, most: int = 80) -> str:
+    """A request as the user sees it echoed: the start of a long one, and how long it was."""
+    return text if len(text) <= most else f"{text[:most]}... ({len(text)} characters)"
 
 
 def describe(msg: BuildProgress | Plan) -> str:

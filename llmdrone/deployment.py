@@ -1,13 +1,32 @@
-"""The actors that `up` and `demo` start on this host, with the options each one needs."""
+"""A deployment is one file: the site, its hosts, the actors on each, the routers and security.
+`up --deployment FILE --host NAME` starts one host's part; every endpoint comes from the file.
+
+Each host that runs actors runs a Zenoh router (``routers = "per-host"``), which connects to the
+routers of the hosts listed before it, or one router serves the whole site (``routers = "site"``,
+on ``router_host``). Actors are clients of their host's router (or of the site's), so an actor
+needs no listening port and joins from any machine that can reach a router.
+
+With ``security = "tls"`` every link is mutually authenticated TLS, each session shows the
+certificate of its role, and every router enforces the site's access control (llmdrone/security.py).
+``security = "open"`` is for one host on loopback only.
+"""
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
+import json
+import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import Any, Literal
 
+import msgspec
+
+from llmdrone import security
 from llmdrone.actors import registry
+from llmdrone.errors import LlmDroneError
 
 
 @dataclass
@@ -18,7 +37,167 @@ class ActorSpec:
     args: list[str] = field(default_factory=list)
 
 
+ROUTER_WAIT_MS = 30_000
+
+
+class DeploymentError(LlmDroneError):
+    pass
+
+
+class Host(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    address: str
+    """Where this host's router listens, as the other hosts reach it."""
+    port: int = 7447
+    actors: list[str] = msgspec.field(default_factory=list)
+    options: dict[str, list[str]] = msgspec.field(default_factory=dict)
+    """Extra options of an actor on this host: ``sim = ["--misplace", "2"]``."""
+
+
+class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    hosts: dict[str, Host]
+    site: str = "local"
+    grid: int = registry.DEFAULT_GRID
+    security: Literal["open", "tls"] = "open"
+    routers: Literal["per-host", "site"] = "per-host"
+    router_host: str = ""
+    """With routers = "site": the host whose router serves every actor."""
+    certs: str = "certs"
+    """The folder of the site CA and certificates, relative to this file."""
+    source: str = ""
+    """The file this was read from (set by load)."""
+
+    @property
+    def cert_dir(self) -> Path:
+        return (Path(self.source).parent / self.certs).resolve()
+
+    def router_hosts(self) -> list[str]:
+        if self.routers == "site":
+            return [self.router_host]
+        return [name for name, host in self.hosts.items() if host.actors] or list(self.hosts)[:1]
+
+    def endpoint(self, host: str) -> str:
+        """The endpoint of a host's router."""
+        h = self.hosts[host]
+        proto = "tls" if self.security == "tls" else "tcp"
+        address = f"[{h.address}]" if ":" in h.address else h.address
+        return f"{proto}/{address}:{h.port}"
+
+    def router_for(self, host: str) -> str:
+        """The router that the sessions of a host connect to."""
+        return self.router_host if self.routers == "site" else host
+
+
+def load(path: Path) -> Deployment:
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise DeploymentError(f"cannot read deployment {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DeploymentError(f"deployment {path} is not valid TOML: {exc}") from None
+    try:
+        deployment = msgspec.convert({**raw, "source": str(path)}, Deployment)
+    except msgspec.ValidationError as exc:
+        raise DeploymentError(f"deployment {path} is invalid: {exc}") from None
+    _check(deployment, path)
+    return deployment
+
+
+def _check(d: Deployment, path: Path) -> None:
+    if not d.hosts:
+        raise DeploymentError(f"deployment {path} names no hosts")
+    for name, host in d.hosts.items():
+        unknown = sorted(set(host.actors) - set(registry.NAMES))
+        if unknown:
+            raise DeploymentError(
+                f"deployment {path}: host {name} lists unknown actor(s) {', '.join(unknown)}; "
+                f"known: {', '.join(registry.NAMES)}"
+            )
+        if not 0 < host.port < 65536:
+            raise DeploymentError(f"deployment {path}: host {name} has port {host.port}, not 1 to 65535")
+    if d.routers == "site" and d.router_host not in d.hosts:
+        raise DeploymentError(f'deployment {path}: routers = "site" needs router_host, one of the hosts')
+    if d.security == "open":
+        remote = [n for n, h in d.hosts.items() if not _loopback(h.address)]
+        if remote:
+            raise DeploymentError(
+                f'deployment {path}: security = "open" is for one host on loopback, but '
+                f'{", ".join(remote)} listen on other addresses. Use security = "tls" across hosts '
+                "(and `llmdrone deploy certs` to make the certificates)"
+            )
+
+
+def _loopback(address: str) -> bool:
+    if address == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(address).is_loopback
+    except ValueError:
+        return False
+
+
+def host_of(d: Deployment, name: str) -> Host:
+    if name not in d.hosts:
+        raise DeploymentError(f"deployment {d.source} has no host {name!r}; its hosts: {', '.join(d.hosts)}")
+    return d.hosts[name]
+
+
+def router_config(d: Deployment, host: str) -> dict[str, Any]:
+    """The Zenoh config of a host's router: listen on its address, connect to the routers of the
+    hosts before it, and enforce the site's access control."""
+    routers = d.router_hosts()
+    earlier = routers[: routers.index(host)] if d.routers == "per-host" else []
+    config: dict[str, Any] = {
+        "mode": "router",
+        "listen": {"endpoints": [d.endpoint(host)]},
+        "connect": {"endpoints": [d.endpoint(h) for h in earlier]},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    if d.security == "tls":
+        paths = security.cert_paths(d.cert_dir, security.router_identity(host))
+        config["transport"] = {"link": {"tls": security.tls_link(paths, listen=True)}}
+        config["access_control"] = security.access_control(d.site, routers)
+    return config
+
+
+def session_config(d: Deployment, host: str, identity: str) -> dict[str, Any]:
+    """The Zenoh config of one session on a host: an actor, or the operator's or a viewer's CLI."""
+    config: dict[str, Any] = {
+        "mode": "client",
+        # Hosts come up in any order: a session waits for its router this long before failing.
+        "connect": {"endpoints": [d.endpoint(d.router_for(host))], "timeout_ms": ROUTER_WAIT_MS},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    if d.security == "tls":
+        paths = security.cert_paths(d.cert_dir, identity)
+        config["transport"] = {"link": {"tls": security.tls_link(paths, listen=False)}}
+    return config
+
+
+def write_configs(d: Deployment, host: str, folder: Path) -> dict[str, Path]:
+    """Each actor's Zenoh config of a host, written where its process can read it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for name in host_of(d, host).actors:
+        path = folder / f"{name}.json5"
+        path.write_text(json.dumps(session_config(d, host, name), indent=1))
+        written[name] = path
+    return written
+
+
+def host_specs(d: Deployment, host: str, configs: dict[str, Path], record_to: Path | None) -> list[ActorSpec]:
+    """The actors of one host of a deployment file, each with its config and options."""
+    h = host_of(d, host)
+    specs = []
+    for name in h.actors:
+        extra = ["--grid", str(d.grid)] if registry.ACTORS[name].takes_grid else []
+        if name == "recorder":
+            extra += ["--output", str(record_to or default_recording())]
+        specs.append(ActorSpec(name, ["--config", str(configs[name]), *extra, *h.options.get(name, [])]))
+    return specs
+
+
 def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[ActorSpec]:
+    """The actors of the one-host sim deployment that `up` and `demo` start without a file."""
     names = [n.strip() for n in args.actors.split(",") if n.strip()]
     unknown = sorted(set(names) - set(registry.NAMES))
     if unknown:
@@ -38,6 +217,10 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
             extra += ["--output", str(record_to), "--this-site-only"]
         specs.append(ActorSpec(name, extra))
     return specs
+
+
+def default_recording() -> Path:
+    return run_dir(Path("runs")) / "build.mcap"
 
 
 def run_dir(runs: Path) -> Path:

@@ -44,6 +44,24 @@ def local_endpoint(listen: str) -> str:
     return f"{proto}/{host}:{port}"
 
 
+def local_router(listen: str) -> zenoh.Config:
+    """The router of a one-host run without a deployment file."""
+    return zenoh_config(deploy_config_path("router-local.json5"), listen=[listen], mode="router")
+
+
+def security_note(listen: str, secured: bool) -> str:
+    """What the log says about who can reach this router."""
+    if secured:
+        return "mutual TLS and access control on"
+    host = listen.partition("/")[2].rpartition(":")[0].strip("[]")
+    if host in ("127.0.0.1", "localhost", "::1"):
+        return "open (no TLS or access control): loopback only"
+    return (
+        "OPEN TO THE NETWORK: no TLS or access control, so anyone who reaches this router can "
+        'command the drone. Across hosts, use a deployment file with security = "tls"'
+    )
+
+
 class Supervisor:
     def __init__(
         self,
@@ -51,12 +69,19 @@ class Supervisor:
         *,
         listen: str,
         site: str,
+        router: zenoh.Config | None = None,
+        connect: str | None = None,
+        secured: bool = False,
         max_restarts: int = 3,
         log_dir: Path | None = None,
         verbose: bool = False,
     ) -> None:
         self.specs = specs
         self.listen = listen
+        self.router_config = router if router is not None else local_router(listen)
+        self.connect = connect if connect is not None else local_endpoint(listen)
+        """Where actors connect, unless their own options name a config."""
+        self.secured = secured
         self.site = site
         self.max_restarts = max_restarts
         self.log_dir = log_dir
@@ -69,9 +94,8 @@ class Supervisor:
         self._watcher = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
     def start(self) -> None:
-        config = zenoh_config(deploy_config_path("router-local.json5"), listen=[self.listen])
         try:
-            self._router = zenoh.open(config)
+            self._router = zenoh.open(self.router_config)
         except zenoh.ZError as exc:
             raise SystemExit(
                 f"up: cannot listen on {self.listen} ({exc}). Is another `llmdrone up` or zenohd "
@@ -82,7 +106,7 @@ class Supervisor:
         for spec in self.specs:
             self.children[spec.name] = self._spawn(spec, restarts=0)
         names = ", ".join(s.name for s in self.specs) or "no actors"
-        self.report(f"started {names} (router on {self.listen})")
+        self.report(f"started {names} (router on {self.listen}; {security_note(self.listen, self.secured)})")
         self._watcher.start()
 
     def _watch(self) -> None:
@@ -97,8 +121,7 @@ class Supervisor:
             "llmdrone",
             "actor",
             spec.name,
-            "--connect",
-            local_endpoint(self.listen),
+            *([] if "--config" in spec.args else ["--connect", self.connect]),
             "--site",
             self.site,
             *(["-v"] if self.verbose else []),

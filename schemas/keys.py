@@ -30,23 +30,29 @@ class Topic:
     kind: Kind = "pub"
     reply: type[m.Message] | None = None
     """For a query topic, the type of the answer."""
+    askers: tuple[str, ...] = ()
+    """For a query topic, who may ask: the access control of a secured site allows no one else."""
+    also_from: tuple[str, ...] = ()
+    """Other actors that publish on this key (the sim stands in for the camera)."""
 
     def key(self, site: str = DEFAULT_SITE) -> str:
         return f"{ROOT}/{site}/{self.actor}/{self.name}"
 
 
-CAMERA_FRAME = Topic("camera", "frame", m.Frame)
-CAMERA_INFO = Topic("camera", "info", m.CameraInfo)
-PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted)
+CAMERA_FRAME = Topic("camera", "frame", m.Frame, also_from=("sim",))
+CAMERA_INFO = Topic("camera", "info", m.CameraInfo, also_from=("sim",))
+PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted, askers=("operator",))
 PLANNER_PLAN = Topic("planner", "plan", m.Plan)
 PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress)
 PLANNER_RESULT = Topic("planner", "result", m.BuildResult)
 PLANNER_LLM = Topic("planner", "llm", m.LlmExchange)
-COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult)
-DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult)
+COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult, askers=("planner",))
+DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult, askers=("coordsync",))
 DRONE_EVENT = Topic("drone", "event", m.DroneEvent)
 VISION_OBSERVATION = Topic("vision", "observation", m.Observation)
-SIM_DRONE_COMMAND = Topic("sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult)
+SIM_DRONE_COMMAND = Topic(
+    "sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult, askers=("drone",)
+)
 SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
 
 LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in NAMES}

@@ -61,7 +61,7 @@ class DesignRequest(Message, frozen=True):
     build_id: str
     text: str
     grid: int
-    """Cells per side of the square build area."""
+    """Cells per side of the square build area; 0 for the whole pad of the running system."""
     planner: str = "offline"
 
 
@@ -69,6 +69,8 @@ class BuildAccepted(Message, frozen=True):
     build_id: str
     ok: bool
     error: str = ""
+    grid: int = 0
+    """The build area the planner builds on."""
 
 
 class Plan(Message, frozen=True):

@@ -17,17 +17,21 @@ from llmdrone.actors.planner.config import (
     load_config,
 )
 from llmdrone.actors.planner.loop import Build, Observations
+from llmdrone.actors.registry import DEFAULT_GRID, add_grid_argument
 from llmdrone.actors.runtime import Actor, Bus
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import BuildAccepted, Cell, DesignRequest
 
 MAX_GRID = 50
+MAX_REQUEST_CHARS = 2000
 
 
 class PlannerActor:
-    def __init__(self, actor: Bus, config: PlannerConfig) -> None:
+    def __init__(self, actor: Bus, config: PlannerConfig, pad: int = DEFAULT_GRID) -> None:
         self.actor = actor
         self.config = config
+        self.pad = pad
+        """Cells per side of the pad of this system; a build may use part of it, never more."""
         self.observations = Observations()
         self._busy = threading.Lock()
         self._on_pad: set[Cell] = set()
@@ -41,19 +45,30 @@ class PlannerActor:
         """Check a request, start its build on a thread of its own, and answer at once."""
         if not request.text.strip():
             return self._refuse(request, "the design request is empty")
-        if not 1 <= request.grid <= MAX_GRID:
-            return self._refuse(request, f"the grid must be 1 to {MAX_GRID} cells a side")
+        if len(request.text) > MAX_REQUEST_CHARS:
+            return self._refuse(
+                request, f"the design request is {len(request.text)} characters; at most {MAX_REQUEST_CHARS}"
+            )
+        request = msgspec.structs.replace(request, grid=request.grid or self.pad)
+        if not 1 <= request.grid <= min(MAX_GRID, self.pad):
+            return self._refuse(
+                request,
+                f"this system's pad is {self.pad}x{self.pad}: ask for --grid 1 to {self.pad}, or leave "
+                "it out",
+            )
         try:
             backend = make_backend(request.planner, self.config)
         except PlanningError as exc:
             return self._refuse(request, str(exc))
         if not self._busy.acquire(blocking=False):
             return self._refuse(request, "another build is running")
-        self.actor.log("info", f"build {request.build_id}: {request.text!r} on {request.grid}x{request.grid}")
+        self.actor.log(
+            "info", f"build {request.build_id}: {request.text[:200]!r} on {request.grid}x{request.grid}"
+        )
         existing = tuple(sorted(c for c in self._on_pad if max(c) < request.grid))
         build = Build(self.actor, request, backend, self.config, self.observations, existing)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
-        return BuildAccepted(build_id=request.build_id, ok=True)
+        return BuildAccepted(build_id=request.build_id, ok=True, grid=request.grid)
 
     def _run(self, build: Build) -> None:
         try:
@@ -71,6 +86,7 @@ class PlannerActor:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)
+    add_grid_argument(parser)
     parser.add_argument(
         "--replay",
         type=Path,
@@ -88,6 +104,6 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         raise SystemExit(f"planner: {exc}") from None
     if args.replay:
         config = msgspec.structs.replace(config, replay=ReplaySettings(file=str(args.replay)))
-    PlannerActor(actor, config).start()
+    PlannerActor(actor, config, args.grid).start()
     actor.log("info", "planner ready")
     actor.run_until_stopped()

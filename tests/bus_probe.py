@@ -1,0 +1,82 @@
+"""Run inside a test host: open a session as one identity of a deployment and try one thing.
+Prints one JSON line with what happened. `python tests/bus_probe.py FILE HOST IDENTITY ACTION`.
+
+Actions: connect; build (ask the planner for a build); fly (a goto on the sim's vehicle);
+forge (publish an observation while a viewer session listens for it); listen (count messages
+on the whole site for a few seconds).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from llmdrone import deployment
+from llmdrone.schemas import codec, keys
+from llmdrone.schemas import messages as m
+
+
+def session(d: deployment.Deployment, host: str, identity: str) -> zenoh.Session:
+    """A session as an identity of the site; "none" trusts the site CA but has no certificate."""
+    if identity == "none":
+        config = {
+            "mode": "client",
+            "connect": {"endpoints": [d.endpoint(d.router_for(host))]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"link": {"tls": {"root_ca_certificate": str(d.cert_dir / "ca.pem")}}},
+        }
+    else:
+        config = deployment.session_config(d, host, identity)
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+def answers(s: zenoh.Session, key: str, request: m.Message) -> list[str]:
+    out = []
+    for reply in s.get(key, payload=codec.encode(request), timeout=5):
+        out.append("ok" if reply.ok is not None else "error")
+    return out
+
+
+def main() -> None:
+    file, host, identity, action = sys.argv[1:5]
+    d = deployment.load(Path(file))
+    try:
+        s = session(d, host, identity)
+    except zenoh.ZError as exc:
+        print(json.dumps({"connected": False, "error": str(exc)[:200]}))
+        return
+    result: dict[str, object] = {"connected": True}
+    time.sleep(1.0)
+    if action == "build":
+        request = m.DesignRequest(build_id="probe", text="row 0", grid=4)
+        result["answers"] = answers(s, keys.PLANNER_BUILD.key(d.site), request)
+    elif action == "fly":
+        command = m.DroneCommand(kind="goto", position_m=(5.0, 5.0, 1.0), speed_m_s=1.0)
+        result["answers"] = answers(s, keys.SIM_DRONE_COMMAND.key(d.site), command)
+    elif action == "forge":
+        viewer = session(d, host, "viewer")
+        got: list[str] = []
+        viewer.declare_subscriber(keys.VISION_OBSERVATION.key(d.site), lambda sample: got.append("seen"))
+        time.sleep(1.0)
+        forged = m.Observation(
+            build_id="x", action_id=0, stamp_ns=0, pad_found=True, cell=(1, 1), changed_px=1
+        )
+        s.put(keys.VISION_OBSERVATION.key(d.site), codec.encode(forged))
+        time.sleep(1.5)
+        result["seen"] = len(got)
+        viewer.close()
+    elif action == "listen":
+        got = []
+        s.declare_subscriber(keys.everything(d.site), lambda sample: got.append(str(sample.key_expr)))
+        time.sleep(3.0)
+        result["messages"] = len(got)
+    s.close()
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
