@@ -39,6 +39,8 @@ M = TypeVar("M", bound=m.Message)
 log = logging.getLogger("llmdrone")
 
 SUPERVISED_ENV = "LLMDRONE_SUPERVISED"
+STARTUP_WAIT_S = 30.0
+"""How long a query waits for its server to appear before it is sent."""
 
 
 class QueryError(LlmDroneError):
@@ -279,11 +281,21 @@ class Actor:
         self._declared.append(self.session.declare_queryable(key, mailbox.put))
 
     def query(self, topic: keys.Topic, request: m.Message, *, timeout_s: float) -> Any:
-        """Send a request and wait for its typed answer. Raises QueryError on any failure."""
+        """Send a request and wait for its typed answer. Raises QueryError on any failure.
+
+        An actor that is still starting is waited for, on its liveliness token, for up to
+        STARTUP_WAIT_S of the timeout: a query sent before its queryable exists gets no answer."""
         if topic.kind != "query" or topic.reply is None:
             raise TypeError(f"{topic.key()} is not a query topic")
         key = topic.key(self.site)
-        replies = self.session.get(key, payload=codec.encode(request), timeout=timeout_s)
+        start = time.monotonic()
+        if self.wait_for([topic.actor], min(STARTUP_WAIT_S, timeout_s)):
+            raise QueryError(
+                f"no {topic.actor} actor is running on site {self.site!r} (waited "
+                f"{time.monotonic() - start:.1f} s for its liveliness token)"
+            )
+        left = max(timeout_s - (time.monotonic() - start), 0.1)
+        replies = self.session.get(key, payload=codec.encode(request), timeout=left)
         for reply in replies:
             if reply.ok is None:
                 detail = _text(reply.err.payload) if reply.err is not None else "no detail"
@@ -292,7 +304,10 @@ class Actor:
                 return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
             except codec.DecodeError as exc:
                 raise QueryError(f"{key} answered with garbage: {exc}") from exc
-        raise QueryError(f"no answer on {key} within {timeout_s:g} s: is the {topic.actor} actor running?")
+        waited = time.monotonic() - start
+        if waited < left:
+            raise QueryError(f"no answer on {key}: the {topic.actor} actor went away after {waited:.1f} s")
+        raise QueryError(f"no answer on {key} within {waited:.0f} s: is the {topic.actor} actor stuck?")
 
     # --- logs, liveness and stopping -------------------------------------------------------------
 

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 from llmdrone.actors import registry
 from llmdrone.actors.planner.backends import BACKENDS
@@ -19,6 +20,16 @@ if TYPE_CHECKING:
     from llmdrone.supervisor import Supervisor
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[\w.-]+):\d{1,5}$")
+
+
+def endpoint(text: str) -> str:
+    """An argparse type: a Zenoh endpoint, checked before any session sees it."""
+    if not _ENDPOINT.match(text):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Zenoh endpoint: write PROTOCOL/HOST:PORT, for example tcp/10.0.0.5:7447"
+        )
+    return text
 
 
 def _connection_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +44,7 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
         "--connect",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)",
     )
@@ -40,6 +52,7 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
         "--listen",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)",
     )
@@ -51,7 +64,9 @@ def _connection_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
 
 
-def _open_actor(name: str, args: argparse.Namespace, identity: str = "") -> Actor:
+def _open_actor(
+    name: str, args: argparse.Namespace, identity: str = "", wait_s: float | None = None
+) -> Actor:
     """A session for a command or an actor: from a deployment file and this host's name, from a
     Zenoh config file, or from endpoints. A bad endpoint or file is a one-line error."""
     import json
@@ -74,12 +89,21 @@ def _open_actor(name: str, args: argparse.Namespace, identity: str = "") -> Acto
             site, where = d.site, d.endpoint(d.router_for(args.host))
         else:
             config = zenoh_config(args.config, connect=args.connect, listen=args.listen)
+        if wait_s is not None:
+            config.insert_json5("connect/timeout_ms", json.dumps(int(wait_s * 1000)))
         return Actor(name, config, site)
     except LlmDroneError as exc:
-        raise SystemExit(f"{name}: {exc}") from None
+        usage_error(f"{name}: {exc}")
     except zenoh.ZError as exc:
         reason = str(exc).split("  at ")[0]  # Zenoh appends its source location
-        raise SystemExit(f"{name}: cannot reach {where}: {reason}. Is `llmdrone up` running there?") from None
+        waited = f" within {wait_s:g} s" if wait_s else ""
+        usage_error(f"{name}: cannot reach {where}{waited}: {reason}. Is `llmdrone up` running there?")
+
+
+def usage_error(message: str) -> NoReturn:
+    """One line on stderr and exit status 2: what a bad endpoint, file, cell or option gets."""
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
 
 
 # --- subcommands -------------------------------------------------------------------------------
@@ -126,7 +150,7 @@ def _host_supervisor(args: argparse.Namespace) -> Supervisor:
     from llmdrone.supervisor import Supervisor
 
     if not args.host:
-        raise SystemExit("up: --deployment needs --host, the name of this host in the file")
+        usage_error("up: --deployment needs --host, the name of this host in the file")
     try:
         d = deployment.load(args.deployment)
         deployment.host_of(d, args.host)
@@ -134,7 +158,7 @@ def _host_supervisor(args: argparse.Namespace) -> Supervisor:
         router_config = json.dumps(deployment.router_config(d, args.host)) if router else None
         configs = deployment.write_configs(d, args.host, Path(tempfile.mkdtemp(prefix="llmdrone-zenoh-")))
     except LlmDroneError as exc:
-        raise SystemExit(f"up: {exc}") from None
+        usage_error(f"up: {exc}")
     return Supervisor(
         deployment.host_specs(d, args.host, configs, args.record),
         listen=d.endpoint(d.router_for(args.host)),
@@ -168,7 +192,7 @@ def cmd_deploy_certs(args: argparse.Namespace) -> int:
 def cmd_build(args: argparse.Namespace) -> int:
     from llmdrone.client import BuildError, follow_build, summarise
 
-    with _open_actor("cli", args, identity="operator") as actor:
+    with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
         try:
             result = follow_build(
                 actor, args.request, args.grid, args.planner, timeout_s=args.timeout, planner_wait_s=args.wait
@@ -305,6 +329,7 @@ def _deployment_arguments(
     parser.add_argument(
         "--listen-router",
         default=DEFAULT_LISTEN,
+        type=endpoint,
         metavar="ENDPOINT",
         help=f"where the local router listens; actors on other hosts connect here (default {DEFAULT_LISTEN})",
     )
@@ -488,12 +513,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help="join this router instead of hosting one",
     )
     replay.add_argument(
         "--listen-router",
         default=DEFAULT_LISTEN,
+        type=endpoint,
         metavar="ENDPOINT",
         help=f"where the hosted router listens (default {DEFAULT_LISTEN})",
     )

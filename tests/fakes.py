@@ -60,7 +60,7 @@ class FakeBus:
         key = topic.key(self.site)
         served = self.network.servers.get(key)
         if served is None:
-            raise QueryError(f"no answer on {key}: is the {topic.actor} actor running?")
+            raise QueryError(f"no {topic.actor} actor is running on site {self.site!r} (a fake: no wait)")
         _, handler = served
         try:
             reply = handler(codec.decode(codec.encode(request), topic.message))

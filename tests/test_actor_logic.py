@@ -125,7 +125,7 @@ def test_no_coordsync_is_a_clear_failure():
     planner = FakeBus("planner", network)
     design = m.DesignRequest(build_id="b", text="row 0", grid=3)
     result = Build(planner, design, OfflineBackend(), PlannerConfig(), Observations()).run()
-    assert not result.ok and "is the coordsync actor running?" in result.error
+    assert not result.ok and "no coordsync actor is running" in result.error
 
 
 # --- the drone and coordsync ----------------------------------------------------------------------
@@ -180,7 +180,7 @@ def test_coordsync_sends_the_cell_centre_and_refuses_cells_off_the_pad():
 def test_coordsync_reports_a_missing_drone():
     sync = CoordSync(FakeBus("coordsync"), PadLayout(cells=4), (0.0, 0.0, 0.0))
     result = sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(1, 1)))
-    assert not result.ok and "is the drone actor running?" in result.error
+    assert not result.ok and "no drone actor is running" in result.error
 
 
 # --- the recorder's views and filters -------------------------------------------------------------
@@ -282,3 +282,34 @@ def test_any_exit_counts_as_a_death(code):
     sup.children["vision"] = sup._spawn(ActorSpec("vision"), 0)
     sup.poll()
     assert sup.said == [f"vision exited with code {code}; restarting (1/3)"]
+
+
+# --- the planner's front door ---------------------------------------------------------------------
+
+
+def front_door(pad: int = 6):
+    from llmdrone.actors.planner.actor import PlannerActor
+
+    network = FakeNetwork()
+    planner = PlannerActor(FakeBus("planner", network), PlannerConfig(), pad)
+    return planner, network
+
+
+def test_a_build_without_a_grid_gets_the_whole_pad():
+    planner, _ = front_door(pad=6)
+    accepted = planner.accept(m.DesignRequest(build_id="b", text="row 0", grid=0))
+    assert accepted.ok and accepted.grid == 6
+
+
+def test_a_grid_larger_than_the_pad_is_refused():
+    planner, _ = front_door(pad=6)
+    refused = planner.accept(m.DesignRequest(build_id="b", text="row 0", grid=10))
+    assert not refused.ok and "this system's pad is 6x6" in refused.error
+
+
+def test_a_huge_request_is_refused_without_being_echoed():
+    planner, network = front_door()
+    text = "a heart " * 1250
+    refused = planner.accept(m.DesignRequest(build_id="b", text=text, grid=4))
+    assert not refused.ok and "10000 characters; at most 2000" in refused.error
+    assert all(len(line) < 400 for _, _, line in network.logs)

@@ -36,7 +36,11 @@ def test_build_without_a_running_system_fails_clearly():
         "build", "a heart", "--wait", "1", "--connect", free_endpoint(), "--site", "nobody", timeout=60
     )
     assert result.returncode == 2
-    assert "no planner is running on site 'nobody'" in result.stderr
+    assert (
+        "cli: cannot reach tcp/127.0.0.1:" in result.stderr
+        and "Is `llmdrone up` running there?" in result.stderr
+    )
+    assert "Traceback" not in result.stderr
 
 
 def test_unknown_actor_in_a_deployment_is_refused():
@@ -63,3 +67,10 @@ def test_build_of_a_design_the_planner_cannot_plan_exits_1(tmp_path):
     assert result.returncode == 1, result.stdout + result.stderr
     assert "build FAILED: the offline planner does not understand" in result.stdout
     assert "final IoU: 0.000" in result.stdout, "no plan scores nothing"
+
+
+@pytest.mark.parametrize("bad", ["foo:bar", "tcp/", "10.0.0.5:7447"])
+def test_a_bad_endpoint_is_one_line_and_exit_2(bad):
+    result = llmdrone("build", "a heart", "--connect", bad, timeout=30)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert f"{bad!r} is not a Zenoh endpoint: write PROTOCOL/HOST:PORT" in result.stderr

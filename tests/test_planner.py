@@ -232,3 +232,9 @@ def test_injected_instructions_stay_inside_the_request_and_cannot_break_the_grid
     )
     with pytest.raises(PlanningError, match=r"off the 10x10 grid"):
         offline_plan(PlanningContext("blocks at (50, 50)", 10))
+
+
+@pytest.mark.parametrize("request_text", ["(-2, 4)", "a block at (2, -4)", "blocks at (-1,-1) and (3, 3)"])
+def test_a_cell_with_a_minus_sign_is_refused_not_flipped(request_text):
+    with pytest.raises(PlanningError, match="negative coordinate"):
+        offline_plan(PlanningContext(request_text, 10))

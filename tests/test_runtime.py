@@ -110,14 +110,35 @@ def test_a_failing_handler_answers_with_an_error_and_keeps_serving(router, site)
         assert ok.ok and calls == [1, 2]
 
 
-def test_a_query_nobody_answers_times_out_clearly(router, site):
+def test_a_query_nobody_answers_says_what_it_waited_for(router, site):
     with actor("planner", router, site) as client:
         start = time.monotonic()
-        with pytest.raises(QueryError, match="is the coordsync actor running"):
+        with pytest.raises(QueryError, match=r"no coordsync actor is running on site .* \(waited 1\.\d s"):
             client.query(
                 keys.COORDSYNC_PLACE, m.PlaceRequest(build_id="b", action_id=1, cell=(0, 0)), timeout_s=1
             )
         assert time.monotonic() - start < 5
+
+
+def test_a_query_waits_for_an_actor_that_is_still_starting(router, site):
+    import threading
+
+    def late_coordsync() -> None:
+        time.sleep(1.5)
+        with actor("coordsync", router, site) as server:
+            server.serve(
+                keys.COORDSYNC_PLACE,
+                lambda r: m.PlaceResult(build_id=r.build_id, action_id=r.action_id, ok=True),
+            )
+            time.sleep(5)
+
+    threading.Thread(target=late_coordsync, daemon=True).start()
+    with actor("planner", router, site) as client:
+        start = time.monotonic()
+        reply = client.query(
+            keys.COORDSYNC_PLACE, m.PlaceRequest(build_id="b", action_id=1, cell=(0, 0)), timeout_s=20
+        )
+    assert reply.ok and 1.4 < time.monotonic() - start < 10
 
 
 def test_garbage_is_logged_and_dropped_and_the_actor_keeps_running(router, site):

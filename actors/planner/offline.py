@@ -75,7 +75,14 @@ def design_for(request: str, grid: int, existing: Iterable[Cell] = ()) -> Design
     return Design(", then ".join(titles), cells)
 
 
+_NEGATIVE_CELL = re.compile(r"\(\s*-\s*\d+\s*,\s*-?\s*\d+\s*\)|\(\s*-?\s*\d+\s*,\s*-\s*\d+\s*\)")
+
+
 def _normalise(text: str) -> str:
+    if negative := _NEGATIVE_CELL.search(text):
+        raise NotUnderstood(
+            f"{negative.group(0)} has a negative coordinate; cells run from (0, 0) at the bottom left"
+        )
     text = text.lower().replace("\u00d7", "x").replace("-", " ")
     for word, value in NUMBER_WORDS.items():
         text = re.sub(rf"\b{word}\b", str(value), text)
