@@ -83,3 +83,25 @@ def decode_jpeg(data: bytes | memoryview) -> np.ndarray | None:
     except cv2.error:
         return None
     return image if image is not None and image.size else None
+
+
+OCCUPIED_BELOW = 190
+"""A cell whose centre is darker than this (0 to 255) holds a block: the pad is printed white,
+the blocks are grey."""
+
+
+def occupied_cells(rectified: np.ndarray, layout: PadLayout) -> list[Cell]:
+    """Every cell of a rectified pad view whose centre is covered by a block."""
+    gray = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
+    inset = PX_PER_CELL // 4
+    cells = []
+    for x in range(layout.cells):
+        for y in range(layout.cells):
+            row = (layout.cells - 1 - y) * PX_PER_CELL
+            patch = gray[
+                row + inset : row + PX_PER_CELL - inset,
+                x * PX_PER_CELL + inset : (x + 1) * PX_PER_CELL - inset,
+            ]
+            if patch.size and float(np.median(patch)) < OCCUPIED_BELOW:
+                cells.append((x, y))
+    return cells

@@ -69,6 +69,19 @@ class Bus(Protocol):
 
     def log(self, level: str, text: str, **fields: object) -> None: ...
 
+    def alive(self, actor: str) -> bool: ...
+
+    def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]: ...
+
+
+def state_dir(site: str) -> Path:
+    """Where actors keep what must outlive them (the planner's journal, the drone's flight
+    record): $LLMDRONE_STATE_DIR/<site>, by default ~/.local/state/llmdrone/<site>."""
+    root = os.environ.get("LLMDRONE_STATE_DIR") or Path.home() / ".local" / "state" / "llmdrone"
+    folder = Path(root) / site
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
 
 def deploy_config_path(name: str) -> Path:
     """A config shipped in deploy/, for example ``peer-local.json5``."""
@@ -259,6 +272,7 @@ class Actor:
         key = topic.key(self.site)
 
         def work(query: zenoh.Query) -> None:
+            start = time.monotonic()
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 try:
@@ -272,13 +286,30 @@ class Actor:
                 except Exception as exc:
                     self.log("error", f"handler for {key} failed: {exc!r}", key=key)
                     query.reply_err(f"{self.name} failed: {exc}".encode())
+                    self._trace(key, request, None, f"{self.name} failed: {exc}", start)
                     return
                 query.reply(key, codec.encode(reply))
+                self._trace(key, request, reply, "", start)
             finally:
                 query.drop()
 
         mailbox = self._mailbox(f"{self.name}:{key}", work, 100)
         self._declared.append(self.session.declare_queryable(key, mailbox.put))
+
+    def _trace(self, key: str, request: m.Message, reply: m.Message | None, error: str, start: float) -> None:
+        """Mirror an answered query on the bus, so that a recording holds every command."""
+        trace = keys.TRACES.get(self.name)
+        if trace is None or self.session.is_closed():
+            return
+        record = m.QueryRecord(
+            stamp_ns=time.time_ns(),
+            key=key,
+            request=codec.to_json(request).decode(),
+            reply=codec.to_json(reply).decode() if reply is not None else "",
+            error=error,
+            duration_s=time.monotonic() - start,
+        )
+        self.publish(trace, record)
 
     def query(self, topic: keys.Topic, request: m.Message, *, timeout_s: float) -> Any:
         """Send a request and wait for its typed answer. Raises QueryError on any failure.

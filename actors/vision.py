@@ -13,18 +13,18 @@ import time
 
 import numpy as np
 
-from llmdrone.actors.padview import PadFinder, PadPose, changed_cell, decode_jpeg, rectify
+from llmdrone.actors.padview import PadFinder, PadPose, changed_cell, decode_jpeg, occupied_cells, rectify
 from llmdrone.actors.registry import add_grid_argument
-from llmdrone.actors.runtime import Actor
+from llmdrone.actors.runtime import Actor, Bus
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import DroneEvent, Frame, Observation
+from llmdrone.schemas.messages import DroneEvent, Frame, Observation, SceneRequest, SceneState
 from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 
 
 class Vision:
-    def __init__(self, actor: Actor, layout: PadLayout) -> None:
+    def __init__(self, actor: Bus, layout: PadLayout) -> None:
         self.actor = actor
         self.layout = layout
         self.finder = PadFinder(layout)
@@ -36,6 +36,14 @@ class Vision:
     def start(self) -> None:
         self.actor.subscribe(keys.CAMERA_FRAME, self.on_frame, queue_size=2)
         self.actor.subscribe(keys.DRONE_EVENT, self.on_drone_event)
+        self.actor.serve(keys.VISION_SCENE, self.scene)
+
+    def scene(self, request: SceneRequest) -> SceneState:
+        """The whole pad as it is: every cell a block covers, from a frame taken after the request."""
+        view = self._view_after(request.stamp_ns)
+        if view is None:
+            return SceneState(stamp_ns=time.time_ns(), pad_found=False)
+        return SceneState(stamp_ns=time.time_ns(), pad_found=True, cells=occupied_cells(view[0], self.layout))
 
     def on_frame(self, frame: Frame) -> None:
         with self._new_frame:

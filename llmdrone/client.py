@@ -11,10 +11,11 @@ from typing import TextIO
 from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import BuildProgress, BuildResult, DesignRequest, Plan
+from llmdrone.schemas.messages import BuildProgress, BuildResult, DesignRequest, Plan, StatusRequest
 
 ACCEPT_TIMEOUT_S = 10.0
 PLANNER_WAIT_S = 30.0
+PLANNER_RESTART_WAIT_S = 90.0
 
 
 class BuildError(LlmDroneError):
@@ -71,11 +72,40 @@ def follow_build(
             msg = events.get(timeout=min(left, 5.0))
         except queue.Empty:
             if not actor.alive("planner"):
-                raise BuildError("the planner died during the build") from None
+                finished = _after_planner_restart(actor, build_id, out)
+                if finished is not None:
+                    return finished
             continue
         if isinstance(msg, BuildResult):
             return msg
         print(describe(msg), file=out, flush=True)
+
+
+def _after_planner_restart(actor: Actor, build_id: str, out: TextIO) -> BuildResult | None:
+    """The planner went away mid-build: wait for it to come back, then ask whether it still has
+    the build. It resumes builds from its journal; one it has no record of is not waited on."""
+    print(
+        f"build {build_id}: the planner is gone; waiting up to {PLANNER_RESTART_WAIT_S:g} s for it", file=out
+    )
+    start = time.monotonic()
+    if actor.wait_for(["planner"], PLANNER_RESTART_WAIT_S):
+        raise BuildError(
+            f"the planner went away during the build and was not back within {PLANNER_RESTART_WAIT_S:g} s"
+        )
+    try:
+        status = actor.query(
+            keys.PLANNER_STATUS, StatusRequest(build_id=build_id), timeout_s=ACCEPT_TIMEOUT_S
+        )
+    except QueryError as exc:
+        raise BuildError(f"the planner came back but cannot say how the build stands: {exc}") from exc
+    if status.state == "unknown":
+        raise BuildError(f"the planner restarted and has no record of build {build_id}")
+    print(
+        f"build {build_id}: the planner is back after {time.monotonic() - start:.1f} s; "
+        f"the build is {status.state}",
+        file=out,
+    )
+    return status.result if status.state in ("done", "failed") else None
 
 
 def _short(text: str, most: int = 80) -> str:

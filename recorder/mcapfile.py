@@ -137,17 +137,26 @@ class McapRecorder:
 
     # --- files -----------------------------------------------------------------------------------
 
+    def _part_path(self, part: int) -> Path:
+        return self.base.with_name(f"{self.base.stem}_{part}{self.base.suffix}")
+
     def _open_next(self) -> None:
-        if self.split.max_bytes or self.split.max_seconds:
-            path = self.base.with_name(f"{self.base.stem}_{len(self.paths)}{self.base.suffix}")
+        """Open the next part. A file is never overwritten: a recorder that restarts, or finds an
+        earlier recording at its path, goes on in the next free part, FILE_<n>.mcap."""
+        splitting = bool(self.split.max_bytes or self.split.max_seconds)
+        if not splitting and not self.base.exists():
+            part, path = 0, self.base
         else:
-            path = self.base
+            part = 0 if splitting else 1
+            while self._part_path(part).exists():
+                part += 1
+            path = self._part_path(part)
         path.parent.mkdir(parents=True, exist_ok=True)
         self.paths.append(path)
-        self._file: IO[bytes] = path.open("wb")
+        self._file: IO[bytes] = path.open("xb")
         self._writer = Writer(self._file, compression=self.compression, chunk_size=self.chunk_size)
         self._writer.start(profile="", library="llmdrone")
-        self._writer.add_metadata("llmdrone", {**self._session_info, "part": str(len(self.paths) - 1)})
+        self._writer.add_metadata("llmdrone", {**self._session_info, "part": str(part)})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._opened = time.monotonic()

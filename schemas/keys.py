@@ -46,10 +46,12 @@ PLANNER_PLAN = Topic("planner", "plan", m.Plan)
 PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress)
 PLANNER_RESULT = Topic("planner", "result", m.BuildResult)
 PLANNER_LLM = Topic("planner", "llm", m.LlmExchange)
+PLANNER_STATUS = Topic("planner", "status", m.StatusRequest, "query", m.BuildStatus, askers=("operator",))
 COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult, askers=("planner",))
 DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult, askers=("coordsync",))
 DRONE_EVENT = Topic("drone", "event", m.DroneEvent)
 VISION_OBSERVATION = Topic("vision", "observation", m.Observation)
+VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
 SIM_DRONE_COMMAND = Topic(
     "sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult, askers=("drone",)
 )
@@ -57,6 +59,8 @@ SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
 
 LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in NAMES}
 """Every actor publishes LogMessage on ``<actor>/log``."""
+TRACES = {actor: Topic(actor, "trace", m.QueryRecord) for actor in NAMES}
+"""Every actor that answers queries mirrors each one, with its reply, on ``<actor>/trace``."""
 
 TOPICS: tuple[Topic, ...] = (
     CAMERA_FRAME,
@@ -66,13 +70,16 @@ TOPICS: tuple[Topic, ...] = (
     PLANNER_PROGRESS,
     PLANNER_RESULT,
     PLANNER_LLM,
+    PLANNER_STATUS,
     COORDSYNC_PLACE,
     DRONE_PLACE,
     DRONE_EVENT,
     VISION_OBSERVATION,
+    VISION_SCENE,
     SIM_DRONE_COMMAND,
     SIM_TRUTH,
     *LOGS.values(),
+    *TRACES.values(),
 )
 
 

@@ -65,6 +65,20 @@ class DesignRequest(Message, frozen=True):
     planner: str = "offline"
 
 
+class StatusRequest(Message, frozen=True):
+    """What does the planner know of a build? Answered by BuildStatus."""
+
+    build_id: str
+
+
+class BuildStatus(Message, frozen=True):
+    build_id: str
+    state: Literal["running", "done", "failed", "unknown"]
+    grid: int = 0
+    """The pad of the planner's system."""
+    result: BuildResult | None = None
+
+
 class BuildAccepted(Message, frozen=True):
     build_id: str
     ok: bool
@@ -101,7 +115,7 @@ class Plan(Message, frozen=True):
 class BuildProgress(Message, frozen=True):
     build_id: str
     stamp_ns: int
-    phase: Literal["planning", "placing", "verifying", "replanning", "done", "failed"]
+    phase: Literal["planning", "placing", "verifying", "replanning", "paused", "resuming", "done", "failed"]
     placed: int
     planned: int
     misplaced: int
@@ -171,7 +185,9 @@ class LlmExchange(Message, frozen=True):
 
 
 class PlaceRequest(Message, frozen=True):
-    """Planner to coordsync: put one block on a cell. Sent as a query; answered by PlaceResult."""
+    """Planner to coordsync: put one block on a cell. Sent as a query; answered by PlaceResult.
+    (build_id, action_id) is the action's idempotency key: the drone flies each key once, and
+    answers a repeat from its record."""
 
     build_id: str
     action_id: int
@@ -206,9 +222,10 @@ class DroneEvent(Message, frozen=True):
 
 
 class DroneCommand(Message, frozen=True):
-    """Drone actor to the flying vehicle (here the sim). Sent as a query; answered when done."""
+    """Drone actor to the flying vehicle (here the sim). Sent as a query; answered when done.
+    "status" moves nothing: it answers where the vehicle is and whether it holds a block."""
 
-    kind: Literal["goto", "grab", "release"]
+    kind: Literal["goto", "grab", "release", "status"]
     position_m: Vec3 = (0.0, 0.0, 0.0)
     speed_m_s: float = 0.5
 
@@ -217,6 +234,7 @@ class DroneCommandResult(Message, frozen=True):
     ok: bool
     position_m: Vec3
     error: str = ""
+    holding: bool = False
 
 
 # --- vision ----------------------------------------------------------------------------------------
@@ -234,6 +252,20 @@ class Observation(Message, frozen=True):
     changed_px: int
     """Area of the changed region in the rectified pad image."""
     tags_seen: list[int] = msgspec.field(default_factory=list)
+
+
+class SceneRequest(Message, frozen=True):
+    """Planner to vision: what is on the whole pad now? Answered by SceneState."""
+
+    stamp_ns: int
+
+
+class SceneState(Message, frozen=True):
+    """Every cell vision sees a block in, from one frame taken after the request."""
+
+    stamp_ns: int
+    pad_found: bool
+    cells: list[Cell] = msgspec.field(default_factory=list)
 
 
 # --- sim ground truth (never read by vision) --------------------------------------------------------
@@ -255,6 +287,18 @@ class LogMessage(Message, frozen=True):
     level: Literal["debug", "info", "warning", "error"]
     text: str
     fields: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+class QueryRecord(Message, frozen=True):
+    """A query an actor answered, mirrored on ``<actor>/trace`` so that recordings hold every
+    command with its reply. Request and reply are the messages as JSON."""
+
+    stamp_ns: int
+    key: str
+    request: str
+    reply: str = ""
+    error: str = ""
+    duration_s: float = 0.0
 
 
 ALL_TYPES: tuple[type[Message], ...] = tuple(Message.__subclasses__())

@@ -13,6 +13,9 @@ from .messages import Cell, Vec3
 
 DRONE_BODY_M: Vec3 = (0.092, 0.092, 0.03)
 """The drone's body as a box (a Crazyflie 2.1 is 92 mm motor to motor). Its magnet is underneath."""
+FLIGHT_MARGIN_M = 0.15
+"""How far the drone may stray beyond the pad and the supply."""
+FLIGHT_CEILING_M = 0.6
 
 
 class PadLayout(msgspec.Struct, frozen=True, kw_only=True):
@@ -55,3 +58,19 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True):
     def supply_position_m(self) -> Vec3:
         dx, dy, dz = self.supply_m
         return (dx, self.size_m / 2 + dy, dz)
+
+    def flight_volume_m(self) -> tuple[Vec3, Vec3]:
+        """The box the drone may fly in, lowest corner first: the pad and the supply, with
+        FLIGHT_MARGIN_M around them, from the floor up to FLIGHT_CEILING_M."""
+        sx, sy, _ = self.supply_position_m()
+        low = (min(0.0, sx) - FLIGHT_MARGIN_M, min(0.0, sy) - FLIGHT_MARGIN_M, 0.0)
+        high = (
+            max(self.size_m, sx) + FLIGHT_MARGIN_M,
+            max(self.size_m, sy) + FLIGHT_MARGIN_M,
+            FLIGHT_CEILING_M,
+        )
+        return low, high
+
+    def in_flight_volume(self, point_m: Vec3) -> bool:
+        low, high = self.flight_volume_m()
+        return all(lo <= v <= hi for lo, v, hi in zip(low, point_m, high, strict=True))

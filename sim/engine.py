@@ -78,6 +78,14 @@ class Sim:
         """Queryable handler: hand the command to the sim thread and wait until it is done."""
         if command.kind == "goto" and not command.speed_m_s > 0:
             return DroneCommandResult(ok=False, position_m=(0.0, 0.0, 0.0), error="speed_m_s must be above 0")
+        if command.kind == "goto" and not self.layout.in_flight_volume(command.position_m):
+            # The vehicle's own geofence: no setpoint outside the volume, whoever sends it.
+            low, high = self.layout.flight_volume_m()
+            return DroneCommandResult(
+                ok=False,
+                position_m=(0.0, 0.0, 0.0),
+                error=f"goto {command.position_m} is outside the flight volume {low} to {high}",
+            )
         pending = _Pending(command)
         self._commands.put(pending)
         while not pending.done.wait(0.1):
@@ -126,13 +134,16 @@ class Sim:
                             x, y, z = goto_target
                             goto_target = (x + drift[0], y + drift[1], z)
                         continue
-                    error = world.grab() if kind == "grab" else world.release()
+                    actions = {"grab": world.grab, "release": world.release, "status": lambda: ""}
+                    error = actions[kind]()
                     if kind == "grab" and not error:
                         grabs += 1
                     if kind == "release" and not error and drift is not None:
                         self.actor.log("warning", f"misplaced block {grabs} by {drift} m on purpose")
                         drift = None
-                    pending.result = DroneCommandResult(ok=not error, position_m=world.drone_m, error=error)
+                    pending.result = DroneCommandResult(
+                        ok=not error, position_m=world.drone_m, error=error, holding=world.held is not None
+                    )
                     pending.done.set()
                 if now >= next_frame:
                     next_frame = now + 1 / self.fps

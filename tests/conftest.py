@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -17,6 +18,10 @@ import pytest
 import zenoh
 
 from llmdrone.actors.runtime import Actor, zenoh_config
+
+# Journals and flight records of the actors that tests start go to a folder of this run, never
+# the user's own state; every test uses a site of its own within it.
+os.environ.setdefault("LLMDRONE_STATE_DIR", str(Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))))
 
 
 def free_endpoint() -> str:

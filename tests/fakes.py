@@ -24,6 +24,8 @@ class FakeNetwork:
     published: list[tuple[str, m.Message]] = field(default_factory=list)
     logs: list[tuple[str, str, str]] = field(default_factory=list)
     """(actor, level, text) of every log line."""
+    members: set[str] = field(default_factory=set)
+    """Actors on the network; take one out to make it unreachable."""
 
     def of(self, topic: keys.Topic) -> list[Any]:
         """Every message published on a topic, in order."""
@@ -35,6 +37,7 @@ class FakeBus:
         self.name = name
         self.site = site
         self.network = network or FakeNetwork()
+        self.network.members.add(name)
 
     def publish(self, topic: keys.Topic, msg: m.Message) -> None:
         key = topic.key(self.site)
@@ -72,6 +75,12 @@ class FakeBus:
     def log(self, level: str, text: str, **fields: object) -> None:
         self.network.logs.append((self.name, level, text))
 
+    def alive(self, actor: str) -> bool:
+        return actor in self.network.members
+
+    def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
+        return [a for a in actors if a not in self.network.members]
+
 
 @dataclass
 class FakeDroneLink:
@@ -80,6 +89,11 @@ class FakeDroneLink:
     calls: list[tuple[Any, ...]] = field(default_factory=list)
     fail_on: str = ""
     """A command name ("grab", "release", "goto") that fails with LinkError."""
+    held: bool = False
+
+    def holding(self) -> bool:
+        self.calls.append(("holding",))
+        return self.held
 
     def goto(self, position_m: m.Vec3, speed_m_s: float) -> m.Vec3:
         self._do("goto", position_m, speed_m_s)
@@ -87,9 +101,11 @@ class FakeDroneLink:
 
     def grab(self) -> None:
         self._do("grab")
+        self.held = True
 
     def release(self) -> None:
         self._do("release")
+        self.held = False
 
     def _do(self, name: str, *args: Any) -> None:
         from llmdrone.actors.drone import LinkError

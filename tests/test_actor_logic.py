@@ -10,7 +10,7 @@ from collections.abc import Callable
 import pytest
 
 from llmdrone.actors.coordsync import CoordSync, cell_to_world
-from llmdrone.actors.drone import CRUISE_Z_M, Drone
+from llmdrone.actors.drone import CRUISE_Z_M, Drone, FlightRecord
 from llmdrone.actors.planner.backends import OfflineBackend
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.loop import Build, Observations
@@ -35,6 +35,7 @@ def world(network: FakeNetwork, lands: Lands, ok: bool = True) -> list[m.PlaceRe
     """Coordsync, drone and vision in one: every place request lands where `lands` says."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
+    FakeBus("drone", network)
     asked: list[m.PlaceRequest] = []
 
     def place(request: m.PlaceRequest) -> m.PlaceResult:
@@ -99,7 +100,7 @@ def test_a_misplaced_block_is_replanned_around():
 def test_a_block_vision_never_sees_fails_the_build_clearly(monkeypatch):
     monkeypatch.setattr("llmdrone.actors.planner.loop.OBSERVATION_TIMEOUT_S", 0.01)
     result, network, _ = build("a 3 by 1 rectangle", 4, lambda a, c: None)
-    assert not result.ok and result.error == "vision did not see block 1 land (0 px changed)"
+    assert not result.ok and result.error == "vision did not see block 1 land"
     assert network.of(keys.PLANNER_PROGRESS)[-1].phase == "failed"
 
 
@@ -120,24 +121,26 @@ def test_blocks_from_earlier_builds_are_planned_around():
     assert (0, 1) in result.final_cells
 
 
-def test_no_coordsync_is_a_clear_failure():
+def test_a_build_pauses_while_an_actor_it_needs_is_unreachable():
     network = FakeNetwork()
     planner = FakeBus("planner", network)
     design = m.DesignRequest(build_id="b", text="row 0", grid=3)
     result = Build(planner, design, OfflineBackend(), PlannerConfig(), Observations()).run()
-    assert not result.ok and "no coordsync actor is running" in result.error
+    assert not result.ok and result.error.startswith("coordsync, drone, vision stayed unreachable")
+    phases = [p.phase for p in network.of(keys.PLANNER_PROGRESS)]
+    assert "paused" in phases and "placing" not in phases, "no action starts while they are away"
 
 
 # --- the drone and coordsync ----------------------------------------------------------------------
 
 
-def test_the_drone_flies_pickup_then_drop_off_and_says_so():
+def test_the_drone_flies_pickup_then_drop_off_and_says_so(tmp_path):
     network = FakeNetwork()
     bus = FakeBus("drone", network)
     link = FakeDroneLink()
     layout = PadLayout(cells=4)
     target = m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.2, 0.0))
-    result = Drone(bus, link, layout).place(target)
+    result = Drone(bus, link, layout, FlightRecord(tmp_path / "drone.sqlite")).place(target)
     assert result.ok
     names = [c[0] for c in link.calls]
     assert names == ["goto", "goto", "grab", "goto", "goto", "goto", "release", "goto", "goto"]
@@ -148,10 +151,10 @@ def test_the_drone_flies_pickup_then_drop_off_and_says_so():
     assert [e.phase for e in network.of(keys.DRONE_EVENT)] == ["picked", "released", "clear"]
 
 
-def test_a_link_failure_is_an_error_result_not_a_crash():
+def test_a_link_failure_is_an_error_result_not_a_crash(tmp_path):
     bus = FakeBus("drone")
     link = FakeDroneLink(fail_on="grab")
-    result = Drone(bus, link, PadLayout(cells=4)).place(
+    result = Drone(bus, link, PadLayout(cells=4), FlightRecord(tmp_path / "d.sqlite")).place(
         m.DroneTarget(build_id="b", action_id=0, drop_m=(0, 0, 0))
     )
     assert not result.ok and "grab failed" in result.error
@@ -313,3 +316,124 @@ def test_a_huge_request_is_refused_without_being_echoed():
     refused = planner.accept(m.DesignRequest(build_id="b", text=text, grid=4))
     assert not refused.ok and "10000 characters; at most 2000" in refused.error
     assert all(len(line) < 400 for _, _, line in network.logs)
+
+
+# --- the drone's record, geofence and recovery ----------------------------------------------------
+
+
+def drone_with(tmp_path, link=None):
+    network = FakeNetwork()
+    link = link or FakeDroneLink()
+    return Drone(
+        FakeBus("drone", network), link, PadLayout(cells=4), FlightRecord(tmp_path / "d.sqlite")
+    ), link
+
+
+def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_path):
+    drone, link = drone_with(tmp_path)
+    target = m.DroneTarget(build_id="b", action_id=1, drop_m=(0.1, 0.1, 0.0))
+    assert drone.place(target).ok
+    flown = len(link.calls)
+    again, _ = drone_with(tmp_path, link)  # a restarted actor, the same record
+    assert again.place(target).ok and len(link.calls) == flown, "nothing flown the second time"
+
+
+def test_a_target_outside_the_flight_volume_is_refused_whoever_asks(tmp_path):
+    drone, link = drone_with(tmp_path)
+    result = drone.place(m.DroneTarget(build_id="b", action_id=2, drop_m=(5.0, 0.1, 0.0)))
+    assert not result.ok and "outside the flight volume" in result.error and link.calls == []
+
+
+def test_a_restarted_drone_returns_a_held_block_and_counts_a_release_under_way(tmp_path):
+    record = FlightRecord(tmp_path / "d.sqlite")
+    record.mark("b/3", "releasing")
+    record.mark("b/4", "flying")
+    link = FakeDroneLink(held=True)
+    drone = Drone(FakeBus("drone"), link, PadLayout(cells=4), record)
+    drone.recover()
+    assert not link.held and ("release",) in link.calls, "the held block went back"
+    assert record.state("b/3")[0] == "done" and record.state("b/4")[0] == "aborted"
+    target = m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.1, 0.0))
+    calls = len(link.calls)
+    assert drone.place(target).ok and len(link.calls) == calls, "the released block is not flown again"
+
+
+# --- builds that outlive the planner --------------------------------------------------------------
+
+
+class Pad:
+    """The physical pad of a fake world: the drone flies each action key once, and vision can be
+    asked for the whole pad."""
+
+    def __init__(self, network: FakeNetwork, lose_observation_of: int | None = None) -> None:
+        self.blocks: dict[m.Cell, str] = {}
+        self.flown: set[str] = set()
+        self.lose = lose_observation_of
+        self.vision = FakeBus("vision", network)
+        FakeBus("drone", network)
+        FakeBus("coordsync", network).serve(keys.COORDSYNC_PLACE, self.place)
+        self.vision.serve(keys.VISION_SCENE, self.scene)
+
+    def place(self, request: m.PlaceRequest) -> m.PlaceResult:
+        key = f"{request.build_id}/{request.action_id}"
+        if key not in self.flown:
+            self.flown.add(key)
+            assert request.cell not in self.blocks, f"a second block dropped on {request.cell}"
+            self.blocks[request.cell] = key
+            if request.action_id != self.lose:
+                seen = m.Observation(build_id=request.build_id, action_id=request.action_id, stamp_ns=1,
+                                     pad_found=True, cell=request.cell, changed_px=400)  # fmt: skip
+                self.vision.publish(keys.VISION_OBSERVATION, seen)
+        return m.PlaceResult(build_id=request.build_id, action_id=request.action_id, ok=True)
+
+    def scene(self, request: m.SceneRequest) -> m.SceneState:
+        return m.SceneState(stamp_ns=request.stamp_ns, pad_found=True, cells=sorted(self.blocks))
+
+
+def test_a_restarted_planner_resumes_the_build_from_its_journal(tmp_path, monkeypatch):
+    from llmdrone.actors.planner.actor import PlannerActor
+    from llmdrone.actors.planner.journal import Journal
+
+    monkeypatch.setattr("llmdrone.actors.planner.loop.OBSERVATION_TIMEOUT_S", 0.01)
+    network = FakeNetwork()
+    pad = Pad(network, lose_observation_of=1)
+    journal = Journal(tmp_path / "planner.sqlite")
+    request = m.DesignRequest(build_id="b", text="a 3 by 1 rectangle", grid=4)
+    # The planner that died: it planned, placed action 0, and sent action 1, whose block landed
+    # while it was down (so its observation was lost).
+    journal.begin(request, ())
+    row = [(0, 1), (1, 1), (2, 1)]
+    journal.plan(m.Plan(build_id="b", revision=0, title="r", grid=4, new=row, existing_used=[], occupied=[],
+                        reasoning="", cause="", planner="offline"))  # fmt: skip
+    pad.place(m.PlaceRequest(build_id="b", action_id=0, cell=(0, 1)))
+    journal.sent("b", 0, (0, 1))
+    journal.landed("b", 0, (0, 1))
+    journal.sent("b", 1, (1, 1))
+    pad.place(m.PlaceRequest(build_id="b", action_id=1, cell=(1, 1)))
+
+    restarted = PlannerActor(
+        FakeBus("planner", network), PlannerConfig(), 4, Journal(tmp_path / "planner.sqlite")
+    )
+    restarted.start()
+    deadline = time.monotonic() + 5
+    while not network.of(keys.PLANNER_RESULT) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    (result,) = network.of(keys.PLANNER_RESULT)
+    assert result.ok and result.final_cells == [(0, 1), (1, 1), (2, 1)], result.error
+    assert sorted(pad.blocks) == [(0, 1), (1, 1), (2, 1)], "nothing lost, nothing doubled"
+    assert restarted.status(m.StatusRequest(build_id="b")).state == "done"
+    assert restarted.status(m.StatusRequest(build_id="nope")).state == "unknown"
+    assert Journal(tmp_path / "planner.sqlite").pad() == {(0, 1), (1, 1), (2, 1)}, "the pad is remembered"
+
+
+def test_blocks_that_landed_unseen_are_counted_before_a_replan():
+    network = FakeNetwork()
+    pad = Pad(network)
+    pad.blocks[(3, 3)] = "someone else"
+    planner = FakeBus("planner", network)
+    observations = Observations()
+    planner.subscribe(keys.VISION_OBSERVATION, observations.add)
+    request = m.DesignRequest(build_id="b", text="row 0", grid=4)
+    build = Build(planner, request, OfflineBackend(), PlannerConfig(), observations)
+    build._reconcile()
+    assert build.placed == [(3, 3)]

@@ -139,3 +139,24 @@ def test_split_by_duration(tmp_path, monkeypatch):
     recorder.close()
     assert [p.name for p in recorder.paths] == ["t_0.mcap", "t_1.mcap", "t_2.mcap"]
     assert [sum(1 for _ in read_messages(p)) for p in recorder.paths] == [10, 10, 5]
+
+
+PROGRESS_SAMPLE = m.BuildProgress(
+    build_id="b", stamp_ns=1, phase="placing", placed=0, planned=1, misplaced=0, replans=0, elapsed_s=0.0
+)
+
+
+def test_a_restarted_recorder_starts_a_new_part_and_never_truncates(tmp_path):
+    path = tmp_path / "build.mcap"
+    first = McapRecorder(path)
+    first.write(keys.PLANNER_PROGRESS.key("lab"), PROGRESS_SAMPLE, 1)
+    first.close()
+    size = path.stat().st_size
+    second = McapRecorder(path)  # the same --output, after a restart
+    second.write(keys.PLANNER_PROGRESS.key("lab"), PROGRESS_SAMPLE, 2)
+    second.close()
+    assert path.stat().st_size == size, "the first part is untouched"
+    assert second.paths == [tmp_path / "build_1.mcap"]
+    assert [n for _, _, n in read_messages(path)] == [1] and [
+        n for _, _, n in read_messages(second.paths[0])
+    ] == [2]

@@ -110,3 +110,20 @@ def test_misplacement_picks_an_in_bounds_neighbour(layout):
     assert Misplacement(2, layout).drift_m(1, corner) is None
     fixed = Misplacement(1, layout, offset=(2, 1)).drift_m(1, corner)
     assert fixed == pytest.approx((2 * layout.cell_m, layout.cell_m))
+
+
+def test_vision_sees_every_block_on_the_whole_pad(world, layout):
+    from llmdrone.actors.padview import occupied_cells
+
+    camera = SimCamera.over(layout)
+    finder = PadFinder(layout)
+    empty = snapshot(world, camera)
+    pose = finder.find(empty)
+    assert pose is not None and occupied_cells(rectify(empty, pose, layout), layout) == []
+    cells = [(0, 0), (2, 3), (5, 5), (5, 0)]
+    for cell in cells:
+        drop_block(world, layout, cell)
+    image = snapshot(world, camera)
+    pose = finder.find(image)
+    assert pose is not None
+    assert occupied_cells(rectify(image, pose, layout), layout) == sorted(cells)

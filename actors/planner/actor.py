@@ -16,30 +16,62 @@ from llmdrone.actors.planner.config import (
     add_config_argument,
     load_config,
 )
+from llmdrone.actors.planner.journal import Journal, Unfinished
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.actors.registry import DEFAULT_GRID, add_grid_argument
-from llmdrone.actors.runtime import Actor, Bus
+from llmdrone.actors.runtime import Actor, Bus, state_dir
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import BuildAccepted, Cell, DesignRequest
+from llmdrone.schemas.messages import BuildAccepted, BuildStatus, Cell, DesignRequest, StatusRequest
 
 MAX_GRID = 50
 MAX_REQUEST_CHARS = 2000
 
 
 class PlannerActor:
-    def __init__(self, actor: Bus, config: PlannerConfig, pad: int = DEFAULT_GRID) -> None:
+    def __init__(
+        self, actor: Bus, config: PlannerConfig, pad: int = DEFAULT_GRID, journal: Journal | None = None
+    ) -> None:
         self.actor = actor
         self.config = config
         self.pad = pad
         """Cells per side of the pad of this system; a build may use part of it, never more."""
+        self.journal = journal
         self.observations = Observations()
         self._busy = threading.Lock()
-        self._on_pad: set[Cell] = set()
+        self._on_pad: set[Cell] = journal.pad() if journal else set()
         """Blocks placed by earlier builds: the pad is not cleared between builds."""
 
     def start(self) -> None:
         self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add)
         self.actor.serve(keys.PLANNER_BUILD, self.accept)
+        self.actor.serve(keys.PLANNER_STATUS, self.status)
+        for unfinished in self.journal.unfinished() if self.journal else []:
+            self._resume(unfinished)
+
+    def status(self, request: StatusRequest) -> BuildStatus:
+        state, result = self.journal.status(request.build_id) if self.journal else ("unknown", None)
+        return BuildStatus(build_id=request.build_id, state=state, grid=self.pad, result=result)  # type: ignore[arg-type]
+
+    def _resume(self, unfinished: Unfinished) -> None:
+        request = unfinished.request
+        try:
+            backend = make_backend(request.planner, self.config)
+        except PlanningError as exc:
+            backend = make_backend("offline", self.config)
+            self.actor.log("warning", f"build {request.build_id} resumes with the offline planner: {exc}")
+        self._busy.acquire()
+        self.actor.log("warning", f"resuming build {request.build_id} from the journal")
+        build = Build(
+            self.actor,
+            request,
+            backend,
+            self.config,
+            self.observations,
+            unfinished.existing,
+            self.journal,
+            unfinished,
+        )
+        threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
 
     def accept(self, request: DesignRequest) -> BuildAccepted:
         """Check a request, start its build on a thread of its own, and answer at once."""
@@ -66,7 +98,7 @@ class PlannerActor:
             "info", f"build {request.build_id}: {request.text[:200]!r} on {request.grid}x{request.grid}"
         )
         existing = tuple(sorted(c for c in self._on_pad if max(c) < request.grid))
-        build = Build(self.actor, request, backend, self.config, self.observations, existing)
+        build = Build(self.actor, request, backend, self.config, self.observations, existing, self.journal)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
         return BuildAccepted(build_id=request.build_id, ok=True, grid=request.grid)
 
@@ -104,6 +136,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         raise SystemExit(f"planner: {exc}") from None
     if args.replay:
         config = msgspec.structs.replace(config, replay=ReplaySettings(file=str(args.replay)))
-    PlannerActor(actor, config, args.grid).start()
+    journal = Journal(state_dir(actor.site) / "planner.sqlite")
+    PlannerActor(actor, config, args.grid, journal).start()
     actor.log("info", "planner ready")
     actor.run_until_stopped()

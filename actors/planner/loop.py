@@ -10,6 +10,7 @@ import msgspec
 
 from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
 from llmdrone.actors.planner.config import PlannerConfig
+from llmdrone.actors.planner.journal import Action, Journal, Unfinished
 from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
@@ -25,11 +26,21 @@ from llmdrone.schemas.messages import (
     Observation,
     PlaceRequest,
     Plan,
+    SceneRequest,
 )
 
 PLACE_TIMEOUT_S = 180.0
 OBSERVATION_TIMEOUT_S = 20.0
+SCENE_TIMEOUT_S = 15.0
 MAX_REPLANS = 10
+PLACE_ATTEMPTS = 5
+PAUSE_LIMIT_S = 600.0
+
+
+def _transient(error: str) -> bool:
+    """A failed placement that a repeat of the same action may get past: an actor on the way
+    went away, not a refusal."""
+    return "no answer on" in error or "actor is running" in error or "went away" in error
 
 
 class BuildFailed(LlmDroneError):
@@ -70,6 +81,8 @@ class Build:
         config: PlannerConfig,
         observations: Observations,
         existing: tuple[Cell, ...] = (),
+        journal: Journal | None = None,
+        resume: Unfinished | None = None,
     ) -> None:
         self.actor = actor
         self.request = request
@@ -77,18 +90,45 @@ class Build:
         """Blocks already on the pad when the build starts, from earlier builds."""
         self.planner = Planner(backend, config, on_exchange=self.record_exchange)
         self.observations = observations
+        self.journal = journal
         self.started = time.monotonic()
         self.plans: list[Plan] = []
         self.placed: list[Cell] = []
         self.misplaced = 0
         self.next_action = 0
+        self._in_flight: Action | None = None
+        """An action that was sent but not seen to land when the planner stopped."""
+        if resume is not None:
+            self._restore(resume)
+        elif journal is not None:
+            journal.begin(request, existing)
+
+    def _restore(self, resume: Unfinished) -> None:
+        self.plans = list(resume.plans)
+        for action in resume.actions:
+            if action.state == "landed" and action.landed is not None:
+                self.placed.append(action.landed)
+                self.misplaced += action.landed != action.cell
+            elif action.state == "sent":
+                self._in_flight = action
+        self.next_action = max((a.action_id for a in resume.actions), default=-1) + 1
+        if self.plans:
+            done = set(self.placed)
+            plan = self.plans[-1]
+            self.plans[-1] = msgspec.structs.replace(plan, new=[c for c in plan.new if c not in done])
 
     def run(self) -> BuildResult:
         error = ""
         try:
-            self._plan(
-                PlanningContext(self.request.text, self.request.grid, occupied=self.existing), cause=""
-            )
+            if self._in_flight is not None:
+                self._progress(
+                    "resuming", f"resuming after a restart: action {self._in_flight.action_id} was in flight"
+                )
+                self._finish_action(self._in_flight.action_id, self._in_flight.cell)
+            if not self.plans:
+                self._plan(
+                    PlanningContext(self.request.text, self.request.grid, occupied=self.existing), cause=""
+                )
             self._place_all()
         except (BuildFailed, PlanningError) as exc:
             error = str(exc)
@@ -98,6 +138,8 @@ class Build:
             self.actor.log("error", error)
             self._progress("failed", error)
         result = self._result(error)
+        if self.journal is not None:
+            self.journal.finish(result)
         self.actor.publish(keys.PLANNER_RESULT, result)
         if result.ok:
             self._progress("done", f"final IoU {result.iou_final:.3f}")
@@ -108,41 +150,115 @@ class Build:
             cell = queue[0]
             action = self.next_action
             self.next_action += 1
-            self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
-            self._place(action, cell)
-            self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
-            observation = self.observations.wait(self.request.build_id, action, OBSERVATION_TIMEOUT_S)
-            if observation is None or observation.cell is None:
-                raise BuildFailed(
-                    f"vision did not see block {len(self.placed) + 1} land"
-                    + ("" if observation is None else f" ({observation.changed_px} px changed)")
-                )
-            self.placed.append(observation.cell)
-            if observation.cell == cell:
-                self._continue_plan(cell)
-                continue
-            self.misplaced += 1
-            if len(self.plans) > MAX_REPLANS:
-                raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
-            cause = f"block meant for {cell} landed in {observation.cell}"
-            self._plan(
-                PlanningContext(
-                    self.request.text,
-                    self.request.grid,
-                    occupied=tuple(sorted({*self.existing, *self.placed})),
-                    misplaced=Misplacement(desired=cell, actual=observation.cell),
-                    previous_target=tuple(self.plans[-1].target),
-                ),
-                cause=cause,
+            self._finish_action(action, cell)
+
+    def _finish_action(self, action: int, cell: Cell) -> None:
+        """Place one block (again, for an action resumed after a restart: the drone flies each
+        action once), see where it landed, and replan if it is not where it was meant to go."""
+        self._wait_reachable()
+        if self.journal is not None:
+            self.journal.sent(self.request.build_id, action, cell)
+        self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
+        self._place(action, cell)
+        self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
+        landed = self._landed(action)
+        if landed is None:
+            raise BuildFailed(f"vision did not see block {len(self.placed) + 1} land")
+        self.placed.append(landed)
+        if self.journal is not None:
+            self.journal.landed(self.request.build_id, action, landed)
+        if landed == cell:
+            self._continue_plan(cell)
+            return
+        self.misplaced += 1
+        if len(self.plans) > MAX_REPLANS:
+            raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
+        self._reconcile()
+        cause = f"block meant for {cell} landed in {landed}"
+        self._plan(
+            PlanningContext(
+                self.request.text,
+                self.request.grid,
+                occupied=tuple(sorted({*self.existing, *self.placed})),
+                misplaced=Misplacement(desired=cell, actual=landed),
+                previous_target=tuple(self.plans[-1].target),
+            ),
+            cause=cause,
+        )
+
+    def _landed(self, action: int) -> Cell | None:
+        """Where an action's block landed: vision's observation of it, or, when that was lost
+        (vision or the planner restarted), the one new block in vision's view of the whole pad."""
+        observation = self.observations.wait(self.request.build_id, action, OBSERVATION_TIMEOUT_S)
+        if observation is not None and observation.cell is not None:
+            return observation.cell
+        new = self._unknown_blocks()
+        if len(new) == 1:
+            self.actor.log(
+                "warning", f"action {action}: no observation; vision's view of the pad shows it at {new[0]}"
             )
+            return new[0]
+        return None
+
+    def _unknown_blocks(self) -> list[Cell]:
+        """Blocks vision sees on the build area that the build does not know of."""
+        try:
+            scene = self.actor.query(
+                keys.VISION_SCENE, SceneRequest(stamp_ns=time.time_ns()), timeout_s=SCENE_TIMEOUT_S
+            )
+        except QueryError as exc:
+            self.actor.log("warning", f"cannot ask vision for the whole pad: {exc}")
+            return []
+        if not scene.pad_found:
+            return []
+        known = {*self.existing, *self.placed}
+        return sorted(c for c in scene.cells if c not in known and max(c) < self.request.grid)
+
+    def _reconcile(self) -> None:
+        """Before a replan: count blocks that landed while an actor was down, so that they are
+        planned around and not placed again."""
+        for cell in self._unknown_blocks():
+            self.actor.log(
+                "warning", f"vision sees a block in {cell} that the build did not know of; counting it"
+            )
+            self.placed.append(cell)
+
+    def _wait_reachable(self) -> None:
+        """No action starts while an actor it needs is unreachable: the build pauses, and goes on
+        when they are back, up to PAUSE_LIMIT_S."""
+        needed = ["coordsync", "drone", "vision"]
+        missing = self.actor.wait_for(needed, 0.0)
+        if not missing:
+            return
+        self._progress("paused", f"paused: waiting for {', '.join(missing)} to be reachable")
+        start = time.monotonic()
+        missing = self.actor.wait_for(needed, PAUSE_LIMIT_S)
+        if missing:
+            raise BuildFailed(f"{', '.join(missing)} stayed unreachable for {time.monotonic() - start:.0f} s")
+        self._progress("placing", f"going on after a pause of {time.monotonic() - start:.1f} s")
 
     def _place(self, action: int, cell: Cell) -> None:
+        """Ask coordsync to place a block. A query cut short because coordsync or the drone went
+        away is sent again with the same key once they are back: the drone flies it once."""
         request = PlaceRequest(build_id=self.request.build_id, action_id=action, cell=cell)
-        try:
-            result = self.actor.query(keys.COORDSYNC_PLACE, request, timeout_s=PLACE_TIMEOUT_S)
-        except QueryError as exc:
-            raise BuildFailed(str(exc)) from exc
-        if not result.ok:
+        for attempt in range(1, PLACE_ATTEMPTS + 1):
+            try:
+                result = self.actor.query(keys.COORDSYNC_PLACE, request, timeout_s=PLACE_TIMEOUT_S)
+            except QueryError as exc:
+                if attempt == PLACE_ATTEMPTS:
+                    raise BuildFailed(str(exc)) from exc
+                self.actor.log(
+                    "warning",
+                    f"action {action}: {exc}; sending it again when coordsync and the drone are back",
+                )
+                self._wait_reachable()
+                continue
+            if result.ok:
+                return
+            if attempt < PLACE_ATTEMPTS and _transient(result.error):
+                self.actor.log("warning", f"action {action}: {result.error}; sending it again")
+                self._wait_reachable()
+                continue
             raise BuildFailed(f"placing a block at {cell} failed: {result.error}")
 
     def _plan(self, ctx: PlanningContext, cause: str) -> None:
@@ -163,6 +279,8 @@ class Build:
             planner=self.planner.backend.name,
         )
         self.plans.append(plan)
+        if self.journal is not None:
+            self.journal.plan(plan)
         self.actor.publish(keys.PLANNER_PLAN, plan)
         self.actor.log("info", f"plan {plan.revision}: {plan.reasoning}", cells=len(plan.target))
 
