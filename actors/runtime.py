@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import zenoh
+import zenoh.ext
 
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
@@ -39,7 +40,11 @@ M = TypeVar("M", bound=m.Message)
 log = logging.getLogger("llmdrone")
 
 SUPERVISED_ENV = "LLMDRONE_SUPERVISED"
+HEARTBEAT_S = 0.5
+"""How often a publisher that keeps samples says how far it has got, so that a subscriber notices
+a lost sample and asks for it again."""
 STARTUP_WAIT_S = 30.0
+NOT_SERVING_RETRY_S = 0.2
 """How long a query waits for its server to appear before it is sent."""
 
 
@@ -61,6 +66,7 @@ class Bus(Protocol):
         handler: Callable[[Any], None],
         *,
         queue_size: int = 1000,
+        history: bool = False,
     ) -> None: ...
 
     def serve(self, topic: keys.Topic, handler: Callable[[Any], m.Message]) -> None: ...
@@ -160,12 +166,23 @@ class _Feed:
         handler: Callable[[tuple[str, bytes]], None],
         size: int,
         name: str,
+        history: bool = False,
     ) -> None:
         self._session = session
         self._key = key
         self._handler = handler
         self._stop_token = uuid.uuid4().bytes
-        self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
+        self._subscriber: Any
+        if history:
+            self._subscriber = zenoh.ext.declare_advanced_subscriber(
+                session,
+                key,
+                zenoh.handlers.RingChannel(size),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+            )
+        else:
+            self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
         self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
         self._thread.start()
 
@@ -214,19 +231,34 @@ class Actor:
     # --- publish and subscribe ---------------------------------------------------------------------
 
     def publish(self, topic: keys.Topic, msg: m.Message) -> None:
-        self.publish_bytes(topic.key(self.site), codec.encode(msg))
+        self.publish_bytes(topic.key(self.site), codec.encode(msg), keep=topic.keep)
 
-    def publish_bytes(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes. Once the actor is stopping, a closed session drops them quietly."""
+    def publish_bytes(self, key: str, payload: bytes, *, keep: int = 0) -> None:
+        """Publish raw bytes. With keep, the last that many samples stay in this session's cache
+        for subscribers that come late or come back (see subscribe's history). Once the actor is
+        stopping, a closed session drops them quietly."""
         try:
             with self._publish_lock:
                 publisher = self._publishers.get(key)
                 if publisher is None:
-                    publisher = self._publishers[key] = self.session.declare_publisher(key)
+                    publisher = self._publishers[key] = self._declare_publisher(key, keep)
             publisher.put(payload)
         except zenoh.ZError:
             if not self.stopping:
                 raise
+
+    def _declare_publisher(self, key: str, keep: int) -> Any:
+        if not keep:
+            return self.session.declare_publisher(key)
+        return zenoh.ext.declare_advanced_publisher(
+            self.session,
+            key,
+            cache=zenoh.ext.CacheConfig(max_samples=keep),
+            publisher_detection=True,
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                heartbeat=HEARTBEAT_S, sporadic_heartbeat=None
+            ),
+        )
 
     def subscribe(
         self,
@@ -234,10 +266,13 @@ class Actor:
         handler: Callable[[Any], None],
         *,
         queue_size: int = 1000,
+        history: bool = False,
     ) -> None:
         """Call ``handler(message)`` for every valid message on the topics, on one worker thread.
         Several topics share one Zenoh subscriber, on the narrowest key expression that covers
-        them, because Zenoh orders samples only within a subscriber."""
+        them, because Zenoh orders samples only within a subscriber. With history, samples that
+        publishers keep (Topic.keep) arrive too, from before the subscription or while this
+        actor was away, and samples missed on the way are asked for again."""
         by_key = {t.key(self.site): t for t in ([topics] if isinstance(topics, keys.Topic) else topics)}
 
         def work(sample: tuple[str, bytes]) -> None:
@@ -247,7 +282,7 @@ class Actor:
             if msg is not None:
                 self._guard(handler, msg, sample_key)
 
-        self.subscribe_raw(_covering(list(by_key)), work, queue_size=queue_size)
+        self.subscribe_raw(_covering(list(by_key)), work, queue_size=queue_size, history=history)
 
     def decode_or_drop(self, key: str, payload: bytes, type_: type[M]) -> M | None:
         """The message in a payload, or None after logging why it is not one."""
@@ -258,10 +293,15 @@ class Actor:
             return None
 
     def subscribe_raw(
-        self, key: str, handler: Callable[[tuple[str, bytes]], None], *, queue_size: int = 1000
+        self,
+        key: str,
+        handler: Callable[[tuple[str, bytes]], None],
+        *,
+        queue_size: int = 1000,
+        history: bool = False,
     ) -> None:
         """Call ``handler((key, payload))`` for every sample on a key expression."""
-        self._feeds.append(_Feed(self.session, key, handler, queue_size, f"{self.name}:{key}"))
+        self._feeds.append(_Feed(self.session, key, handler, queue_size, f"{self.name}:{key}", history))
 
     # --- queries -----------------------------------------------------------------------------------
 
@@ -325,20 +365,30 @@ class Actor:
                 f"no {topic.actor} actor is running on site {self.site!r} (waited "
                 f"{time.monotonic() - start:.1f} s for its liveliness token)"
             )
-        left = max(timeout_s - (time.monotonic() - start), 0.1)
-        replies = self.session.get(key, payload=codec.encode(request), timeout=left)
-        for reply in replies:
-            if reply.ok is None:
-                detail = _text(reply.err.payload) if reply.err is not None else "no detail"
-                raise QueryError(f"{key} answered with an error: {detail}")
-            try:
-                return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
-            except codec.DecodeError as exc:
-                raise QueryError(f"{key} answered with garbage: {exc}") from exc
-        waited = time.monotonic() - start
-        if waited < left:
-            raise QueryError(f"no answer on {key}: the {topic.actor} actor went away after {waited:.1f} s")
-        raise QueryError(f"no answer on {key} within {waited:.0f} s: is the {topic.actor} actor stuck?")
+        deadline = start + timeout_s
+        while True:
+            sent = time.monotonic()
+            replies = self.session.get(key, payload=codec.encode(request), timeout=max(deadline - sent, 0.1))
+            for reply in replies:
+                if reply.ok is None:
+                    detail = _text(reply.err.payload) if reply.err is not None else "no detail"
+                    raise QueryError(f"{key} answered with an error: {detail}")
+                try:
+                    return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
+                except codec.DecodeError as exc:
+                    raise QueryError(f"{key} answered with garbage: {exc}") from exc
+            now = time.monotonic()
+            if now >= deadline - 0.05:
+                raise QueryError(
+                    f"no answer on {key} within {now - start:.0f} s: is the {topic.actor} actor stuck?"
+                )
+            # No reply at once: no queryable matched. The actor holds its token but does not
+            # serve yet (it is starting), or it went away; the request was never handled.
+            if not self.alive(topic.actor):
+                raise QueryError(
+                    f"no answer on {key}: the {topic.actor} actor went away after {now - start:.1f} s"
+                )
+            time.sleep(NOT_SERVING_RETRY_S)
 
     # --- logs, liveness and stopping -------------------------------------------------------------
 

@@ -175,22 +175,26 @@ def tls_link(paths: CertPaths, *, listen: bool) -> dict[str, Any]:
 def access_control(site: str, routers: list[str]) -> dict[str, Any]:
     """The access-control section of every router of a site: Zenoh's ACL, by certificate name,
     derived from who publishes and who may ask on each key (schemas/keys.py)."""
+    # A publisher that keeps samples answers history queries under its key's @adv chunk, which
+    # "**" does not match: those keys are named on their own.
+    history = f"llmdrone/{site}/**/@adv/**"
     rules: list[dict[str, Any]] = [
-        _rule("deliver", _EVERYTHING, ["**"], flow="egress"),
-        _rule("routers", _EVERYTHING, ["**"]),
-        _rule("listen", _LISTEN, ["**"]),
+        _rule("deliver", _EVERYTHING, ["**", "**/@adv/**"], flow="egress"),
+        _rule("routers", _EVERYTHING, ["**", "**/@adv/**"]),
+        _rule("listen", _LISTEN, ["**", history]),
+        _rule("history", ["query"], [history]),
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "routers", "cert_common_names": [router_identity(r) for r in routers]}
     ]
     policies: list[dict[str, Any]] = [{"rules": ["deliver", "routers"], "subjects": ["routers"]}]
     for name in [*registry.NAMES, OPERATOR]:
-        own = [f"llmdrone/{site}/{name}/**"]
+        own = [f"llmdrone/{site}/{name}/**", f"llmdrone/{site}/{name}/**/@adv/**"]
         own += [t.key(site) for t in keys.TOPICS if name in t.also_from]
         rules.append(
             _rule(f"{name}-own", ["put", "delete", "declare_queryable", "reply", "liveliness_token"], own)
         )
-        granted = ["deliver", "listen", f"{name}-own"]
+        granted = ["deliver", "listen", "history", f"{name}-own"]
         asks = [t.key(site) for t in keys.TOPICS if name in t.askers]
         if asks:
             rules.append(_rule(f"{name}-asks", ["query"], asks))
@@ -198,7 +202,7 @@ def access_control(site: str, routers: list[str]) -> dict[str, Any]:
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"rules": granted, "subjects": [name]})
     subjects.append({"id": VIEWER, "cert_common_names": [VIEWER]})
-    policies.append({"rules": ["deliver", "listen"], "subjects": [VIEWER]})
+    policies.append({"rules": ["deliver", "listen", "history"], "subjects": [VIEWER]})
     return {
         "enabled": True,
         "default_permission": "deny",

@@ -118,7 +118,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
             recorder.write(key, msg, time.time_ns())
 
     site = actor.site if args.this_site_only else "*"
-    actor.subscribe_raw(keys.everything(site), record, queue_size=100_000)
+    actor.subscribe_raw(keys.everything(site), record, queue_size=100_000, history=True)
     actor.log("info", f"recording {keys.everything(site)} to {path}")
 
     def tick() -> None:  # close chunks in quiet periods too, so that a crash loses at most a second

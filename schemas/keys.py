@@ -34,23 +34,29 @@ class Topic:
     """For a query topic, who may ask: the access control of a secured site allows no one else."""
     also_from: tuple[str, ...] = ()
     """Other actors that publish on this key (the sim stands in for the camera)."""
+    keep: int = 0
+    """Samples the publisher keeps for subscribers that come late or come back (the recorder,
+    a restarted planner); 0 for streams where only the latest matters, like camera frames."""
 
     def key(self, site: str = DEFAULT_SITE) -> str:
         return f"{ROOT}/{site}/{self.actor}/{self.name}"
 
 
+KEEP = 1000
+"""How many samples of a topic that must not be lost its publisher keeps."""
+
 CAMERA_FRAME = Topic("camera", "frame", m.Frame, also_from=("sim",))
 CAMERA_INFO = Topic("camera", "info", m.CameraInfo, also_from=("sim",))
 PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted, askers=("operator",))
-PLANNER_PLAN = Topic("planner", "plan", m.Plan)
-PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress)
-PLANNER_RESULT = Topic("planner", "result", m.BuildResult)
-PLANNER_LLM = Topic("planner", "llm", m.LlmExchange)
+PLANNER_PLAN = Topic("planner", "plan", m.Plan, keep=KEEP)
+PLANNER_PROGRESS = Topic("planner", "progress", m.BuildProgress, keep=KEEP)
+PLANNER_RESULT = Topic("planner", "result", m.BuildResult, keep=KEEP)
+PLANNER_LLM = Topic("planner", "llm", m.LlmExchange, keep=KEEP)
 PLANNER_STATUS = Topic("planner", "status", m.StatusRequest, "query", m.BuildStatus, askers=("operator",))
 COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceResult, askers=("planner",))
 DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult, askers=("coordsync",))
-DRONE_EVENT = Topic("drone", "event", m.DroneEvent)
-VISION_OBSERVATION = Topic("vision", "observation", m.Observation)
+DRONE_EVENT = Topic("drone", "event", m.DroneEvent, keep=KEEP)
+VISION_OBSERVATION = Topic("vision", "observation", m.Observation, keep=KEEP)
 VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
 SIM_DRONE_COMMAND = Topic(
     "sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult, askers=("drone",)
@@ -59,7 +65,7 @@ SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
 
 LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in NAMES}
 """Every actor publishes LogMessage on ``<actor>/log``."""
-TRACES = {actor: Topic(actor, "trace", m.QueryRecord) for actor in NAMES}
+TRACES = {actor: Topic(actor, "trace", m.QueryRecord, keep=KEEP) for actor in NAMES}
 """Every actor that answers queries mirrors each one, with its reply, on ``<actor>/trace``."""
 
 TOPICS: tuple[Topic, ...] = (

@@ -52,6 +52,7 @@ class FakeBus:
         handler: Callable[[Any], None],
         *,
         queue_size: int = 1000,
+        history: bool = False,
     ) -> None:
         for topic in [topics] if isinstance(topics, keys.Topic) else topics:
             self.network.subscribers.setdefault(topic.key(self.site), []).append((topic, handler))

@@ -42,7 +42,7 @@ class PlannerActor:
         """Blocks placed by earlier builds: the pad is not cleared between builds."""
 
     def start(self) -> None:
-        self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add)
+        self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add, history=True)
         self.actor.serve(keys.PLANNER_BUILD, self.accept)
         self.actor.serve(keys.PLANNER_STATUS, self.status)
         for unfinished in self.journal.unfinished() if self.journal else []:
