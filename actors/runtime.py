@@ -90,7 +90,7 @@ def state_dir(site: str) -> Path:
 
 
 def deploy_config_path(name: str) -> Path:
-    """A config shipped in deploy/, for example ``peer-local.json5``."""
+    """A config shipped in deploy/, for example ``client-local.json5``."""
     return Path(str(resources.files("llmdrone.deploy").joinpath(name)))
 
 

@@ -180,7 +180,7 @@ def compare(recorded: list[Item], live: list[Item]) -> list[str]:
     lines = []
     topics = sorted(
         {i.key.split("/", 2)[2] for i in [*recorded, *live]}
-        - {t.key().split("/", 2)[2] for t in keys.LOGS.values()}
+        - {t.key().split("/", 2)[2] for t in (*keys.LOGS.values(), *keys.TRACES.values())}
     )
     for topic in topics:
         old = [_comparable(i.msg) for i in recorded if i.key.endswith(topic)]

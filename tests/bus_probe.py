@@ -3,7 +3,7 @@ Prints one JSON line with what happened. `python tests/bus_probe.py FILE HOST ID
 
 Actions: connect; build (ask the planner for a build); fly (a goto on the sim's vehicle);
 forge (publish an observation while a viewer session listens for it); listen (count messages
-on the whole site for a few seconds).
+on the whole site for a few seconds); truth (the blocks on the sim's pad, its ground truth).
 """
 
 from __future__ import annotations
@@ -69,6 +69,14 @@ def main() -> None:
         time.sleep(1.5)
         result["seen"] = len(got)
         viewer.close()
+    elif action == "truth":
+        truths: list[m.SimTruth] = []
+        s.declare_subscriber(keys.SIM_TRUTH.key(d.site), lambda sample: truths.append(
+            codec.decode(sample.payload.to_bytes(), m.SimTruth)))  # fmt: skip
+        deadline = time.monotonic() + 10
+        while not truths and time.monotonic() < deadline:
+            time.sleep(0.1)
+        result["blocks"] = [list(c) for c in truths[0].blocks_on_pad] if truths else None
     elif action == "listen":
         got = []
         s.declare_subscriber(keys.everything(d.site), lambda sample: got.append(str(sample.key_expr)))
