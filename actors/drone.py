@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Literal, Protocol
 
+import msgspec
+
 from llmdrone.actors.registry import add_grid_argument
 from llmdrone.actors.runtime import Actor, Bus, QueryError, state_dir
 from llmdrone.errors import LlmDroneError
@@ -119,9 +121,11 @@ class Drone:
 
     def recover(self) -> None:
         """After a restart: finish what the record says was under way, and bring the vehicle to a
-        safe state. A block still held goes back to the supply; one being let go counts as placed."""
+        safe state. A block still held goes back to the supply, and its action may be flown again;
+        a block that was being let go and is no longer held counts as placed."""
+        holding = self.link.holding()
         for key, state in self.record.unfinished():
-            if state == "releasing":
+            if state == "releasing" and not holding:
                 build_id, _, action = key.rpartition("/")
                 self.record.mark(key, "done", PlaceResult(build_id=build_id, action_id=int(action), ok=True))
                 self.actor.log(
@@ -134,7 +138,7 @@ class Drone:
                     "warning",
                     f"action {key} was cut short when the drone actor stopped; it can be flown again",
                 )
-        if self.link.holding():
+        if holding:
             sx, sy, _ = self.layout.supply_position_m()
             self.actor.log("warning", "the vehicle holds a block: returning it to the supply")
             self.link.goto((sx, sy, CRUISE_Z_M), CRUISE_SPEED_M_S)
@@ -147,7 +151,7 @@ class Drone:
         state, recorded = self.record.state(key)
         if state == "done" and recorded is not None:
             self.actor.log("info", f"action {key} was flown already; answering from the record")
-            return recorded
+            return msgspec.structs.replace(recorded, from_record=True)
         if not self.layout.in_flight_volume(target.drop_m):
             low, high = self.layout.flight_volume_m()
             return self._refuse(

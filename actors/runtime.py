@@ -426,11 +426,10 @@ class Actor:
     def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
         """Wait until the given actors are alive; return those still missing at the deadline."""
         deadline = time.monotonic() + timeout_s
-        missing = list(actors)
+        missing = [a for a in actors if not self.alive(a)]
         while missing and time.monotonic() < deadline:
+            time.sleep(0.2)
             missing = [a for a in missing if not self.alive(a)]
-            if missing:
-                time.sleep(0.2)
         return missing
 
     @property

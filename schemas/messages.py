@@ -207,6 +207,8 @@ class PlaceResult(Message, frozen=True):
     action_id: int
     ok: bool
     error: str = ""
+    from_record: bool = False
+    """Answered from the drone's flight record: the action was flown before, nothing flew now."""
 
 
 class DroneEvent(Message, frozen=True):

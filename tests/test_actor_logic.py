@@ -344,14 +344,26 @@ def test_a_target_outside_the_flight_volume_is_refused_whoever_asks(tmp_path):
     assert not result.ok and "outside the flight volume" in result.error and link.calls == []
 
 
-def test_a_restarted_drone_returns_a_held_block_and_counts_a_release_under_way(tmp_path):
+def test_a_restarted_drone_returns_a_held_block_and_flies_that_action_again(tmp_path):
     record = FlightRecord(tmp_path / "d.sqlite")
     record.mark("b/3", "releasing")
-    record.mark("b/4", "flying")
     link = FakeDroneLink(held=True)
     drone = Drone(FakeBus("drone"), link, PadLayout(cells=4), record)
     drone.recover()
     assert not link.held and ("release",) in link.calls, "the held block went back"
+    assert record.state("b/3")[0] == "aborted", "its release never happened"
+    calls = len(link.calls)
+    assert drone.place(m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.1, 0.0))).ok
+    assert len(link.calls) > calls, "so it is flown again"
+
+
+def test_a_restarted_drone_counts_a_release_under_way(tmp_path):
+    record = FlightRecord(tmp_path / "d.sqlite")
+    record.mark("b/3", "releasing")
+    record.mark("b/4", "flying")
+    link = FakeDroneLink(held=False)
+    drone = Drone(FakeBus("drone"), link, PadLayout(cells=4), record)
+    drone.recover()
     assert record.state("b/3")[0] == "done" and record.state("b/4")[0] == "aborted"
     target = m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.1, 0.0))
     calls = len(link.calls)
@@ -420,6 +432,7 @@ def test_a_restarted_planner_resumes_the_build_from_its_journal(tmp_path, monkey
         time.sleep(0.01)
     (result,) = network.of(keys.PLANNER_RESULT)
     assert result.ok and result.final_cells == [(0, 1), (1, 1), (2, 1)], result.error
+    assert result.final_target == result.final_cells and result.iou_final == 1.0
     assert sorted(pad.blocks) == [(0, 1), (1, 1), (2, 1)], "nothing lost, nothing doubled"
     assert restarted.status(m.StatusRequest(build_id="b")).state == "done"
     assert restarted.status(m.StatusRequest(build_id="nope")).state == "unknown"

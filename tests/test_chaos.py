@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.recorder.mcapfile import RecordingError, read_messages
+from llmdrone.recorder.recover import recover
 from llmdrone.schemas import messages as m
 from tests.netns import Hosts, needs_netns
 from tests.test_multihost import HOSTS, deployment_for, probe
@@ -108,7 +109,13 @@ def run_system(hosts: Hosts, tmp_path: Path, site: str, chaos: bool) -> dict:
 def recorded(folder: Path) -> dict[str, list]:
     found: dict[str, list] = {"plans": [], "observations": [], "places": [], "results": []}
     for part in sorted(folder.glob("build*.mcap")):
-        for _, msg, _ in read_messages(part):
+        try:
+            messages = list(read_messages(part))
+        except RecordingError:  # the part of a recorder killed mid-write: recover it, as a user would
+            rescued = part.with_suffix(".recovered")
+            recover(part, rescued)
+            messages = list(read_messages(rescued))
+        for _, msg, _ in messages:
             if isinstance(msg, m.Plan):
                 found["plans"].append(msg)
             elif isinstance(msg, m.Observation):

@@ -32,6 +32,9 @@ from llmdrone.schemas.messages import (
 PLACE_TIMEOUT_S = 180.0
 OBSERVATION_TIMEOUT_S = 20.0
 SCENE_TIMEOUT_S = 15.0
+SCENE_ATTEMPTS = 3
+RECORDED_OBSERVATION_WAIT_S = 3.0
+"""For an action the drone had flown before: its observation can only come from history."""
 MAX_REPLANS = 10
 PLACE_ATTEMPTS = 5
 PAUSE_LIMIT_S = 600.0
@@ -113,9 +116,8 @@ class Build:
                 self._in_flight = action
         self.next_action = max((a.action_id for a in resume.actions), default=-1) + 1
         if self.plans:
-            done = set(self.placed)
-            plan = self.plans[-1]
-            self.plans[-1] = msgspec.structs.replace(plan, new=[c for c in plan.new if c not in done])
+            for cell in [c for c in self.plans[-1].new if c in set(self.placed)]:
+                self._continue_plan(cell)
 
     def run(self) -> BuildResult:
         error = ""
@@ -159,9 +161,9 @@ class Build:
         if self.journal is not None:
             self.journal.sent(self.request.build_id, action, cell)
         self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
-        self._place(action, cell)
+        flown_before = self._place(action, cell)
         self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
-        landed = self._landed(action)
+        landed = self._landed(action, flown_before)
         if landed is None:
             raise BuildFailed(f"vision did not see block {len(self.placed) + 1} land")
         self.placed.append(landed)
@@ -186,38 +188,47 @@ class Build:
             cause=cause,
         )
 
-    def _landed(self, action: int) -> Cell | None:
-        """Where an action's block landed: vision's observation of it, or, when that was lost
-        (vision or the planner restarted), the one new block in vision's view of the whole pad."""
-        observation = self.observations.wait(self.request.build_id, action, OBSERVATION_TIMEOUT_S)
+    def _landed(self, action: int, flown_before: bool) -> Cell | None:
+        """Where an action's block landed: vision's observation of it, or, when there is none
+        (vision or the planner restarted, or the drone answered from its record), the one new
+        block in vision's view of the whole pad."""
+        wait = RECORDED_OBSERVATION_WAIT_S if flown_before else OBSERVATION_TIMEOUT_S
+        observation = self.observations.wait(self.request.build_id, action, wait)
         if observation is not None and observation.cell is not None:
             return observation.cell
-        new = self._unknown_blocks()
-        if len(new) == 1:
-            self.actor.log(
-                "warning", f"action {action}: no observation; vision's view of the pad shows it at {new[0]}"
-            )
-            return new[0]
+        for _ in range(SCENE_ATTEMPTS):
+            self._wait_reachable()
+            new = self._unknown_blocks()
+            if new is None:
+                continue
+            if len(new) == 1:
+                self.actor.log(
+                    "warning",
+                    f"action {action}: no observation; vision's view of the pad shows it at {new[0]}",
+                )
+                return new[0]
+            return None
         return None
 
-    def _unknown_blocks(self) -> list[Cell]:
-        """Blocks vision sees on the build area that the build does not know of."""
+    def _unknown_blocks(self) -> list[Cell] | None:
+        """Blocks vision sees on the build area that the build does not know of; None when vision
+        cannot be asked or cannot see the pad."""
         try:
             scene = self.actor.query(
                 keys.VISION_SCENE, SceneRequest(stamp_ns=time.time_ns()), timeout_s=SCENE_TIMEOUT_S
             )
         except QueryError as exc:
             self.actor.log("warning", f"cannot ask vision for the whole pad: {exc}")
-            return []
+            return None
         if not scene.pad_found:
-            return []
+            return None
         known = {*self.existing, *self.placed}
         return sorted(c for c in scene.cells if c not in known and max(c) < self.request.grid)
 
     def _reconcile(self) -> None:
         """Before a replan: count blocks that landed while an actor was down, so that they are
         planned around and not placed again."""
-        for cell in self._unknown_blocks():
+        for cell in self._unknown_blocks() or []:
             self.actor.log(
                 "warning", f"vision sees a block in {cell} that the build did not know of; counting it"
             )
@@ -237,9 +248,10 @@ class Build:
             raise BuildFailed(f"{', '.join(missing)} stayed unreachable for {time.monotonic() - start:.0f} s")
         self._progress("placing", f"going on after a pause of {time.monotonic() - start:.1f} s")
 
-    def _place(self, action: int, cell: Cell) -> None:
+    def _place(self, action: int, cell: Cell) -> bool:
         """Ask coordsync to place a block. A query cut short because coordsync or the drone went
-        away is sent again with the same key once they are back: the drone flies it once."""
+        away is sent again with the same key once they are back: the drone flies it once. True
+        when the drone answered from its record (it had flown the action before)."""
         request = PlaceRequest(build_id=self.request.build_id, action_id=action, cell=cell)
         for attempt in range(1, PLACE_ATTEMPTS + 1):
             try:
@@ -254,12 +266,13 @@ class Build:
                 self._wait_reachable()
                 continue
             if result.ok:
-                return
+                return bool(result.from_record)
             if attempt < PLACE_ATTEMPTS and _transient(result.error):
                 self.actor.log("warning", f"action {action}: {result.error}; sending it again")
                 self._wait_reachable()
                 continue
             raise BuildFailed(f"placing a block at {cell} failed: {result.error}")
+        raise AssertionError("unreachable: the last attempt returns or raises")
 
     def _plan(self, ctx: PlanningContext, cause: str) -> None:
         self._progress("planning" if not cause else "replanning", cause or "asking the planner")
