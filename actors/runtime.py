@@ -153,8 +153,9 @@ class _Mailbox:
 
 
 class _Feed:
-    """A subscription whose samples wait in Zenoh's own ring buffer (the oldest dropped when it
-    is full) and are drained by one worker thread. Zenoh's threads never take the GIL for it.
+    """A subscription whose samples wait in a Zenoh channel (a ring that drops the oldest when
+    full, or a FIFO that holds Zenoh back) and are drained by one worker thread. Zenoh's threads
+    never take the GIL for it.
 
     zenoh-python cannot undeclare a subscriber while a thread waits in its recv(), so close()
     first sends the worker a stop sample, local to this session, behind everything queued."""
@@ -167,22 +168,24 @@ class _Feed:
         size: int,
         name: str,
         history: bool = False,
+        lossless: bool = False,
     ) -> None:
         self._session = session
         self._key = key
         self._handler = handler
         self._stop_token = uuid.uuid4().bytes
         self._subscriber: Any
+        channel: Any = zenoh.handlers.FifoChannel(size) if lossless else zenoh.handlers.RingChannel(size)
         if history:
             self._subscriber = zenoh.ext.declare_advanced_subscriber(
                 session,
                 key,
-                zenoh.handlers.RingChannel(size),
+                channel,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
                 recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
             )
         else:
-            self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
+            self._subscriber = session.declare_subscriber(key, channel)
         self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
         self._thread.start()
 
@@ -238,10 +241,12 @@ class Actor:
         for subscribers that come late or come back (see subscribe's history). Once the actor is
         stopping, a closed session drops them quietly."""
         try:
-            with self._publish_lock:
-                publisher = self._publishers.get(key)
-                if publisher is None:
-                    publisher = self._publishers[key] = self._declare_publisher(key, keep)
+            publisher = self._publishers.get(key)  # no lock on the hot path: a dict read is atomic
+            if publisher is None:
+                with self._publish_lock:
+                    publisher = self._publishers.get(key)
+                    if publisher is None:
+                        publisher = self._publishers[key] = self._declare_publisher(key, keep)
             publisher.put(payload)
         except zenoh.ZError:
             if not self.stopping:
@@ -274,6 +279,7 @@ class Actor:
         publishers keep (Topic.keep) arrive too, from before the subscription or while this
         actor was away, and samples missed on the way are asked for again."""
         by_key = {t.key(self.site): t for t in ([topics] if isinstance(topics, keys.Topic) else topics)}
+        lossless = all(t.keep for t in by_key.values())
 
         def work(sample: tuple[str, bytes]) -> None:
             sample_key, payload = sample
@@ -282,7 +288,9 @@ class Actor:
             if msg is not None:
                 self._guard(handler, msg, sample_key)
 
-        self.subscribe_raw(_covering(list(by_key)), work, queue_size=queue_size, history=history)
+        self.subscribe_raw(
+            _covering(list(by_key)), work, queue_size=queue_size, history=history, lossless=lossless
+        )
 
     def decode_or_drop(self, key: str, payload: bytes, type_: type[M]) -> M | None:
         """The message in a payload, or None after logging why it is not one."""
@@ -299,9 +307,13 @@ class Actor:
         *,
         queue_size: int = 1000,
         history: bool = False,
+        lossless: bool = False,
     ) -> None:
-        """Call ``handler((key, payload))`` for every sample on a key expression."""
-        self._feeds.append(_Feed(self.session, key, handler, queue_size, f"{self.name}:{key}", history))
+        """Call ``handler((key, payload))`` for every sample on a key expression. The samples wait
+        in a ring buffer that drops the oldest when full, or, lossless, in a FIFO that holds Zenoh
+        back instead: for what must never be dropped (commands, observations, plans)."""
+        name = f"{self.name}:{key}"
+        self._feeds.append(_Feed(self.session, key, handler, queue_size, name, history, lossless))
 
     # --- queries -----------------------------------------------------------------------------------
 

@@ -66,6 +66,21 @@ def llmdrone(
     )
 
 
+def actor_pid(name: str, site: str) -> int | None:
+    """The process of an actor of a site, as `up` started it; None when there is none."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        words = [a.decode(errors="replace") for a in argv]
+        if "actor" in words and name in words and site in words and words[words.index("actor") + 1] == name:
+            return int(entry.name)
+    return None
+
+
 def wait_until(predicate: Callable[[], object], timeout_s: float = 10.0, every_s: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

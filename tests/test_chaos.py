@@ -19,6 +19,7 @@ import pytest
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
 from llmdrone.schemas import messages as m
+from tests.conftest import actor_pid
 from tests.netns import Hosts, needs_netns
 from tests.test_multihost import HOSTS, deployment_for, probe
 
@@ -39,20 +40,6 @@ def chaos_file(hosts: Hosts, folder: Path, site: str) -> Path:
     path = folder / f"{site}.toml"
     path.write_text(text)
     return path
-
-
-def actor_pid(name: str, site: str) -> int | None:
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        words = [a.decode(errors="replace") for a in argv]
-        if "actor" in words and name in words and site in words and words[words.index("actor") + 1] == name:
-            return int(entry.name)
-    return None
 
 
 def run_system(hosts: Hosts, tmp_path: Path, site: str, chaos: bool) -> dict:

@@ -81,6 +81,11 @@ SAMPLES: list[m.Message] = [
     m.Observation(build_id="b", action_id=3, stamp_ns=9, pad_found=True, cell=None, changed_px=0),
     m.SimTruth(stamp_ns=1, blocks_on_pad=[(1, 1)], drone_m=(0.0, 0.0, 0.3), carrying=False),
     m.LogMessage(stamp_ns=1, actor="vision", level="warning", text="t", fields={"k": "v"}),
+    m.StatusRequest(build_id="b"),
+    m.BuildStatus(build_id="b", state="unknown", grid=10),
+    m.SceneRequest(stamp_ns=1),
+    m.SceneState(stamp_ns=2, pad_found=True, cells=[(1, 2)]),
+    m.QueryRecord(stamp_ns=3, key="llmdrone/lab/coordsync/place", request="{}", reply="{}", duration_s=0.5),
 ]
 
 
