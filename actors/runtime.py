@@ -164,7 +164,7 @@ class _Feed:
         self,
         session: zenoh.Session,
         key: str,
-        handler: Callable[[tuple[str, bytes]], None],
+        handler: Callable[[zenoh.Sample], None],
         size: int,
         name: str,
         history: bool = False,
@@ -195,10 +195,19 @@ class _Feed:
                 sample = self._subscriber.recv()
             except zenoh.ZError:
                 return
-            attachment = sample.attachment
-            if attachment is not None and attachment.to_bytes() == self._stop_token:
-                return
-            _survive(self._handler, (str(sample.key_expr), sample.payload.to_bytes()), self._thread.name)
+            # Take what else is waiting without blocking: one wake-up for a burst of samples.
+            while sample is not None:
+                attachment = sample.attachment
+                if attachment is not None and attachment.to_bytes() == self._stop_token:
+                    return
+                try:  # what a handler raises is logged, and the worker lives on
+                    self._handler(sample)
+                except Exception:
+                    log.exception("%s: a handler failed; the message is dropped", self._thread.name)
+                try:
+                    sample = self._subscriber.try_recv()
+                except zenoh.ZError:
+                    return
 
     def close(self) -> None:
         concrete = "/".join(c if c != "*" else "_" for c in self._key.split("/") if c != "**")
@@ -222,6 +231,8 @@ class Actor:
         self._feeds: list[_Feed] = []
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keys: dict[int, tuple[keys.Topic, str]] = {}
+        """Each topic's key on this site, by the topic's id: a frozen dataclass hashes slowly."""
         self._publish_lock = threading.Lock()
         self._log_topic = keys.LOGS.get(name)
         self._alive: Counter[str] = Counter()
@@ -234,7 +245,10 @@ class Actor:
     # --- publish and subscribe ---------------------------------------------------------------------
 
     def publish(self, topic: keys.Topic, msg: m.Message) -> None:
-        self.publish_bytes(topic.key(self.site), codec.encode(msg), keep=topic.keep)
+        cached = self._keys.get(id(topic))
+        if cached is None or cached[0] is not topic:
+            cached = self._keys[id(topic)] = (topic, topic.key(self.site))
+        self.publish_bytes(cached[1], codec.encode(msg), keep=topic.keep)
 
     def publish_bytes(self, key: str, payload: bytes, *, keep: int = 0) -> None:
         """Publish raw bytes. With keep, the last that many samples stay in this session's cache
@@ -255,9 +269,11 @@ class Actor:
     def _declare_publisher(self, key: str, keep: int) -> Any:
         if not keep:
             return self.session.declare_publisher(key)
+        # What is kept must not be dropped on the way either: a full queue holds the publisher back.
         return zenoh.ext.declare_advanced_publisher(
             self.session,
             key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
             cache=zenoh.ext.CacheConfig(max_samples=keep),
             publisher_detection=True,
             sample_miss_detection=zenoh.ext.MissDetectionConfig(
@@ -281,16 +297,24 @@ class Actor:
         by_key = {t.key(self.site): t for t in ([topics] if isinstance(topics, keys.Topic) else topics)}
         lossless = all(t.keep for t in by_key.values())
 
-        def work(sample: tuple[str, bytes]) -> None:
-            sample_key, payload = sample
+        def work(sample: zenoh.Sample) -> None:
+            # The hot path of every actor: one decode, one call, nothing else.
+            sample_key = only_key or str(sample.key_expr)
             topic = by_key.get(sample_key)
-            msg = None if topic is None else self.decode_or_drop(sample_key, payload, topic.message)
-            if msg is not None:
-                self._guard(handler, msg, sample_key)
+            if topic is None:
+                return
+            try:
+                msg = codec.decode(sample.payload.to_bytes(), topic.message)
+            except codec.DecodeError as exc:
+                self.log("warning", f"dropped a message on {sample_key}: {exc}", key=sample_key)
+                return
+            try:
+                handler(msg)
+            except Exception as exc:
+                self.log("error", f"handler for {sample_key} failed: {exc!r}", key=sample_key)
 
-        self.subscribe_raw(
-            _covering(list(by_key)), work, queue_size=queue_size, history=history, lossless=lossless
-        )
+        only_key = next(iter(by_key)) if len(by_key) == 1 else ""
+        self._feed(_covering(list(by_key)), work, queue_size, history, lossless)
 
     def decode_or_drop(self, key: str, payload: bytes, type_: type[M]) -> M | None:
         """The message in a payload, or None after logging why it is not one."""
@@ -312,8 +336,17 @@ class Actor:
         """Call ``handler((key, payload))`` for every sample on a key expression. The samples wait
         in a ring buffer that drops the oldest when full, or, lossless, in a FIFO that holds Zenoh
         back instead: for what must never be dropped (commands, observations, plans)."""
+
+        def work(sample: zenoh.Sample) -> None:
+            handler((str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._feed(key, work, queue_size, history, lossless)
+
+    def _feed(
+        self, key: str, work: Callable[[zenoh.Sample], None], queue_size: int, history: bool, lossless: bool
+    ) -> None:
         name = f"{self.name}:{key}"
-        self._feeds.append(_Feed(self.session, key, handler, queue_size, name, history, lossless))
+        self._feeds.append(_Feed(self.session, key, work, queue_size, name, history, lossless))
 
     # --- queries -----------------------------------------------------------------------------------
 
@@ -498,12 +531,6 @@ class Actor:
         mailbox = _Mailbox(name, work, size)
         self._mailboxes.append(mailbox)
         return mailbox
-
-    def _guard(self, handler: Callable[[Any], None], msg: m.Message, key: str) -> None:
-        try:
-            handler(msg)
-        except Exception as exc:
-            self.log("error", f"handler for {key} failed: {exc!r}", key=key)
 
 
 def _covering(key_list: list[str]) -> str:
