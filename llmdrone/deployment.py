@@ -14,7 +14,6 @@ certificate of its role, and every router enforces the site's access control (ll
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import tomllib
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ import msgspec
 from llmdrone import security
 from llmdrone.actors import registry
 from llmdrone.errors import LlmDroneError
+from llmdrone.net import is_loopback
 
 
 @dataclass
@@ -117,22 +117,13 @@ def _check(d: Deployment, path: Path) -> None:
     if d.routers == "site" and d.router_host not in d.hosts:
         raise DeploymentError(f'deployment {path}: routers = "site" needs router_host, one of the hosts')
     if d.security == "open":
-        remote = [n for n, h in d.hosts.items() if not _loopback(h.address)]
+        remote = [n for n, h in d.hosts.items() if not is_loopback(h.address)]
         if remote:
             raise DeploymentError(
                 f'deployment {path}: security = "open" is for one host on loopback, but '
                 f'{", ".join(remote)} listen on other addresses. Use security = "tls" across hosts '
                 "(and `llmdrone deploy certs` to make the certificates)"
             )
-
-
-def _loopback(address: str) -> bool:
-    if address == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(address).is_loopback
-    except ValueError:
-        return False
 
 
 def host_of(d: Deployment, name: str) -> Host:

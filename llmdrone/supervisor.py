@@ -21,6 +21,7 @@ import zenoh
 
 from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
 from llmdrone.deployment import ActorSpec
+from llmdrone.net import is_loopback
 
 STOP_GRACE_S = 10.0
 RESTART_WINDOW_S = 60.0
@@ -53,8 +54,7 @@ def security_note(listen: str, secured: bool) -> str:
     """What the log says about who can reach this router."""
     if secured:
         return "mutual TLS and access control on"
-    host = listen.partition("/")[2].rpartition(":")[0].strip("[]")
-    if host in ("127.0.0.1", "localhost", "::1"):
+    if is_loopback(listen.partition("/")[2].rpartition(":")[0]):
         return "open (no TLS or access control): loopback only"
     return (
         "OPEN TO THE NETWORK: no TLS or access control, so anyone who reaches this router can "

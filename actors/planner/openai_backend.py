@@ -8,7 +8,6 @@ that the user did not set, and a remote endpoint without a key is a clear error 
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 import os
 import re
@@ -27,6 +26,7 @@ from llmdrone.actors.planner.llm import (
 )
 from llmdrone.actors.planner.pricing import Usage
 from llmdrone.actors.planner.prompt import PLAN_SCHEMA, PlanningContext, system_prompt
+from llmdrone.net import is_loopback
 
 log = logging.getLogger(__name__)
 OPENAI_HOST = "api.openai.com"
@@ -47,13 +47,7 @@ def normalise_base_url(url: str) -> str:
 
 
 def is_local(url: str) -> bool:
-    host = urlsplit(url).hostname or ""
-    if host == "localhost" or host.endswith(".localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return is_loopback(urlsplit(url).hostname or "")
 
 
 def key_variable(setting: str, base_url: str) -> str:

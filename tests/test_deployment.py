@@ -1,0 +1,78 @@
+"""Deployment files: what they say, and the clear errors for what they get wrong."""
+
+from pathlib import Path
+
+import pytest
+
+from llmdrone import deployment, security
+from llmdrone.errors import LlmDroneError
+from llmdrone.supervisor import security_note
+
+DEPLOY = Path(__file__).parents[1] / "deploy"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "site.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_shipped_files_load():
+    one = deployment.load(DEPLOY / "one-host.toml")
+    assert one.security == "open" and one.endpoint("this") == "tcp/127.0.0.1:7447"
+    three = deployment.load(DEPLOY / "three-hosts.toml")
+    assert three.security == "tls" and three.router_hosts() == ["drone", "gpu", "laptop"]
+    assert three.endpoint("gpu") == "tls/192.168.1.20:7447"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            '[hosts.a]\naddress = "10.0.0.1"\nactors = ["vision"]\n',
+            'security = "open" is for one host on loopback',
+        ),
+        ('[hosts.a]\naddress = "127.0.0.1"\nactors = ["telepathy"]\n', "unknown actor(s) telepathy"),
+        ('routers = "site"\n[hosts.a]\naddress = "127.0.0.1"\n', 'routers = "site" needs router_host'),
+        ('[hosts.a]\naddress = "127.0.0.1"\nport = 0\n', "has port 0"),
+        ("hosts = 3\n", "is invalid"),
+        ("[hosts\n", "is not valid TOML"),
+    ],
+)
+def test_a_bad_file_is_a_clear_error(tmp_path, text, message):
+    with pytest.raises(deployment.DeploymentError) as caught:
+        deployment.load(write(tmp_path, text))
+    assert message in str(caught.value) and isinstance(caught.value, LlmDroneError)
+
+
+def test_each_router_connects_to_the_hosts_before_it_and_checks_access(tmp_path):
+    d = deployment.load(write(tmp_path, (DEPLOY / "three-hosts.toml").read_text()))
+    security.make_certs(d.cert_dir, {h: [d.hosts[h].address] for h in d.router_hosts()}, d.site)
+    laptop = deployment.router_config(d, "laptop")
+    assert laptop["connect"]["endpoints"] == [d.endpoint("drone"), d.endpoint("gpu")]
+    assert deployment.router_config(d, "drone")["connect"]["endpoints"] == []
+    acl = laptop["access_control"]
+    assert acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert rules["planner-asks"]["key_exprs"] == ["llmdrone/lab/coordsync/place", "llmdrone/lab/vision/scene"]
+    assert rules["operator-asks"]["key_exprs"] == [
+        "llmdrone/lab/planner/build",
+        "llmdrone/lab/planner/status",
+    ]
+    assert "llmdrone/lab/camera/frame" in rules["sim-own"]["key_exprs"], "the sim stands in for the camera"
+    viewer = next(p for p in acl["policies"] if p["subjects"] == ["viewer"])
+    assert viewer["rules"] == ["deliver", "listen", "history"], "a viewer publishes and commands nothing"
+    session = deployment.session_config(d, "gpu", "vision")
+    assert session["mode"] == "client" and session["transport"]["link"]["tls"]["enable_mtls"] is True
+
+
+def test_missing_certificates_say_how_to_make_them(tmp_path):
+    d = deployment.load(write(tmp_path, (DEPLOY / "three-hosts.toml").read_text()))
+    with pytest.raises(security.SecurityError, match="llmdrone deploy certs"):
+        deployment.session_config(d, "gpu", "vision")
+
+
+def test_the_log_says_who_can_reach_the_router():
+    assert "loopback only" in security_note("tcp/127.0.0.1:7447", secured=False)
+    assert "OPEN TO THE NETWORK" in security_note("tcp/0.0.0.0:7447", secured=False)
+    assert "mutual TLS" in security_note("tls/10.0.0.1:7447", secured=True)
