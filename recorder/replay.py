@@ -2,13 +2,20 @@
 
 `--replace ACTOR` leaves out what those actors published and runs them live instead, against the
 recorded inputs; `--compare` then says where their new outputs differ from the recorded ones.
+Queries are recorded too, on each server's ``<actor>/trace``: replay answers the live actors'
+queries to recorded actors from those records (and holds those actors' liveliness tokens), and
+sends the live actors the recorded commands that nobody live would send, such as the build
+request to a replaced planner. So `--replace planner` re-runs a build.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import os
 import select
 import sys
+import tempfile
 import termios
 import threading
 import time
@@ -22,7 +29,8 @@ from typing import Any
 import msgspec
 from mcap.reader import make_reader
 
-from llmdrone.actors.runtime import Actor
+from llmdrone.actors import registry
+from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.recorder.actor import KeyFilter
 from llmdrone.recorder.mcapfile import read_messages
 from llmdrone.schemas import codec, keys
@@ -149,8 +157,63 @@ def keyboard(controls: Controls) -> Iterator[None]:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
 
 
-def play(actor: Actor, items: list[Item], options: Options, controls: Controls) -> int:
-    """Publish the items with their recorded spacing divided by the rate. Returns how many."""
+@dataclass(frozen=True)
+class Command(Item):
+    """A recorded query that replay sends to a live actor, at its recorded time."""
+
+    topic: keys.Topic = keys.PLANNER_BUILD
+
+
+def commands_for_live(replaced: list[Item], replace: Sequence[str]) -> list[Command]:
+    """The recorded queries to replaced actors that no live actor would ask, as commands."""
+    out = []
+    for item in replaced:
+        if not isinstance(item.msg, m.QueryRecord):
+            continue
+        topic = keys.topic_of(item.msg.key)
+        if topic is None or topic.kind != "query" or any(a in replace for a in topic.askers):
+            continue
+        request = codec.from_json(item.msg.request.encode(), topic.message)
+        out.append(Command(item.log_time_ns, item.msg.key, request, topic))
+    return out
+
+
+class RecordedAnswers:
+    """Answers queries to the recorded (not replaced) actors with the replies they gave."""
+
+    def __init__(self, items: list[Item]) -> None:
+        self._replies: dict[str, list[tuple[dict[str, Any], str]]] = {}
+        for item in items:
+            if isinstance(item.msg, m.QueryRecord) and item.msg.reply:
+                topic = keys.topic_of(item.msg.key)
+                if topic is not None and topic.kind == "query":
+                    request = codec.from_json(item.msg.request.encode(), topic.message)
+                    self._replies.setdefault(item.msg.key.split("/", 2)[2], []).append(
+                        (_comparable(request), item.msg.reply)
+                    )
+
+    def actors(self) -> set[str]:
+        return {key.split("/")[0] for key in self._replies}
+
+    def serve(self, actor: Actor) -> None:
+        for key in self._replies:
+            topic = keys.topic_of(f"{keys.ROOT}/{actor.site}/{key}")
+            if topic is not None and topic.reply is not None:
+                actor.serve(topic, functools.partial(self._answer, key, topic.reply))
+
+    def _answer(self, key: str, reply_type: type[m.Message], request: m.Message) -> m.Message:
+        wanted = _comparable(request)
+        recorded = self._replies[key]
+        for i, (asked, reply) in enumerate(recorded):
+            if asked == wanted:
+                del recorded[i]
+                return codec.from_json(reply.encode(), reply_type)
+        raise LookupError(f"the recording holds no answer on {key} to {wanted}; the run has diverged")
+
+
+def play(actor: Actor, items: Sequence[Item], options: Options, controls: Controls) -> int:
+    """Publish the items with their recorded spacing divided by the rate, and send the commands
+    among them as queries, each on a thread of its own. Returns how many."""
     published = 0
     while items:
         base = items[0].log_time_ns
@@ -164,7 +227,10 @@ def play(actor: Actor, items: list[Item], options: Options, controls: Controls) 
                 delay = started + (item.log_time_ns - base) / 1e9 / options.rate - time.monotonic()
                 if delay > 0 and controls.quit.wait(delay):
                     return published
-            actor.publish_bytes(item.key, codec.encode(item.msg))
+            if isinstance(item, Command):
+                threading.Thread(target=_send, args=(actor, item), daemon=True).start()
+            else:
+                actor.publish_bytes(item.key, codec.encode(item.msg))
             published += 1
         if not options.loop:
             break
@@ -226,14 +292,19 @@ def run_replay(args: Any) -> int:
     supervisor = None
     if not args.connect:
         grid_args = ["--grid", str(grid)]
-        specs = [
-            ActorSpec(a, grid_args if a in ("vision", "sim", "coordsync", "drone") else [])
-            for a in args.replace
-        ]
+        specs = [ActorSpec(a, grid_args if registry.ACTORS[a].takes_grid else []) for a in args.replace]
+        # Live actors keep their journals apart from any earlier run of the same site.
+        os.environ["LLMDRONE_STATE_DIR"] = tempfile.mkdtemp(prefix="llmdrone-replay-state-")
         supervisor = Supervisor(specs, listen=args.listen_router, site=site, log_dir=args.log_dir)
         supervisor.start()
+    answers = RecordedAnswers(items)
+    timeline: list[Item] = sorted(
+        [*items, *commands_for_live(replaced, args.replace)], key=lambda i: i.log_time_ns
+    )
     endpoint = args.connect or [local_endpoint(args.listen_router)]
     live: list[Item] = []
+    stand_ins: list[Any] = []
+    """Liveliness tokens of the recorded actors that replay answers for."""
     controls = Controls()
     try:
         with Actor("replay", zenoh_config(connect=endpoint), site) as actor:
@@ -247,12 +318,17 @@ def run_replay(args: Any) -> int:
                         f"{keys.ROOT}/{site}/{name}/**",
                         lambda s: _keep(live, s),
                     )
+                answers.serve(actor)
+                for name in sorted(answers.actors() - set(args.replace)):
+                    stand_ins.append(actor.session.liveliness().declare_token(keys.liveliness(name, site)))
             time.sleep(ROUTES_SETTLE_S)
             print(f"replay: {len(items)} messages from {args.file} at {args.rate:g}x", file=sys.stderr)
             with keyboard(controls):
-                count = play(actor, items, options, controls)
+                count = play(actor, timeline, options, controls)
             if args.compare:
                 time.sleep(SETTLE_S)
+            for token in stand_ins:
+                token.undeclare()
     finally:
         if supervisor is not None:
             supervisor.stop()
@@ -262,6 +338,13 @@ def run_replay(args: Any) -> int:
     lines = compare(replaced, live)
     print("\n".join(lines) if lines else "replay: the replaced actors published nothing to compare")
     return 1 if any("DIFFERENT" in line for line in lines) else 0
+
+
+def _send(actor: Actor, command: Command) -> None:
+    try:
+        actor.query(command.topic, command.msg, timeout_s=60)
+    except QueryError as exc:
+        print(f"replay: the recorded command on {command.key} got no answer: {exc}", file=sys.stderr)
 
 
 def _keep(live: list[Item], sample: tuple[str, bytes]) -> None:

@@ -103,6 +103,23 @@ def test_replace_vision_gives_the_same_observations(recorded, tmp_path):
     )
 
 
+@pytest.mark.timeout(180)
+def test_replace_planner_reruns_the_build_from_the_recorded_commands(recorded, tmp_path):
+    """The recording holds the build request and every placement with its reply (query traces):
+    a live planner gets the request, its placements are answered from the record, and it plans and
+    places the same way."""
+    path, _, _ = recorded
+    done = llmdrone(
+        "replay", str(path), "--rate", "4", "--replace", "planner", "--compare",
+        "--listen-router", free_endpoint(), "--log-dir", str(tmp_path),
+    )  # fmt: skip
+    assert "planner/plan:" in done.stdout, done.stdout + done.stderr
+    lines = {line.split(":")[0]: line for line in done.stdout.splitlines() if ": " in line}
+    assert lines["planner/plan"].endswith("same"), done.stdout
+    assert lines["planner/result"].startswith("planner/result: 1 recorded, 1 live"), done.stdout
+    assert "answered with an error" not in done.stderr
+
+
 def test_replay_filters_and_window(recorded, router):
     path, _, _ = recorded
     done = llmdrone(
