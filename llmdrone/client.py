@@ -134,6 +134,13 @@ def summarise(result: BuildResult) -> str:
         f"final IoU: {result.iou_final:.3f}",
         f"IoU against first plan: {result.iou_first:.3f}",
     ]
+    if result.planner_attempts:
+        lines.insert(
+            4,
+            f"model: {result.planner_attempts} request(s), {result.input_tokens} tokens in, "
+            f"{result.output_tokens} out, {result.cache_read_tokens} read from the cache and "
+            f"{result.cache_write_tokens} written to it, ${result.cost_usd:.4f}",
+        )
     if not result.ok:
         lines.append(f"build FAILED: {result.error}")
     return "\n".join(lines)

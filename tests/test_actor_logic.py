@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import msgspec
 import pytest
 
 from llmdrone.actors.coordsync import CoordSync, cell_to_world
@@ -450,3 +451,15 @@ def test_blocks_that_landed_unseen_are_counted_before_a_replan():
     build = Build(planner, request, OfflineBackend(), PlannerConfig(), observations)
     build._reconcile()
     assert build.placed == [(3, 3)]
+
+
+def test_the_build_summary_shows_what_the_model_cost():
+    from llmdrone.client import summarise
+
+    result, _, _ = build("a 3 by 1 rectangle", 4)
+    assert "model:" not in summarise(result), "the offline planner makes no requests"
+    paid = msgspec.structs.replace(
+        result, planner_attempts=3, input_tokens=300, cache_read_tokens=5000, cost_usd=0.021
+    )
+    assert "model: 3 request(s), 300 tokens in, 0 out, 5000 read from the cache" in summarise(paid)
+    assert "$0.0210" in summarise(paid)
