@@ -308,7 +308,7 @@ def test_the_service_saying_do_not_retry_is_obeyed():
 
 
 def test_a_wrong_key_is_an_auth_error_that_names_no_part_of_it(monkeypatch, caplog):
-    monkeypatch.setenv("ANTHROPIC_API_KEY", "sk-ant-wrong-key-0123456789")
+    monkeypatch.setenv("ANTHROPIC_API_KEY", "the-wrong-key-0123456789")
     caplog.set_level(logging.DEBUG)
     with LlmServer([plan(GOOD)]) as server:
         planner = anthropic_planner(server)
