@@ -383,7 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="start every actor of a deployment on this host and supervise them",
         description="Start the actors of a deployment on this host, each as its own process, "
         "around a local Zenoh router. An actor that dies is reported and restarted a bounded "
-        "number of times. Ctrl-C stops them all cleanly.",
+        "number of times. Ctrl-C stops them all cleanly. With --deployment FILE --host NAME, the "
+        "file gives this host's actors, its router's endpoints, the site, the pad and the "
+        "security, and --actors, --grid, --listen-router and --site are not used.",
     )
     _deployment_arguments(up, grid=10, misplace=0, misplace_by=None)
     up.add_argument(
