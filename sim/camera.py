@@ -1,14 +1,27 @@
-"""The sim's fixed camera: a pinhole looking down at the pad from above one edge."""
+"""The sim's fixed camera: a pinhole looking down at the pad from above one edge.
+
+pybullet gives the camera as OpenGL view and projection matrices. ``intrinsics()`` and
+``extrinsics()`` give the same camera in OpenCV's convention (x right, y down, z forward, pixel
+(col, row)), matched to the pixels of pybullet's ER_TINY_RENDERER: it samples pixel column i at
+x = i in the viewport and stores its rows bottom-up, which puts the principal point at
+(W/2, H/2 - 1) rather than at the image's centre.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from llmdrone.schemas.messages import CameraInfo, Vec3
 from llmdrone.schemas.pad import PadLayout
+
+NEAR_M = 0.05
+FAR_M = 10.0
+_GL_TO_CV = np.diag([1.0, -1.0, -1.0])
+"""OpenGL's camera looks down -z with y up; OpenCV's looks down +z with y down."""
 
 
 @dataclass(frozen=True)
@@ -21,7 +34,7 @@ class SimCamera:
     """Vertical field of view."""
 
     @classmethod
-    def over(cls, layout: PadLayout, width_px: int = 640, height_px: int = 480) -> SimCamera:
+    def over(cls, layout: PadLayout, width_px: int = 1280, height_px: int = 720) -> SimCamera:
         """A camera that sees the whole printed pad and the supply beside it."""
         centre = layout.size_m / 2
         reach = layout.size_m / 2 + layout.margin_m
@@ -37,17 +50,49 @@ class SimCamera:
         return p.computeViewMatrix(self.eye_m, self.target_m, [0, 1, 0])
 
     def projection(self) -> list[float]:
-        return p.computeProjectionMatrixFOV(self.fov_deg, self.width_px / self.height_px, 0.05, 10.0)
+        return p.computeProjectionMatrixFOV(self.fov_deg, self.width_px / self.height_px, NEAR_M, FAR_M)
+
+    def intrinsics(self) -> npt.NDArray[np.float64]:
+        """K, the 3x3 intrinsic matrix, read from the projection matrix."""
+        gl = _matrix(self.projection())
+        w, h = self.width_px, self.height_px
+        return np.array(
+            [
+                [gl[0, 0] * w / 2, 0.0, (1 - gl[0, 2]) * w / 2],
+                [0.0, gl[1, 1] * h / 2, (1 + gl[1, 2]) * h / 2 - 1],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+
+    def extrinsics(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """(R, t) with x_camera = R @ x_world + t, read from the view matrix."""
+        gl = _matrix(self.view())
+        return _GL_TO_CV @ gl[:3, :3], _GL_TO_CV @ gl[:3, 3]
+
+    def project(self, points_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Pixels (col, row) of world points, shape (N, 2) for (N, 3) points, NaN behind the camera."""
+        points = np.atleast_2d(np.asarray(points_m, np.float64))
+        rotation, translation = self.extrinsics()
+        camera = points @ rotation.T + translation
+        pixels = camera @ self.intrinsics().T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = pixels[:, :2] / pixels[:, 2:]
+        out[camera[:, 2] <= 0] = np.nan
+        return out
 
     def info(self, stamp_ns: int, name: str) -> CameraInfo:
-        focal = (self.height_px / 2) / math.tan(math.radians(self.fov_deg) / 2)
+        k = self.intrinsics()
         return CameraInfo(
             stamp_ns=stamp_ns,
             camera=name,
             width_px=self.width_px,
             height_px=self.height_px,
-            fx_px=focal,
-            fy_px=focal,
-            cx_px=self.width_px / 2,
-            cy_px=self.height_px / 2,
+            fx_px=float(k[0, 0]),
+            fy_px=float(k[1, 1]),
+            cx_px=float(k[0, 2]),
+            cy_px=float(k[1, 2]),
         )
+
+
+def _matrix(column_major: list[float]) -> npt.NDArray[np.float64]:
+    return np.asarray(column_major, np.float64).reshape(4, 4).T
