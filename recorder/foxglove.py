@@ -1,8 +1,9 @@
-"""Foxglove views of bus messages: camera frames as foxglove.CompressedImage, logs as foxglove.Log,
-the pad, its tags and the drone as foxglove.FrameTransform, and the planned and observed blocks
-as foxglove.SceneUpdate cubes. Field names follow Foxglove's published message schemas.
+"""Foxglove views of bus messages: logs as foxglove.Log, the pad, its tags and the drone as
+foxglove.FrameTransform, and the planned and observed blocks as foxglove.SceneUpdate cubes. Field
+names follow Foxglove's published message schemas.
 
-These views are derived channels beside the raw ones; replay uses only the raw channels.
+These views are derived channels beside the raw ones; replay uses only the raw channels. Camera
+frames need no view: their one channel is a foxglove.CompressedImage already (images.py).
 """
 
 from __future__ import annotations
@@ -39,15 +40,6 @@ def _object(title: str, properties: dict[str, Any]) -> dict[str, Any]:
 
 
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "foxglove.CompressedImage": _object(
-        "foxglove.CompressedImage",
-        {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64"},
-            "format": {"type": "string"},
-        },
-    ),
     "foxglove.Log": _object(
         "foxglove.Log",
         {
@@ -158,20 +150,7 @@ class FoxgloveViews:
         if site not in self._pads_sent:
             self._pads_sent.add(site)
             out.extend(self._pad(site, log_time_ns))
-        if isinstance(msg, m.Frame):
-            out.append(
-                View(
-                    _topic(site, "camera/image"),
-                    "foxglove.CompressedImage",
-                    {
-                        "timestamp": _time(msg.stamp_ns),
-                        "frame_id": msg.camera,
-                        "data": msg.data,
-                        "format": msg.format,
-                    },
-                )
-            )
-        elif isinstance(msg, m.LogMessage):
+        if isinstance(msg, m.LogMessage):
             out.append(
                 View(
                     _topic(site, "log"),

@@ -3,7 +3,9 @@
 Every key gets a raw channel, named by the key and carrying it as ``key_expr`` metadata, with the
 message type's JSON schema inlined and the message as JSON. JSON decodes back into the same
 msgspec Struct, which encodes to the same msgpack bytes that were on the wire, so replay is byte
-faithful. Beside the raw channels are derived Foxglove views (foxglove.py), marked ``derived``.
+faithful. Camera frames are the exception: each is stored once, as a protobuf
+``foxglove.CompressedImage`` on a channel per camera that reads back into the same Frame
+(images.py). Beside these are derived Foxglove views (foxglove.py), marked ``derived``.
 
 The writer closes a chunk at least every second, so a recorder killed with SIGKILL leaves a file
 that is readable up to its last complete chunk; recover() rewrites such a file into a valid one.
@@ -30,6 +32,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
 from llmdrone.errors import LlmDroneError
+from llmdrone.recorder import images
 from llmdrone.recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from llmdrone.recorder.foxglove import FoxgloveViews
 from llmdrone.schemas import codec, keys
@@ -71,6 +74,8 @@ def environment() -> dict[str, str]:
         "eclipse-zenoh",
         "msgspec",
         "mcap",
+        "foxglove-sdk",
+        "protobuf",
         "pybullet",
         "opencv-python-headless",
         "pupil-apriltags",
@@ -159,6 +164,7 @@ class McapRecorder:
         self._writer.add_metadata("llmdrone", {**self._session_info, "part": str(part)})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._image_channels: dict[images.ImageChannel, int] = {}
         self._opened = time.monotonic()
         self._flushed = time.monotonic()
         self._pending = 0
@@ -186,21 +192,23 @@ class McapRecorder:
                 return
             self._maybe_split()
             stamp = getattr(msg, "stamp_ns", log_time_ns)
-            name = SCHEMA_PREFIX + type(msg).__name__
-            channel = self._channel(key, name, {"key_expr": key})
-            data = codec.to_json(msg)
-            self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
-            self._pending += len(data)
+            if isinstance(msg, m.Frame) and images.storable(msg):
+                self._add(self._image_channel(key, msg), log_time_ns, images.encode(msg), stamp, msg.seq)
+            else:
+                channel = self._channel(key, SCHEMA_PREFIX + type(msg).__name__, {"key_expr": key})
+                self._add(channel, log_time_ns, codec.to_json(msg), stamp, self.count)
             self.count += 1
             site = key.split("/")[1]  # llmdrone/<site>/...: only declared keys reach the recorder
             for view in self._views.views(site, msg, log_time_ns):
                 channel = self._channel(view.topic, view.schema, {"key_expr": key, "derived": "true"})
-                data = _json.encode(view.message)
-                self._writer.add_message(channel, log_time_ns, data, stamp, self.count)
-                self._pending += len(data)
+                self._add(channel, log_time_ns, _json.encode(view.message), stamp, self.count)
             if isinstance(msg, m.BuildResult):
                 self._requests.append(msg.request)
             self._flush_if_due()
+
+    def _add(self, channel: int, log_time_ns: int, data: bytes, publish_time_ns: int, sequence: int) -> None:
+        self._writer.add_message(channel, log_time_ns, data, publish_time_ns, sequence)
+        self._pending += len(data)
 
     def tick(self) -> None:
         """Close the chunk in progress if it is older than a second; call this when idle too."""
@@ -222,18 +230,24 @@ class McapRecorder:
             )
         return channel
 
+    def _image_channel(self, key: str, frame: m.Frame) -> int:
+        wanted = images.ImageChannel.of(key, frame)
+        channel = self._image_channels.get(wanted)
+        if channel is None:
+            channel = self._image_channels[wanted] = self._writer.register_channel(
+                topic=wanted.topic,
+                message_encoding=images.ENCODING,
+                schema_id=self._schema(images.SCHEMA.name),
+                metadata=wanted.metadata(),
+            )
+        return channel
+
     def _schema(self, name: str) -> int:
         schema = self._schemas.get(name)
         if schema is None:
-            if name.startswith(SCHEMA_PREFIX):
-                topic_type = next(
-                    t.message for t in keys.TOPICS if t.message.__name__ == name.removeprefix(SCHEMA_PREFIX)
-                )
-                body = inline_schema(codec.json_schema(topic_type))
-            else:
-                body = FOXGLOVE_SCHEMAS[name]
+            encoding, data = _schema_record(name)
             schema = self._schemas[name] = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(body).encode()
+                name=name, encoding=encoding, data=data
             )
         return schema
 
@@ -244,15 +258,34 @@ class McapRecorder:
                 self._finish_file()
 
 
+def _schema_record(name: str) -> tuple[str, bytes]:
+    """A schema's encoding and data, by its name: a bus message type's JSON schema, the images'
+    protobuf descriptor, or a Foxglove view's JSON schema."""
+    if name == images.SCHEMA.name:
+        return images.SCHEMA.encoding, images.SCHEMA.data
+    if name.startswith(SCHEMA_PREFIX):
+        topic_type = next(
+            t.message for t in keys.TOPICS if t.message.__name__ == name.removeprefix(SCHEMA_PREFIX)
+        )
+        return "jsonschema", json.dumps(inline_schema(codec.json_schema(topic_type))).encode()
+    return "jsonschema", json.dumps(FOXGLOVE_SCHEMAS[name]).encode()
+
+
 # --- reading ---------------------------------------------------------------------------------------
 
 
-def _raw_channel(channel: Channel) -> bool:
-    return channel.metadata.get("derived") != "true"
+def _derived(channel: Channel) -> bool:
+    return channel.metadata.get("derived") == "true"
+
+
+def _bus_key(channel: Channel) -> str:
+    """The bus key whose messages a channel holds: a raw channel is named by it."""
+    return channel.metadata.get("key_expr", channel.topic)
 
 
 def iter_raw(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
-    """The raw bus channels' records of a recording, in log-time order; only one topic's if given."""
+    """The records of the channels that hold bus messages (raw channels and camera images), in
+    log-time order; only one topic's if given."""
     try:
         with path.open("rb") as f:
             reader = make_reader(f)
@@ -260,9 +293,9 @@ def iter_raw(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[Schem
             if only is not None:
                 summary = reader.get_summary()
                 channels = summary.channels.values() if summary else []
-                topics = [c.topic for c in channels if keys.topic_of(c.topic) is only]
+                topics = [c.topic for c in channels if not _derived(c) and keys.topic_of(_bus_key(c)) is only]
             for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                if _raw_channel(channel):
+                if not _derived(channel):
                     yield schema, channel, message
     except (McapError, struct.error, EOFError) as exc:
         raise RecordingError(
@@ -272,19 +305,25 @@ def iter_raw(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[Schem
 
 def read_messages(path: Path, only: keys.Topic | None = None) -> Iterator[tuple[str, m.Message, int]]:
     """Every bus message of a recording (or of one topic) as ``(key, message, log_time_ns)``, in
-    log-time order. Raw channels whose key is not one of ours are skipped."""
-    for _, channel, message in iter_raw(path, only):
-        topic = keys.topic_of(channel.topic)
+    log-time order. Channels whose key is not one of ours are skipped."""
+    frames = images.ImageReader()
+    for schema, channel, message in iter_raw(path, only):
+        key = _bus_key(channel)
+        topic = keys.topic_of(key)
         if topic is None:
             continue
         try:
-            yield channel.topic, codec.from_json(message.data, topic.message), message.log_time
+            if images.holds_images(channel):
+                msg: m.Message = frames.frame(schema, channel, message)
+            else:
+                msg = codec.from_json(message.data, topic.message)
         except codec.DecodeError as exc:
             raise RecordingError(f"{path}: a message on {channel.topic} does not decode: {exc}") from exc
+        yield key, msg, message.log_time
 
 
 def summary(path: Path) -> dict[str, int]:
-    """Message counts per channel, from the file's summary section."""
+    """Message counts per topic, from the file's summary section."""
     try:
         with path.open("rb") as f:
             info = make_reader(f).get_summary()
@@ -292,4 +331,8 @@ def summary(path: Path) -> dict[str, int]:
         raise RecordingError(f"{path} is not a readable recording: {exc}") from exc
     if info is None or info.statistics is None:
         return {}
-    return {info.channels[cid].topic: n for cid, n in info.statistics.channel_message_counts.items()}
+    counts: dict[str, int] = {}
+    for channel_id, count in info.statistics.channel_message_counts.items():
+        topic = info.channels[channel_id].topic  # a camera whose size changed has two channels
+        counts[topic] = counts.get(topic, 0) + count
+    return counts

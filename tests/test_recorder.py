@@ -1,16 +1,29 @@
-"""The recorder as its own process, and reports read back from its files."""
+"""The recorder as its own process, camera frames stored once, and reports read back from its
+files."""
 
+import json
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 import cv2
+import msgspec
+import numpy as np
 import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap.writer import Writer
 
-from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, read_messages, summary
+from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, inline_schema, read_messages, summary
+from llmdrone.recorder.replay import Options, load
 from llmdrone.recorder.report import load_build, write_report
-from llmdrone.schemas import keys
+from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import actor
 
@@ -42,29 +55,35 @@ RESULT = m.BuildResult(
 )
 
 
-@pytest.mark.timeout(90)
-@pytest.mark.integration
-def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_path):
-    path = tmp_path / "rec.mcap"
+@contextmanager
+def recorder_process(path: Path, router: str, site: str) -> Iterator[None]:
+    """`llmdrone record` in a process of its own, stopped with SIGTERM, as a service manager would."""
     process = subprocess.Popen(
         [sys.executable, "-m", "llmdrone", "record", "-o", str(path), "--connect", router, "--site", site]
     )
     try:
-        with actor("planner", router, site) as planner:
-            assert planner.wait_for(["recorder"], 60) == []
-            time.sleep(0.5)
-            for msg, topic in (
-                (PLAN0, keys.PLANNER_PLAN),
-                (PLAN1, keys.PLANNER_PLAN),
-                (RESULT, keys.PLANNER_RESULT),
-            ):
-                planner.publish(topic, msg)
-            planner.publish_bytes(keys.PLANNER_PLAN.key(site), b"garbage")
-            planner.publish_bytes(f"llmdrone/{site}/planner/undeclared", b"x")
-            time.sleep(1.0)
+        yield
     finally:
         process.send_signal(signal.SIGTERM)
         assert process.wait(30) == 0
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.integration
+def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_path):
+    path = tmp_path / "rec.mcap"
+    with recorder_process(path, router, site), actor("planner", router, site) as planner:
+        assert planner.wait_for(["recorder"], 60) == []
+        time.sleep(0.5)
+        for msg, topic in (
+            (PLAN0, keys.PLANNER_PLAN),
+            (PLAN1, keys.PLANNER_PLAN),
+            (RESULT, keys.PLANNER_RESULT),
+        ):
+            planner.publish(topic, msg)
+        planner.publish_bytes(keys.PLANNER_PLAN.key(site), b"garbage")
+        planner.publish_bytes(f"llmdrone/{site}/planner/undeclared", b"x")
+        time.sleep(1.0)
     recorded = [(k, msg) for k, msg, _ in read_messages(path)]
     assert (keys.PLANNER_PLAN.key(site), PLAN0) in recorded
     assert (keys.PLANNER_RESULT.key(site), RESULT) in recorded
@@ -72,6 +91,137 @@ def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_pat
     assert any("not a valid Plan" in w for w in warnings)
     assert any("no message type is declared" in w for w in warnings)
     assert summary(path)[keys.PLANNER_PLAN.key(site)] == 2
+
+
+def jpegs(count: int) -> list[bytes]:
+    """Distinct textured 320x240 JPEGs, as a camera gives them."""
+    rng = np.random.default_rng(7)
+    images = [
+        cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (5, 5), 0) for _ in range(count)
+    ]
+    return [cv2.imencode(".jpg", image)[1].tobytes() for image in images]
+
+
+def frames_of(cameras: tuple[str, ...], per_camera: int) -> list[m.Frame]:
+    data = jpegs(len(cameras) * per_camera)
+    return [
+        m.Frame(
+            stamp_ns=1_700_000_000_123_456_789 + 33_333_333 * n,
+            camera=cameras[n % len(cameras)],
+            seq=n // len(cameras),
+            format="jpeg",
+            width_px=320,
+            height_px=240,
+            data=memoryview(jpeg),
+        )
+        for n, jpeg in enumerate(data)
+    ]
+
+
+def by_camera_and_seq(frames: list[m.Frame]) -> list[m.Frame]:
+    """Frames in one order whatever the file's: two cameras' frames may share a log time."""
+    return sorted(frames, key=lambda f: (f.camera, f.seq))
+
+
+def protobuf_type(schema: Schema) -> Any:
+    """The message class a protobuf schema record describes, built from its FileDescriptorSet alone."""
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.integration
+def test_each_frame_is_stored_once_as_an_image_foxglove_shows_and_reads_back_exactly(router, site, tmp_path):
+    path = tmp_path / "frames.mcap"
+    sent = frames_of(("left", "right"), 10)
+    with recorder_process(path, router, site), actor("camera", router, site) as camera:
+        assert camera.wait_for(["recorder"], 60) == []
+        time.sleep(0.5)
+        for frame in sent:
+            camera.publish(keys.CAMERA_FRAME, frame)
+            time.sleep(1 / 30)  # at a camera's pace: frames are published on a key that may drop
+        time.sleep(1.0)
+
+    recorded = [(key, msg) for key, msg, _ in read_messages(path) if isinstance(msg, m.Frame)]
+    assert {key for key, _ in recorded} == {keys.CAMERA_FRAME.key(site)}
+    back = by_camera_and_seq([frame for _, frame in recorded])
+    assert back == by_camera_and_seq(sent)
+    assert [codec.encode(f) for f in back] == [codec.encode(f) for f in by_camera_and_seq(sent)]
+
+    with path.open("rb") as f:
+        records = list(make_reader(f).iter_messages())
+    jpeg_bytes = sum(len(f.data) for f in sent)
+    payload_bytes = sum(len(message.data) for _, _, message in records)
+    assert payload_bytes < 1.05 * jpeg_bytes, "each frame once, in no second encoding either"
+    assert path.stat().st_size < 1.05 * jpeg_bytes
+    carriers: dict[str, set[int]] = {}
+    for frame in sent:
+        holders = [channel for _, channel, message in records if bytes(frame.data) in message.data]
+        assert len(holders) == 1, f"frame {frame.camera}/{frame.seq} is in {len(holders)} messages"
+        carriers.setdefault(frame.camera, set()).add(holders[0].id)
+    assert [len(ids) for ids in carriers.values()] == [1, 1], "one channel of images per camera"
+
+    images = [(s, c, msg) for s, c, msg in records if s is not None and s.name == "foxglove.CompressedImage"]
+    assert len(images) == len(sent)
+    for schema, channel, message in images:
+        assert (schema.encoding, channel.message_encoding) == ("protobuf", "protobuf")
+        image = protobuf_type(schema).FromString(message.data)
+        frame = next(f for f in sent if f.camera == image.frame_id and f.seq == message.sequence)
+        assert channel.topic == f"/{site}/camera/{frame.camera}/image"
+        assert image.data == frame.data and image.format == "jpeg"
+        assert image.timestamp.seconds * 1_000_000_000 + image.timestamp.nanos == frame.stamp_ns
+
+
+def test_frames_read_back_exactly_when_the_size_changes_or_an_image_cannot_hold_them(tmp_path):
+    path = tmp_path / "odd.mcap"
+    first, second = frames_of(("c",), 2)
+    sent = (
+        first,
+        second,
+        msgspec.structs.replace(second, width_px=640, height_px=480, seq=2),
+        msgspec.structs.replace(first, seq=2**40),
+        msgspec.structs.replace(first, seq=3, stamp_ns=2**32 * 1_000_000_000, format="png"),
+    )
+    recorder = McapRecorder(path)
+    for n, frame in enumerate(sent):
+        recorder.write(keys.CAMERA_FRAME.key("lab"), frame, n)
+    recorder.close()
+    assert [msg for _, msg, _ in read_messages(path)] == list(sent)
+    assert summary(path) == {"/lab/camera/c/image": 3, keys.CAMERA_FRAME.key("lab"): 2, "/lab/tf": 5}
+
+
+def test_a_recording_with_each_frame_twice_still_replays_each_once(tmp_path):
+    """Recordings made before frames were stored once: a raw JSON channel, and a JSON view."""
+    path = tmp_path / "twice.mcap"
+    key = keys.CAMERA_FRAME.key("lab")
+    sent = frames_of(("c",), 3)
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        raw_schema = json.dumps(inline_schema(codec.json_schema(m.Frame))).encode()
+        raw = writer.register_channel(
+            key, "json", writer.register_schema("llmdrone.Frame", "jsonschema", raw_schema), {"key_expr": key}
+        )
+        view = writer.register_channel(
+            "/lab/camera/image",
+            "json",
+            writer.register_schema("foxglove.CompressedImage", "jsonschema", b"{}"),
+            {"key_expr": key, "derived": "true"},
+        )
+        for frame in sent:
+            image = {
+                "timestamp": {"sec": 0, "nsec": 0},
+                "frame_id": "c",
+                "data": frame.data,
+                "format": "jpeg",
+            }
+            writer.add_message(raw, frame.stamp_ns, codec.to_json(frame), frame.stamp_ns)
+            writer.add_message(view, frame.stamp_ns, msgspec.json.encode(image), frame.stamp_ns)
+        writer.finish()
+    play, _ = load(path, Options())
+    assert [(item.key, item.msg) for item in play] == [(key, frame) for frame in sent]
 
 
 def test_report_draws_every_plan_and_the_result(tmp_path):
@@ -100,8 +250,6 @@ def test_a_truncated_or_empty_recording_is_a_clear_error(tmp_path):
 
 
 def test_split_by_size_and_lz4_and_metadata(tmp_path):
-    from mcap.reader import make_reader
-
     from llmdrone.recorder.mcapfile import Split
 
     recorder = McapRecorder(

@@ -172,14 +172,18 @@ def test_the_javascript_mcap_library_reads_and_validates_everything(recorded, tm
     assert summary["invalid"] == [] and summary["wrongFields"] == []
     for name in FOXGLOVE_FIELDS:
         assert summary["counts"].get(name, 0) > 0, f"no {name} messages"
-    assert summary["counts"]["llmdrone.Frame"] == summary["counts"]["foxglove.CompressedImage"]
+    frames = [msg for k, msg, _ in read_messages(path) if k.endswith("camera/frame")]
+    assert "llmdrone.Frame" not in summary["counts"], "frames are stored once, as images"
+    assert summary["counts"]["foxglove.CompressedImage"] == len(frames)
+    assert summary["imageBytes"] == sum(len(frame.data) for frame in frames)
 
 
 def test_inspect_and_report(recorded, tmp_path):
     path, _, result = recorded
     info = llmdrone("inspect", str(path))
     assert info.returncode == 0, info.stderr
-    assert "llmdrone.Frame" in info.stdout and "foxglove.SceneUpdate" in info.stdout and "zstd" in info.stdout
+    assert "foxglove.CompressedImage" in info.stdout and "foxglove.SceneUpdate" in info.stdout
+    assert "llmdrone.Frame" not in info.stdout and "zstd" in info.stdout
     png = tmp_path / "r.png"
     report = llmdrone("report", str(path), "-o", str(png))
     assert report.returncode == 0, report.stderr
