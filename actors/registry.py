@@ -6,7 +6,10 @@ from __future__ import annotations
 import argparse
 import importlib
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
+
+from llmdrone.schemas.pad import PadFileError, PadLayout
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,7 @@ def load(name: str) -> ModuleType:
 
 
 def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GRID) -> None:
-    """The pad's size, declared the same way by every actor that takes it, and by `up`."""
+    """The pad's size and shape, declared the same way by every actor that takes it, and by `up`."""
     parser.add_argument(
         "--grid",
         type=int,
@@ -91,3 +94,19 @@ def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GR
         metavar="N",
         help=f"cells per side of the pad (default {default})",
     )
+    parser.add_argument(
+        "--pad",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a pad file (TOML) for a pad other than the paper's: cell pitch, block size, tags, "
+        "supply slots, home; see deploy/pad.toml. --grid sets its number of cells",
+    )
+
+
+def pad_layout(args: argparse.Namespace) -> PadLayout:
+    """The pad of an actor's arguments: the pad file if one is given, with --grid's cells."""
+    try:
+        return PadLayout.load(args.pad, cells=args.grid)
+    except PadFileError as exc:
+        raise SystemExit(f"{exc}") from None

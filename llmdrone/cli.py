@@ -300,7 +300,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _deployment_arguments(
-    parser: argparse.ArgumentParser, *, grid: int, misplace: int, misplace_by: str | None
+    parser: argparse.ArgumentParser,
+    *,
+    grid: int,
+    misplace: int,
+    misplace_by: str | None,
+    preset: str,
+    profile: str,
+    speed: float,
 ) -> None:
     """Options of the sim deployment that `up` and `demo` start."""
     parser.add_argument(
@@ -324,7 +331,31 @@ def _deployment_arguments(
         + (misplace_by or "one cell, in a direction chosen by --seed")
         + ")",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sim's misplacement")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sim's errors")
+    parser.add_argument(
+        "--preset",
+        choices=["ideal", "lab", "windy"],
+        default=preset,
+        help=f"the sim's physical errors: estimate noise and bias, gusts (default {preset})",
+    )
+    parser.add_argument(
+        "--profile",
+        default=profile,
+        help=f"the drone's flight profile: paper, fast, or a TOML file (default {profile})",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=speed,
+        help=f"sim seconds per wall-clock second; the drone times its flight by the vehicle's clock, "
+        f"so it keeps up (default {speed:g})",
+    )
+    parser.add_argument(
+        "--crtp-port",
+        type=int,
+        default=19850,
+        help="UDP port of the simulated Crazyflie, which the drone flies (default 19850)",
+    )
     add_config_argument(parser)
     parser.add_argument(
         "--listen-router",
@@ -387,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
         "file gives this host's actors, its router's endpoints, the site, the pad and the "
         "security, and --actors, --grid, --listen-router and --site are not used.",
     )
-    _deployment_arguments(up, grid=10, misplace=0, misplace_by=None)
+    _deployment_arguments(up, grid=10, misplace=0, misplace_by=None, preset="lab", profile="paper", speed=1.0)
     up.add_argument(
         "--record",
         type=Path,
@@ -457,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--runs", type=Path, default=Path("runs"), help="folder for run outputs (default runs/)"
     )
-    _deployment_arguments(demo, grid=5, misplace=1, misplace_by="0,1")
+    _deployment_arguments(demo, grid=5, misplace=1, misplace_by="0,1", preset="ideal", profile="fast", speed=2.0)
     demo.set_defaults(func=cmd_demo)
 
     record = sub.add_parser(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
@@ -19,6 +20,9 @@ def run_demo(args: argparse.Namespace) -> int:
         args.misplace = 0
     out = run_dir(args.runs)
     mcap_path, png = out / "build.mcap", out / "report.png"
+    # A demo is a fresh simulated world: its actors keep their journals and records with the run,
+    # not with the site's, or the next demo would start from a pad and a supply it never had.
+    os.environ["LLMDRONE_STATE_DIR"] = str((out / "state").resolve())
     supervisor = Supervisor(
         deployment_specs(args, mcap_path),
         listen=args.listen_router,

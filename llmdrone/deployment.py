@@ -197,9 +197,12 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
     for name in names:
         extra = ["--grid", str(args.grid)] if registry.ACTORS[name].takes_grid else []
         if name == "sim":
-            extra += ["--seed", str(args.seed), "--misplace", str(args.misplace)]
+            extra += ["--seed", str(args.seed), "--misplace", str(args.misplace), "--preset", args.preset]
+            extra += ["--crtp-port", str(args.crtp_port), "--speed", str(args.speed)]
             if args.misplace_by:
                 extra += ["--misplace-by", args.misplace_by]
+        if name == "drone":
+            extra += ["--uri", f"udp://127.0.0.1:{args.crtp_port}", "--profile", args.profile]
         if name == "planner" and args.planner_config:
             extra += ["--planner-config", str(args.planner_config)]
         if name == "recorder":

@@ -58,10 +58,10 @@ DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult, ask
 DRONE_EVENT = Topic("drone", "event", m.DroneEvent, keep=KEEP)
 VISION_OBSERVATION = Topic("vision", "observation", m.Observation, keep=KEEP)
 VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
-SIM_DRONE_COMMAND = Topic(
-    "sim", "drone/command", m.DroneCommand, "query", m.DroneCommandResult, askers=("drone",)
-)
+DRONE_STATE = Topic("drone", "state", m.DroneState)
+DRONE_REFILL = Topic("drone", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
 SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
+SIM_REFILL = Topic("sim", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
 
 LOGS = {actor: Topic(actor, "log", m.LogMessage) for actor in NAMES}
 """Every actor publishes LogMessage on ``<actor>/log``."""
@@ -82,8 +82,10 @@ TOPICS: tuple[Topic, ...] = (
     DRONE_EVENT,
     VISION_OBSERVATION,
     VISION_SCENE,
-    SIM_DRONE_COMMAND,
+    DRONE_STATE,
+    DRONE_REFILL,
     SIM_TRUTH,
+    SIM_REFILL,
     *LOGS.values(),
     *TRACES.values(),
 )

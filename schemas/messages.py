@@ -223,20 +223,33 @@ class DroneEvent(Message, frozen=True):
     position_m: Vec3
 
 
-class DroneCommand(Message, frozen=True):
-    """Drone actor to the flying vehicle (here the sim). Sent as a query; answered when done.
-    "status" moves nothing: it answers where the vehicle is and whether it holds a block."""
+class DroneState(Message, frozen=True):
+    """What the vehicle reports of itself, streamed by the drone actor from its log blocks."""
 
-    kind: Literal["goto", "grab", "release", "status"]
+    stamp_ns: int
+    uri: str
+    connected: bool
     position_m: Vec3 = (0.0, 0.0, 0.0)
-    speed_m_s: float = 0.5
+    """The vehicle's own estimate (Lighthouse), not ground truth."""
+    yaw_deg: float = 0.0
+    battery_v: float = 0.0
+    battery_low: bool = False
+    flying: bool = False
+    link_latency_ms: float = 0.0
+    """Round trip of cflib's link echo; 0 before the first one."""
 
 
-class DroneCommandResult(Message, frozen=True):
-    ok: bool
-    position_m: Vec3
-    error: str = ""
-    holding: bool = False
+class SupplyRefill(Message, frozen=True):
+    """Operator to the drone (and the sim): the supply's pickup slots are full again."""
+
+    slots: int = 0
+    """How many slots hold a block now; 0 means all of them."""
+
+
+class SupplyState(Message, frozen=True):
+    slots: int
+    next_slot: int
+    left: int
 
 
 # --- vision ----------------------------------------------------------------------------------------
@@ -273,11 +286,25 @@ class SceneState(Message, frozen=True):
 # --- sim ground truth (never read by vision) --------------------------------------------------------
 
 
+class BlockTruth(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    position_m: Vec3
+    orientation_xyzw: tuple[float, float, float, float]
+    cell: Cell | None
+    """The cell it rests in on the pad; None while it is in the supply, held, or off the grid."""
+    level: int
+    """0 on the pad, 1 on top of another block, and so on."""
+    held: bool
+
+
 class SimTruth(Message, frozen=True):
     stamp_ns: int
     blocks_on_pad: list[Cell]
     drone_m: Vec3
     carrying: bool
+    blocks: list[BlockTruth] = msgspec.field(default_factory=list)
+    drones_m: list[Vec3] = msgspec.field(default_factory=list)
+    """Every drone's true position; drone_m is the first's."""
+    supply_left: int = 0
 
 
 # --- every actor -----------------------------------------------------------------------------------

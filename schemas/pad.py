@@ -7,28 +7,74 @@ AprilTags sit just outside the grid's corners, ids 0 to 3 counter-clockwise from
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import msgspec
 
 from .messages import Cell, Vec3
 
 DRONE_BODY_M: Vec3 = (0.092, 0.092, 0.03)
-"""The drone's body as a box (a Crazyflie 2.1 is 92 mm motor to motor). Its magnet is underneath."""
+"""The drone's body as a box (a Crazyflie 2.1 is 92 mm motor to motor)."""
 FLIGHT_MARGIN_M = 0.15
-"""How far the drone may stray beyond the pad and the supply."""
+"""How far the drone may stray beyond the pad, the supply and its home."""
 FLIGHT_CEILING_M = 0.6
 
 
-class PadLayout(msgspec.Struct, frozen=True, kw_only=True):
+class PadFileError(ValueError):
+    """A pad file that cannot be read or describes an impossible pad."""
+
+
+class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The pad, the block supply and the drone's home. The defaults are the paper's: a grid of
+    19.05 mm (3/4 inch) cells and a row of 15 pickup slots. A pad file (TOML, these field names)
+    describes another pad; see deploy/pad.toml."""
+
     cells: int = 10
     """Cells per side."""
-    cell_m: float = 0.06
-    tag_m: float = 0.05
+    cell_m: float = 0.01905
+    block_m: float = 0.016
+    """Side of a block: a cube that fits its cell with 3 mm to spare."""
+    block_kg: float = 0.005
+    """A printed block with its magnet. With the drone's hanging magnet this stays well within
+    the Crazyflie's 15 g payload."""
+    tag_m: float = 0.03
     """Side of a tag's black square."""
-    tag_gap_m: float = 0.015
+    tag_gap_m: float = 0.01
     """Gap between the grid's edge and a tag."""
-    block_m: float = 0.045
-    supply_m: Vec3 = (-0.14, 0.0, 0.0)
-    """Where the next block waits, relative to the middle of the pad's left edge."""
+    supply_slots: int = 15
+    supply_pitch_m: float = 0.01905
+    supply_x_m: float = -0.09
+    """The supply row runs along y at this x, centred on the pad's middle row."""
+    home_m: Vec3 = (-0.16, 0.095, 0.0)
+    """Where the drone takes off and lands."""
+    tray_m: Vec3 = (-0.16, 0.0, 0.0)
+    """A magnetic tray beside home, where the drone drops a block it should not hold."""
+    tether_m: float = 0.04
+    """How far below the drone's centre its magnet hangs."""
+
+    @classmethod
+    def load(cls, path: Path | None, cells: int | None = None) -> PadLayout:
+        """The layout of a pad file, or the default pad; cells, when given, overrides the file's."""
+        layout = cls()
+        if path is not None:
+            try:
+                layout = msgspec.toml.decode(path.read_bytes(), type=cls)
+            except OSError as exc:
+                raise PadFileError(f"cannot read the pad file {path}: {exc.strerror}") from exc
+            except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+                raise PadFileError(f"the pad file {path} is not valid: {exc}") from exc
+        if cells is not None:
+            layout = msgspec.structs.replace(layout, cells=cells)
+        layout.check()
+        return layout
+
+    def check(self) -> None:
+        if self.cells < 1:
+            raise PadFileError(f"a pad needs at least one cell per side, not {self.cells}")
+        if not 0 < self.block_m < self.cell_m:
+            raise PadFileError(f"a block of {self.block_m} m does not fit a cell of {self.cell_m} m")
+        if self.supply_slots < 1 or self.supply_pitch_m < self.block_m:
+            raise PadFileError("the supply needs at least one slot, each wider than a block")
 
     @property
     def size_m(self) -> float:
@@ -55,20 +101,25 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True):
         lo, hi = -offset, self.size_m + offset
         return {0: (lo, lo), 1: (hi, lo), 2: (hi, hi), 3: (lo, hi)}
 
+    def supply_slot_m(self, slot: int) -> Vec3:
+        """Where a slot's block rests, on the floor; slots count from 0 at the row's low-y end."""
+        if not 0 <= slot < self.supply_slots:
+            raise ValueError(f"slot {slot} is not one of the {self.supply_slots} supply slots")
+        first = self.size_m / 2 - (self.supply_slots - 1) / 2 * self.supply_pitch_m
+        return (self.supply_x_m, first + slot * self.supply_pitch_m, 0.0)
+
     def supply_position_m(self) -> Vec3:
-        dx, dy, dz = self.supply_m
-        return (dx, self.size_m / 2 + dy, dz)
+        """The middle of the supply row."""
+        return (self.supply_x_m, self.size_m / 2, 0.0)
 
     def flight_volume_m(self) -> tuple[Vec3, Vec3]:
-        """The box the drone may fly in, lowest corner first: the pad and the supply, with
-        FLIGHT_MARGIN_M around them, from the floor up to FLIGHT_CEILING_M."""
-        sx, sy, _ = self.supply_position_m()
-        low = (min(0.0, sx) - FLIGHT_MARGIN_M, min(0.0, sy) - FLIGHT_MARGIN_M, 0.0)
-        high = (
-            max(self.size_m, sx) + FLIGHT_MARGIN_M,
-            max(self.size_m, sy) + FLIGHT_MARGIN_M,
-            FLIGHT_CEILING_M,
-        )
+        """The box the drone may fly in, lowest corner first: the pad, the supply, home and the
+        tray, with FLIGHT_MARGIN_M around them, from the floor up to FLIGHT_CEILING_M."""
+        points = [(0.0, 0.0), (self.size_m, self.size_m), self.home_m[:2], self.tray_m[:2]]
+        points += [self.supply_slot_m(i)[:2] for i in (0, self.supply_slots - 1)]
+        xs, ys = [p[0] for p in points], [p[1] for p in points]
+        low = (min(xs) - FLIGHT_MARGIN_M, min(ys) - FLIGHT_MARGIN_M, 0.0)
+        high = (max(xs) + FLIGHT_MARGIN_M, max(ys) + FLIGHT_MARGIN_M, FLIGHT_CEILING_M)
         return low, high
 
     def in_flight_volume(self, point_m: Vec3) -> bool:

@@ -1,39 +1,84 @@
-"""The sim actor: the physical world. It publishes camera frames exactly as the camera actor does,
-flies the simulated drone on command, and publishes ground truth on its own key for scoring.
+"""The sim actor: the physical world. It serves a simulated Crazyflie over CRTP/UDP for each drone,
+exactly as cflib meets a real one, publishes camera frames exactly as the camera actor does, and
+publishes ground truth on its own key for scoring.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from llmdrone.actors.registry import add_grid_argument
+from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas.messages import Cell
+from llmdrone.sim.crtp import FIRST_PORT
+from llmdrone.sim.presets import DEFAULT_PRESET, PRESETS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
-    parser.add_argument("--fps", type=float, default=5.0, help="camera frames per second (default 5)")
-    parser.add_argument("--width", type=int, default=640, help="camera image width in pixels")
-    parser.add_argument("--height", type=int, default=480, help="camera image height in pixels")
-    parser.add_argument(
-        "--speed", type=float, default=1.0, help="sim seconds per wall-clock second (default 1)"
+    crazyflie = parser.add_argument_group("the simulated Crazyflies")
+    crazyflie.add_argument("--drones", type=int, default=1, help="how many drones (default 1)")
+    crazyflie.add_argument(
+        "--crtp-host",
+        default="127.0.0.1",
+        help="address the Crazyflies answer CRTP on (default 127.0.0.1; 0.0.0.0 for other hosts)",
     )
-    parser.add_argument(
+    crazyflie.add_argument(
+        "--crtp-port",
+        type=int,
+        default=FIRST_PORT,
+        help=f"UDP port of the first drone; the others take the next ones (default {FIRST_PORT}, "
+        "where cflib's scan looks)",
+    )
+    crazyflie.add_argument(
+        "--magnet",
+        choices=["passive", "switchable"],
+        default="passive",
+        help="passive, as in the paper, or a switchable magnet (param magnet.active)",
+    )
+    crazyflie.add_argument(
+        "--battery", type=float, default=1.0, metavar="CHARGE", help="state of charge at start, 0 to 1 (default 1)"
+    )
+    world = parser.add_argument_group("errors")
+    world.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=DEFAULT_PRESET,
+        help=f"the physical errors: estimate noise and bias, gusts (default {DEFAULT_PRESET})",
+    )
+    world.add_argument("--seed", type=int, default=0, help="seed of every random error")
+    world.add_argument(
         "--misplace",
         type=int,
         default=0,
         metavar="N",
-        help="drop the Nth block (counting from 1) in the wrong cell; 0 never misplaces (default)",
+        help="scripted: fly the Nth block (counting from 1) to the wrong cell; 0 never (default)",
     )
-    parser.add_argument(
+    world.add_argument(
         "--misplace-by",
         type=parse_offset,
         default=None,
         metavar="DX,DY",
-        help="how many cells to miss by; by default one cell in a direction chosen by --seed",
+        help="how many cells --misplace misses by (default 0,1)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed for the misplacement direction")
+    world.add_argument(
+        "--miss-pickup",
+        type=int,
+        default=0,
+        metavar="N",
+        help="scripted: the magnet fails to catch the block at the Nth pickup attempt; 0 never",
+    )
+    camera = parser.add_argument_group("the camera")
+    camera.add_argument("--fps", type=float, default=30.0, help="frames per second; 0 for none (default 30)")
+    camera.add_argument("--width", type=int, default=1280, help="image width in pixels (default 1280)")
+    camera.add_argument("--height", type=int, default=720, help="image height in pixels (default 720)")
+    camera.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality, 1 to 100 (default 90)")
+    camera.add_argument("--light", type=float, default=0.6, help="ambient light, 0 to 1 (default 0.6)")
+    camera.add_argument("--noise", type=float, default=0.0, help="sensor noise, grey levels (default 0)")
+    camera.add_argument("--blur", type=float, default=0.0, help="blur, pixels of sigma (default 0)")
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="sim seconds per wall-clock second (default 1)"
+    )
 
 
 def parse_offset(text: str) -> Cell:
@@ -47,8 +92,15 @@ def parse_offset(text: str) -> Cell:
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
+    if not 1 <= args.drones <= 10:
+        raise SystemExit("sim: --drones takes 1 to 10, the ports that cflib scans")
     # pybullet prints a banner when it loads, so it loads only when a sim really starts.
     from llmdrone.sim.engine import Sim
 
-    Sim(actor, args).start()
+    try:
+        sim = Sim(actor, args, pad_layout(args))
+    except OSError as exc:
+        raise SystemExit(f"sim: {exc}") from None
+    sim.start()
     actor.run_until_stopped()
+    sim.join()

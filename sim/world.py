@@ -1,32 +1,53 @@
-"""The pybullet world: ground, a printed pad with AprilTags, a block supply, and a drone that
-carries one block at a time under a magnet.
+"""The pybullet world: ground, the printed pad with its AprilTags and magnets, a row of supply
+slots with blocks, and the drones, each with a magnet hanging under it.
 
-The drone is kinematic: it flies straight lines at a set speed, and a held block moves with it.
-Blocks are real rigid bodies, so a released block falls, bounces and settles under physics.
-Only the thread that created a World may call it; pybullet clients are not thread-safe.
+Blocks are rigid bodies: they rest, stack, swing and can be knocked. The drones fly by their own
+dynamics (sim/flight.py); a held block hangs from its drone on the magnet's tether, a stiff,
+damped string, so it swings, and pulls back on the drone with the string's tension.
+
+The magnets are passive, as in the paper: a block attaches when the drone's hanging magnet comes
+within reach of its top, and comes off when it is lowered onto the pad (or onto a block on the
+pad, or the tray), whose magnets are stronger. A switchable magnet, which the paper names as
+future work, is an option: then a block attaches and comes off only while the magnet is on.
+
+Only one thread at a time may call a World; pybullet clients are not thread-safe.
 """
 
 from __future__ import annotations
 
 import math
+import random
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
 import pybullet as p
 
-from llmdrone.schemas.messages import Cell, Vec3
+from llmdrone.schemas.messages import BlockTruth, Cell, Vec3
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.sim.crazyflie import Variable
+from llmdrone.sim.flight import Errors, Vehicle
 
 PHYSICS_HZ = 240
 BLOCK_COLOUR = (0.85, 0.12, 0.1, 1.0)
-GRAB_REACH_M = 0.03
-"""How close the magnet must come to a block's top to pick it up."""
+DRONE_COLOUR = (0.15, 0.15, 0.18, 1.0)
+ATTACH_REACH_M = 0.006
+"""How close the hanging magnet must come to a block's top for the block to jump to it."""
+DETACH_GAP_M = 0.003
+"""How close a held block's bottom must come to a stronger magnet to be pulled off."""
+MAGNET_HOLD_N = 0.5
+"""The most the hanging magnet holds a block with: ten times a block's weight."""
+STRING_STIFFNESS_N_M = 30.0
+"""The tether stretches about 1.6 mm under a 5 g block."""
+STRING_DAMPING_N_S_M = 0.4
+
+MagnetKind = Literal["passive", "switchable"]
 
 
-def pad_texture(layout: PadLayout, px_per_m: float = 800.0) -> np.ndarray:
+def pad_texture(layout: PadLayout, px_per_m: float = 2400.0) -> np.ndarray:
     """The printed pad as a BGR image, row 0 at the pad's top edge: grid lines and four tags."""
     margin = layout.margin_m
     side_m = layout.size_m + 2 * margin
@@ -54,12 +75,74 @@ def pad_texture(layout: PadLayout, px_per_m: float = 800.0) -> np.ndarray:
 @dataclass
 class Block:
     body: int
-    held: bool = False
+    slot: int | None = None
+    """The supply slot it waits in, until it is picked."""
+    held_by: int | None = None
+    """The drone whose magnet holds it."""
+    on_magnet: bool = False
+    """Let go onto the pad, a block on the pad, or the tray."""
+    placed_at_s: float = 0.0
+    """Sim time it was let go."""
+
+
+@dataclass
+class Drone:
+    vehicle: Vehicle
+    home_m: Vec3
+    magnet: MagnetKind = "passive"
+    magnet_on: bool = True
+    held: Block | None = None
+    pickups: int = 0
+    body: int = -1
+    """A visual-only body, for pybullet's own renderer."""
+    skip_attach_until_clear: bool = False
+
+    @property
+    def position_m(self) -> Vec3:
+        x, y, z = self.vehicle.position_m
+        return (float(x), float(y), float(z))
+
+    def magnet_m(self, tether_m: float) -> np.ndarray:
+        return self.vehicle.position_m - np.array([0.0, 0.0, tether_m])
+
+
+def magnet_params(drone: Drone) -> list[Variable]:
+    """The firmware parameter of a switchable magnet's deck; a passive magnet has none."""
+    if drone.magnet != "switchable":
+        return []
+
+    def switch(value: float) -> None:
+        drone.magnet_on = bool(value)
+
+    return [Variable("magnet", "active", "uint8_t", lambda: float(drone.magnet_on), switch)]
+
+
+@dataclass
+class Faults:
+    """Scripted faults, for tests that need an exact one."""
+
+    misplace_block: int = 0
+    """Fly the Nth block (counting from 1) to the wrong cell, by misplace_by_m."""
+    misplace_by_m: tuple[float, float] = (0.0, 0.0)
+    miss_pickup: int = 0
+    """The magnet fails to catch at the Nth pickup attempt (counting from 1)."""
+    attempts: int = 0
+    rng: random.Random = field(default_factory=random.Random)
 
 
 class World:
-    def __init__(self, layout: PadLayout) -> None:
+    def __init__(
+        self,
+        layout: PadLayout,
+        drones: int = 1,
+        errors: Errors | None = None,
+        seed: int = 0,
+        magnet: MagnetKind = "passive",
+        faults: Faults | None = None,
+        battery_charge: float = 1.0,
+    ) -> None:
         self.layout = layout
+        self.faults = faults or Faults()
         self.client = p.connect(p.DIRECT)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(1 / PHYSICS_HZ, physicsClientId=self.client)
@@ -67,22 +150,22 @@ class World:
         self._ground()
         self._pad()
         self.blocks: list[Block] = []
-        self.held: Block | None = None
-        self.drone_m: Vec3 = self._home()
-        self.drone = self._box(DRONE_BODY_M, (0.15, 0.15, 0.18, 1.0), self.drone_m, mass=0.0)
-        self._spawn_supply_block()
+        self.refill()
+        self.drones = [
+            self._drone(i, errors or Errors(), random.Random(seed * 1000 + i), magnet, battery_charge)
+            for i in range(drones)
+        ]
+        self.t_s = 0.0
 
     # --- bodies ----------------------------------------------------------------------------------
 
     def _ground(self) -> None:
         shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
         visual = p.createVisualShape(
-            p.GEOM_BOX,
-            halfExtents=[5, 5, 0.001],
-            rgbaColor=[0.45, 0.47, 0.5, 1],
-            physicsClientId=self.client,
+            p.GEOM_BOX, halfExtents=[5, 5, 0.001], rgbaColor=[0.45, 0.47, 0.5, 1], physicsClientId=self.client
         )
-        p.createMultiBody(0, shape, visual, [0, 0, -0.001], physicsClientId=self.client)
+        body = p.createMultiBody(0, shape, visual, [0, 0, -0.001], physicsClientId=self.client)
+        p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
 
     def _pad(self) -> None:
         """A textured quad lying on the ground, a little above it so that it always draws on top."""
@@ -91,13 +174,11 @@ class World:
         cv2.imwrite(str(path), pad_texture(layout))
         lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
         z = 0.0005
-        vertices = [[lo, lo, z], [hi, lo, z], [hi, hi, z], [lo, hi, z]]
-        uvs = [[0, 0], [1, 0], [1, 1], [0, 1]]
         visual = p.createVisualShape(
             p.GEOM_MESH,
-            vertices=vertices,
+            vertices=[[lo, lo, z], [hi, lo, z], [hi, hi, z], [lo, hi, z]],
             indices=[0, 1, 2, 0, 2, 3],
-            uvs=uvs,
+            uvs=[[0, 0], [1, 0], [1, 1], [0, 1]],
             normals=[[0, 0, 1]] * 4,
             physicsClientId=self.client,
         )
@@ -108,95 +189,192 @@ class World:
     def _box(self, size_m: Vec3, rgba: tuple[float, ...], at_m: Vec3, mass: float) -> int:
         half = [s / 2 for s in size_m]
         collision = (
-            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
-            if mass > 0
-            else -1
+            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client) if mass > 0 else -1
         )
-        visual = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client
-        )
+        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
         return p.createMultiBody(mass, collision, visual, at_m, physicsClientId=self.client)
 
-    def _spawn_supply_block(self) -> None:
-        x, y, _ = self.layout.supply_position_m()
+    def refill(self) -> int:
+        """Put a block in every empty supply slot; returns how many were added."""
+        taken = {b.slot for b in self.blocks if b.slot is not None}
         b = self.layout.block_m
-        body = self._box((b, b, b), BLOCK_COLOUR, (x, y, b / 2), mass=0.01)
-        p.changeDynamics(body, -1, lateralFriction=0.9, restitution=0.05, physicsClientId=self.client)
-        self.blocks.append(Block(body))
-
-    def _home(self) -> Vec3:
-        x, y, _ = self.layout.supply_position_m()
-        return (x, y, 0.3)
-
-    # --- the drone -------------------------------------------------------------------------------
-
-    def move_drone_towards(self, target_m: Vec3, step_m: float) -> bool:
-        """Move the drone one step along the straight line to a target. True once there."""
-        delta = np.subtract(target_m, self.drone_m)
-        distance = float(np.linalg.norm(delta))
-        if distance <= step_m:
-            self.drone_m = tuple(float(v) for v in target_m)  # type: ignore[assignment]
-        else:
-            self.drone_m = tuple(float(v) for v in self.drone_m + delta * (step_m / distance))  # type: ignore[assignment]
-        self._place_drone()
-        return distance <= step_m
-
-    def _place_drone(self) -> None:
-        p.resetBasePositionAndOrientation(self.drone, self.drone_m, [0, 0, 0, 1], physicsClientId=self.client)
-        if self.held is not None:
-            x, y, z = self.drone_m
-            below = z - DRONE_BODY_M[2] / 2 - self.layout.block_m / 2
-            p.resetBasePositionAndOrientation(
-                self.held.body, (x, y, below), [0, 0, 0, 1], physicsClientId=self.client
+        added = 0
+        for slot in range(self.layout.supply_slots):
+            if slot in taken:
+                continue
+            x, y, _ = self.layout.supply_slot_m(slot)
+            body = self._box((b, b, b), BLOCK_COLOUR, (x, y, b / 2), mass=self.layout.block_kg)
+            p.changeDynamics(
+                body, -1, lateralFriction=0.9, restitution=0.05, linearDamping=0.2, physicsClientId=self.client
             )
-            p.resetBaseVelocity(self.held.body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+            self.blocks.append(Block(body, slot=slot))
+            added += 1
+        return added
 
-    def grab(self) -> str:
-        """Switch the magnet on. Returns an error text, empty on success."""
-        if self.held is not None:
-            return "already holding a block"
-        x, y, z = self.drone_m
-        magnet_z = z - DRONE_BODY_M[2] / 2
-        for block in self.blocks:
-            (bx, by, bz), _ = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
-            top = bz + self.layout.block_m / 2
-            if math.hypot(bx - x, by - y) < GRAB_REACH_M and 0 <= magnet_z - top < GRAB_REACH_M:
-                block.held = True
-                self.held = block
-                self._place_drone()
-                if block is self.blocks[-1]:
-                    self._spawn_supply_block()  # the supply never runs out
-                return ""
-        return f"no block within {GRAB_REACH_M * 100:.0f} cm of the magnet at {_fmt(self.drone_m)}"
+    def _drone(self, index: int, errors: Errors, rng: random.Random, magnet: MagnetKind, charge: float) -> Drone:
+        hx, hy, hz = self.layout.home_m
+        home = (hx, hy + 0.12 * index, hz)
+        vehicle = Vehicle(position_m=np.array(home, float), errors=errors, rng=rng)
+        vehicle.battery.charge = charge
+        drone = Drone(vehicle, home, magnet=magnet, magnet_on=magnet == "passive")
+        drone.body = self._box(DRONE_BODY_M, DRONE_COLOUR, home, mass=0.0)
+        return drone
 
-    def release(self) -> str:
-        if self.held is None:
-            return "not holding a block"
-        self.held.held = False
-        self.held = None
-        return ""
+    @property
+    def drone_m(self) -> Vec3:
+        return self.drones[0].position_m
+
+    # --- stepping --------------------------------------------------------------------------------
 
     def step(self) -> None:
+        dt = 1 / PHYSICS_HZ
+        for drone in self.drones:
+            drone.vehicle.step(dt, self._string(drone))
         p.stepSimulation(physicsClientId=self.client)
-        if self.held is not None:
-            self._place_drone()
+        self.t_s += dt
+        for drone in self.drones:
+            self._magnet(drone)
+
+    def _string(self, drone: Drone) -> np.ndarray:
+        """The tether as a stiff, damped string from the drone to the held block's top: it pulls
+        when stretched and goes slack otherwise. Applies its pull to the block (pybullet clears
+        applied forces after each step) and returns the opposite pull on the drone."""
+        block = drone.held
+        if block is None:
+            return np.zeros(3)
+        c = self.client
+        position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=c)
+        velocity, spin = p.getBaseVelocity(block.body, physicsClientId=c)
+        rotation = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
+        arm = rotation @ np.array([0.0, 0.0, self.layout.block_m / 2])
+        top = np.asarray(position) + arm
+        top_velocity = np.asarray(velocity) + np.cross(spin, arm)
+        along = drone.vehicle.position_m - top
+        length = float(np.linalg.norm(along))
+        if length <= self.layout.tether_m or length == 0:
+            return np.zeros(3)
+        unit = along / length
+        closing = float((drone.vehicle.velocity_m_s - top_velocity) @ unit)
+        tension = STRING_STIFFNESS_N_M * (length - self.layout.tether_m) + STRING_DAMPING_N_S_M * closing
+        if tension <= 0:
+            return np.zeros(3)
+        if tension > MAGNET_HOLD_N:
+            # Yanked harder than the magnet holds: the block comes off.
+            self._let_go(drone, on_magnet=False)
+            return np.zeros(3)
+        pull = tension * unit
+        p.applyExternalForce(block.body, -1, pull.tolist(), top.tolist(), p.WORLD_FRAME, physicsClientId=c)
+        return -pull
+
+    def _magnet(self, drone: Drone) -> None:
+        if drone.held is not None:
+            if self._pulled_off(drone.held) or (drone.magnet == "switchable" and not drone.magnet_on):
+                self._let_go(drone)
+            return
+        if not drone.magnet_on:
+            return
+        magnet = drone.magnet_m(self.layout.tether_m)
+        near = self._block_in_reach(magnet)
+        if near is None:
+            if drone.skip_attach_until_clear and not self._any_block_near(magnet, 0.03):
+                drone.skip_attach_until_clear = False
+            return
+        if drone.skip_attach_until_clear:
+            return
+        self.faults.attempts += 1
+        if self.faults.attempts == self.faults.miss_pickup:
+            drone.skip_attach_until_clear = True  # the magnet slips past this time
+            return
+        self._attach(drone, near)
+
+    def _block_in_reach(self, magnet: np.ndarray) -> Block | None:
+        half = self.layout.block_m / 2
+        for block in self.blocks:
+            if block.held_by is not None or block.on_magnet:
+                continue
+            centre = self.position(block)
+            top = centre + np.array([0.0, 0.0, half])
+            if np.linalg.norm(magnet - top) < ATTACH_REACH_M:
+                return block
+        return None
+
+    def _any_block_near(self, magnet: np.ndarray, distance_m: float) -> bool:
+        return any(np.linalg.norm(magnet - self.position(b)) < distance_m for b in self.blocks if not b.on_magnet)
+
+    def _attach(self, drone: Drone, block: Block) -> None:
+        block.held_by, block.slot = self.drones.index(drone), None
+        drone.held = block
+        drone.pickups += 1
+        if drone.pickups == self.faults.misplace_block:
+            dx, dy = self.faults.misplace_by_m
+            # The estimate is off by the opposite amount, so the drone flies the block that far off.
+            drone.vehicle.scripted_offset_m = np.array([-dx, -dy, 0.0])
+
+    def _let_go(self, drone: Drone, on_magnet: bool = True) -> None:
+        assert drone.held is not None
+        drone.held.held_by = None
+        drone.held.on_magnet = on_magnet
+        drone.held.placed_at_s = self.t_s
+        drone.held = None
+        drone.vehicle.scripted_offset_m = np.zeros(3)
+
+    def _pulled_off(self, block: Block) -> bool:
+        """Whether a held block has come down onto a magnet that is stronger than the drone's."""
+        layout = self.layout
+        x, y, z = self.position(block)
+        bottom = z - layout.block_m / 2
+        over_pad = -layout.margin_m <= x <= layout.size_m + layout.margin_m and (
+            -layout.margin_m <= y <= layout.size_m + layout.margin_m
+        )
+        if over_pad and bottom < DETACH_GAP_M:
+            return True
+        tx, ty, _ = layout.tray_m
+        if math.hypot(x - tx, y - ty) < 0.03 and bottom < DETACH_GAP_M:
+            return True
+        for other in self.blocks:
+            if other is block or not other.on_magnet:
+                continue
+            ox, oy, oz = self.position(other)
+            if math.hypot(x - ox, y - oy) < layout.block_m * 0.6 and 0 <= bottom - (oz + layout.block_m / 2) < DETACH_GAP_M:
+                return True
+        return False
+
+    def position(self, block: Block) -> np.ndarray:
+        return np.array(p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)[0])
 
     # --- what is where ---------------------------------------------------------------------------
 
+    def supply_left(self) -> int:
+        return sum(1 for b in self.blocks if b.slot is not None)
+
+    def truth(self) -> list[BlockTruth]:
+        """Every block: where it is, its cell and stack level when it rests on the pad."""
+        layout = self.layout
+        out = []
+        for block in self.blocks:
+            position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
+            x, y, z = position
+            cell = layout.cell_at(x, y) if block.on_magnet and block.held_by is None else None
+            level = max(0, round((z - layout.block_m / 2) / layout.block_m))
+            out.append(
+                BlockTruth(
+                    position_m=(x, y, z),
+                    orientation_xyzw=tuple(orientation),  # type: ignore[arg-type]
+                    cell=cell,
+                    level=level,
+                    held=block.held_by is not None,
+                )
+            )
+        return out
+
     def block_cells(self) -> list[Cell]:
         """The cells of every block resting on the pad, sorted."""
-        cells = []
-        for block in self.blocks:
-            if block.held:
-                continue
-            (x, y, z), _ = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
-            cell = self.layout.cell_at(x, y)
-            if cell is not None and z < self.layout.block_m:
-                cells.append(cell)
-        return sorted(cells)
+        return sorted(b.cell for b in self.truth() if b.cell is not None)
 
     def render(self, width_px: int, height_px: int, view: list[float], projection: list[float]) -> np.ndarray:
-        """An RGB image from a camera."""
+        """An RGB image from pybullet's own renderer: slow, kept to check the fast one against."""
+        for drone in self.drones:
+            p.resetBasePositionAndOrientation(drone.body, drone.position_m, [0, 0, 0, 1], physicsClientId=self.client)
         _, _, rgba, _, _ = p.getCameraImage(
             width_px,
             height_px,
@@ -212,7 +390,3 @@ class World:
     def close(self) -> None:
         p.disconnect(physicsClientId=self.client)
         self._tmp.cleanup()
-
-
-def _fmt(v: Vec3) -> str:
-    return "(" + ", ".join(f"{c:.3f}" for c in v) + ") m"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+import time
 from pathlib import Path
 
 import msgspec
@@ -19,9 +20,16 @@ from llmdrone.actors.planner.config import (
 from llmdrone.actors.planner.journal import Journal, Unfinished
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.actors.registry import DEFAULT_GRID, add_grid_argument
-from llmdrone.actors.runtime import Actor, Bus, state_dir
+from llmdrone.actors.runtime import Actor, Bus, QueryError, state_dir
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import BuildAccepted, BuildStatus, Cell, DesignRequest, StatusRequest
+from llmdrone.schemas.messages import (
+    BuildAccepted,
+    BuildStatus,
+    Cell,
+    DesignRequest,
+    SceneRequest,
+    StatusRequest,
+)
 
 MAX_GRID = 50
 MAX_REQUEST_CHARS = 2000
@@ -97,10 +105,29 @@ class PlannerActor:
         self.actor.log(
             "info", f"build {request.build_id}: {request.text[:200]!r} on {request.grid}x{request.grid}"
         )
-        existing = tuple(sorted(c for c in self._on_pad if max(c) < request.grid))
+        existing = self._pad_now(request.grid)
         build = Build(self.actor, request, backend, self.config, self.observations, existing, self.journal)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
         return BuildAccepted(build_id=request.build_id, ok=True, grid=request.grid)
+
+    def _pad_now(self, grid: int) -> tuple[Cell, ...]:
+        """The blocks on the pad as a build starts: what vision sees, when it can be asked, for
+        the pad may have changed (a fresh sim, a person's hand) since the planner's last build;
+        else what the planner remembers."""
+        remembered = {c for c in self._on_pad if max(c) < grid}
+        scene = None
+        if self.actor.alive("vision"):
+            try:
+                scene = self.actor.query(keys.VISION_SCENE, SceneRequest(stamp_ns=time.time_ns()), timeout_s=3.0)
+            except QueryError as exc:
+                self.actor.log("warning", f"cannot ask vision for the pad, going by memory: {exc}")
+        if scene is None or not scene.pad_found:
+            return tuple(sorted(remembered))
+        seen = {c for c in scene.cells if max(c) < grid}
+        if seen != remembered:
+            self.actor.log("info", f"vision sees {len(seen)} block(s) on the pad; the planner remembered {len(remembered)}")
+            self._on_pad = seen
+        return tuple(sorted(seen))
 
     def _run(self, build: Build) -> None:
         try:

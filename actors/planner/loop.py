@@ -43,7 +43,10 @@ PAUSE_LIMIT_S = 600.0
 def _transient(error: str) -> bool:
     """A failed placement that a repeat of the same action may get past: an actor on the way
     went away, not a refusal."""
-    return "no answer on" in error or "actor is running" in error or "went away" in error
+    return any(
+        phrase in error
+        for phrase in ("no answer on", "actor is running", "went away", "the link to the vehicle")
+    )
 
 
 class BuildFailed(LlmDroneError):

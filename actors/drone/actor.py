@@ -1,0 +1,105 @@
+"""The drone actor's options and its run loop."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from pathlib import Path
+
+from llmdrone.actors.drone.cflink import CflibLink
+from llmdrone.actors.drone.link import LinkError, PreflightError
+from llmdrone.actors.drone.mission import Drone
+from llmdrone.actors.drone.profile import PROFILES, FlightProfile, ProfileError
+from llmdrone.actors.drone.record import FlightRecord
+from llmdrone.actors.registry import add_grid_argument, pad_layout
+from llmdrone.actors.runtime import Actor, state_dir
+from llmdrone.schemas import keys
+from llmdrone.schemas.messages import DroneState
+
+DEFAULT_URI = "udp://127.0.0.1:19850"
+STATE_HZ = 10.0
+RECONNECT_S = 2.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_grid_argument(parser)
+    parser.add_argument(
+        "--uri",
+        default=DEFAULT_URI,
+        help=f"the Crazyflie to fly, as cflib names it: {DEFAULT_URI} is the sim's first drone, "
+        "radio://0/80/2M/E7E7E7E7E7 a real one through a Crazyradio (default %(default)s)",
+    )
+    parser.add_argument(
+        "--profile",
+        default="paper",
+        help=f"flight profile: {', '.join(PROFILES)}, or a TOML file like deploy/flight.toml (default paper)",
+    )
+    parser.add_argument(
+        "--magnet",
+        choices=["passive", "switchable"],
+        default="passive",
+        help="passive (the paper's), or switchable through the param magnet.active",
+    )
+    parser.add_argument(
+        "--connect-timeout", type=float, default=5.0, help="seconds to wait for the Crazyflie (default 5)"
+    )
+
+
+def profile_of(name: str) -> FlightProfile:
+    if name in PROFILES:
+        return PROFILES[name]
+    try:
+        return FlightProfile.load(Path(name))
+    except ProfileError as exc:
+        raise SystemExit(f"drone: {exc}") from None
+
+
+def run(actor: Actor, args: argparse.Namespace) -> None:
+    layout = pad_layout(args)
+    record = FlightRecord(state_dir(actor.site) / "drone.sqlite")
+    link = CflibLink(args.uri, state_dir(actor.site) / "cflib-cache", connect_timeout_s=args.connect_timeout)
+    drone = Drone(actor, link, layout, record, profile_of(args.profile), args.magnet)
+    drone.settle_record()
+    actor.serve(keys.DRONE_PLACE, drone.place)
+    actor.serve(keys.DRONE_REFILL, drone.refill)
+    threading.Thread(target=_watch, args=(actor, drone), name="drone-watch", daemon=True).start()
+    actor.log("info", f"drone ready: flies {args.uri}")
+    actor.run_until_stopped()
+    drone.shutdown()
+
+
+def _watch(actor: Actor, drone: Drone) -> None:
+    """Keeps the link up, streams the vehicle's state on the bus, and lands when idle."""
+    link = drone.link
+    last_try = 0.0
+    said = ""
+    while actor.sleep(1 / STATE_HZ):
+        if not link.connected() and time.monotonic() - last_try > RECONNECT_S:
+            last_try = time.monotonic()
+            try:
+                drone.ready()
+                actor.log("info", f"connected to the Crazyflie at {link.uri}")
+                said = ""
+            except (LinkError, PreflightError) as exc:
+                if str(exc) != said:
+                    actor.log("warning", str(exc))
+                    said = str(exc)
+        up = link.connected()
+        s = link.state()
+        actor.publish(
+            keys.DRONE_STATE,
+            DroneState(
+                stamp_ns=time.time_ns(),
+                uri=link.uri,
+                connected=up,
+                position_m=s.position_m,
+                yaw_deg=s.yaw_deg,
+                battery_v=s.battery_v,
+                battery_low=s.battery_low,
+                flying=s.flying,
+                link_latency_ms=s.latency_ms,
+            ),
+        )
+        if up:
+            drone.land_if_idle()

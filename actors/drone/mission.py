@@ -1,0 +1,326 @@
+"""The drone's job: take the next block from the supply and leave it at a world point.
+
+With passive magnets nothing is told to grab or release: the hanging magnet catches a block when
+it comes down onto it, and the pad's stronger magnet takes the block when it is lowered onto the
+pad. So the drone only flies, and checks what it carries by the thrust it needs to hover: a
+block of 5 g on a 30 g drone takes about 17% more.
+
+Safety is the drone's own, whoever asks: every setpoint inside the flight volume, nothing new on
+a low battery, and each action key flown once (FlightRecord).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Literal
+
+import msgspec
+
+from llmdrone.actors.drone.link import DroneLink, LinkError, PreflightError
+from llmdrone.actors.drone.profile import FlightProfile
+from llmdrone.actors.drone.record import FlightRecord
+from llmdrone.actors.runtime import Bus
+from llmdrone.errors import LlmDroneError
+from llmdrone.schemas import keys
+from llmdrone.schemas.messages import DroneEvent, DroneTarget, PlaceResult, SupplyRefill, SupplyState, Vec3
+from llmdrone.schemas.pad import PadLayout
+
+DRONE_MASS_KG = 0.0297
+"""A Crazyflie 2.1 with its Lighthouse deck, as sim/flight.py takes it."""
+FIRMWARE_THRUST_BASE = 36000
+"""posCtlPid.thrustBase of a Crazyflie 2.1: the firmware's default, for 29 g."""
+LINK_LOST = "the link to the vehicle"
+"""Every link failure's message starts so; the planner sends such an action again."""
+
+
+class FlightError(LlmDroneError):
+    pass
+
+
+class Geofenced(FlightError):
+    pass
+
+
+class Drone:
+    def __init__(
+        self,
+        actor: Bus,
+        link: DroneLink,
+        layout: PadLayout,
+        record: FlightRecord,
+        profile: FlightProfile | None = None,
+        magnet: Literal["passive", "switchable"] = "passive",
+    ) -> None:
+        self.actor = actor
+        self.link = link
+        self.layout = layout
+        self.record = record
+        self.profile = profile or FlightProfile()
+        self.magnet = magnet
+        self._lock = threading.RLock()
+        self._empty_thrust: float | None = None
+        self._idle_since = time.monotonic()
+        self._grounded = ""
+        """Why the drone will not fly again until its battery is replaced."""
+
+    # --- the actor's queries ---------------------------------------------------------------------
+
+    def place(self, target: DroneTarget) -> PlaceResult:
+        key = f"{target.build_id}/{target.action_id}"
+        state, recorded = self.record.state(key)
+        if state == "done" and recorded is not None:
+            self.actor.log("info", f"action {key} was flown already; answering from the record")
+            return msgspec.structs.replace(recorded, from_record=True)
+        if not self.layout.in_flight_volume(target.drop_m):
+            return self._refuse(target, self._outside(target.drop_m))
+        if self._grounded:
+            return self._refuse(target, self._grounded)
+        if self.record.slots_used() >= self.layout.supply_slots:
+            return self._refuse(
+                target,
+                f"the supply is empty: all {self.layout.supply_slots} pickup slots are used. Put a block "
+                "back in each slot, then run `llmdrone drone refill`; the build goes on from there",
+            )
+        with self._lock:
+            self.record.mark(key, "flying")
+            try:
+                self._fly(target, key)
+            except LinkError as exc:
+                self.record.mark(key, "failed")
+                return self._refuse(target, _link_message(exc))
+            except (FlightError, PreflightError) as exc:
+                self.record.mark(key, "failed")
+                return self._refuse(target, str(exc))
+            finally:
+                self._idle_since = time.monotonic()
+            result = PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=True)
+            self.record.mark(key, "done", result)
+            self._land_if_battery_low()
+            return result
+
+    def refill(self, request: SupplyRefill) -> SupplyState:
+        slots = self.layout.supply_slots
+        full = request.slots or slots
+        self.record.refill(used=slots - min(full, slots))
+        self.actor.log("info", f"supply refilled: {full} of {slots} slots hold a block")
+        return self.supply()
+
+    def supply(self) -> SupplyState:
+        used = self.record.slots_used()
+        slots = self.layout.supply_slots
+        return SupplyState(slots=slots, next_slot=used, left=max(slots - used, 0))
+
+    # --- after a restart, and when idle ----------------------------------------------------------
+
+    def settle_record(self) -> None:
+        """After a restart: a block that was being let go counts as placed; any other action cut
+        short may be flown again."""
+        for key, state in self.record.unfinished():
+            if state == "releasing":
+                build_id, _, action = key.rpartition("/")
+                self.record.mark(key, "done", PlaceResult(build_id=build_id, action_id=int(action), ok=True))
+                self.actor.log("warning", f"action {key} was being released when the drone actor stopped; counted as placed")
+            else:
+                self.record.mark(key, "aborted")
+                self.actor.log("warning", f"action {key} was cut short when the drone actor stopped; it can be flown again")
+
+    def ready(self) -> None:
+        """Connected, checked, and in a safe state. A vehicle found in the air (after a restart
+        or a lost link) may hold a block: it leaves it in the tray, then lands at home."""
+        with self._lock:
+            if self.link.connected():
+                return
+            self.link.connect()
+            self._empty_thrust = None
+            self._set_thrust_base()
+            if self.link.state().flying:
+                self.actor.log("warning", "the vehicle is in the air: leaving anything it holds in the tray, then landing")
+                self._leave_in_tray()
+                self._land()
+
+    def shutdown(self) -> None:
+        """Land if flying, then let go of the link."""
+        with self._lock:
+            try:
+                if self.link.connected() and self.link.state().flying:
+                    self._land()
+            except LinkError as exc:
+                self.actor.log("warning", f"could not land before stopping: {_link_message(exc)}")
+            self.link.close()
+
+    def land_if_idle(self) -> None:
+        """Called every so often: land at home after idle_land_s with nothing to fly."""
+        if time.monotonic() - self._idle_since < self.profile.idle_land_s:
+            return
+        if not self._lock.acquire(blocking=False):
+            return
+        try:
+            if self.link.connected() and self.link.state().flying:
+                self.actor.log("info", "idle: landing at home")
+                self._land()
+        except LinkError as exc:
+            self.actor.log("warning", f"could not land when idle: {_link_message(exc)}")
+        finally:
+            self._lock.release()
+
+    # --- one action ------------------------------------------------------------------------------
+
+    def _fly(self, target: DroneTarget, key: str) -> None:
+        self.ready()
+        p = self.profile
+        if not self.link.state().flying:
+            self._takeoff()
+        slot = self.record.slots_used()
+        self._pick(slot)
+        self.record.use_slot()
+        above_slot = self._above(self.layout.supply_slot_m(slot))
+        self._event(target, "picked", above_slot)
+
+        x, y, z = target.drop_m
+        # Hover over the cell until the block stops swinging: let go while it swings, and it
+        # lands ahead of the drone, where the swing carried it.
+        self._fly_to((x, y, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
+        self.link.hover(p.swing_settle_s)
+        drop_z = z + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m
+        self.record.mark(key, "releasing")
+        self._descend((x, y, drop_z))
+        if self.magnet == "switchable":
+            self.link.set_param("magnet.active", 0)
+        self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s)
+        if self._holding():
+            raise FlightError(
+                f"the block is still under the drone after the drop-off at {_fmt(target.drop_m)}: "
+                "the pad's magnet did not take it"
+            )
+        self._event(target, "released", (x, y, drop_z))
+        clear = self._above(self.layout.home_m)
+        self._fly_to(clear)
+        self._event(target, "clear", clear)
+
+    def _pick(self, slot: int) -> None:
+        """Come down on the slot's block until the magnet catches it; try a bounded number of
+        times, as the paper's operator did."""
+        p = self.profile
+        sx, sy, sz = self.layout.supply_slot_m(slot)
+        pick_z = sz + self.layout.block_m + self.layout.tether_m + p.pick_clearance_m
+        for attempt in range(1, p.pickup_tries + 1):
+            self._fly_to((sx, sy, p.cruise_z_m))
+            if self._empty_thrust is None:
+                self._empty_thrust = self.link.mean_thrust(p.hold_check_s)
+            if self.magnet == "switchable":
+                self.link.set_param("magnet.active", 1)
+            self._descend((sx, sy, pick_z))
+            # A caught block makes the drone sag until its thrust integrator catches up, as the
+            # firmware's own comment on posCtlPid.thrustBase warns: climb back to cruise height
+            # before flying on, so that the block clears whatever is on the pad.
+            self._fly_to((sx, sy, p.cruise_z_m), speed=p.vertical_speed_m_s, settle_s=p.climb_timeout_s)
+            if self._holding():
+                return
+            self.actor.log("warning", f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries})")
+        raise FlightError(
+            f"the drone caught no block at supply slot {slot} in {p.pickup_tries} tries: check that the "
+            "slot holds a block, and the magnet; then `llmdrone drone refill` and send the build again"
+        )
+
+    def _set_thrust_base(self) -> None:
+        """posCtlPid.thrustBase for the drone with half a block: as the firmware's comment says,
+        more weight takes a higher base. Set once, it halves both the sag when a block is
+        caught and the leap when it is let go."""
+        base = FIRMWARE_THRUST_BASE * (1 + self.layout.block_kg / DRONE_MASS_KG / 2)
+        self.link.set_param("posCtlPid.thrustBase", round(base))
+
+    def _holding(self) -> bool:
+        """Whether a block hangs under the drone, from the thrust it takes to hover."""
+        thrust = self.link.mean_thrust(self.profile.hold_check_s)
+        empty = self._empty_thrust or thrust
+        extra = self.layout.block_kg / DRONE_MASS_KG
+        return thrust > empty * (1 + extra / 2)
+
+    def _leave_in_tray(self) -> None:
+        p = self.profile
+        tx, ty, tz = self.layout.tray_m
+        self._fly_to((tx, ty, p.cruise_z_m))
+        self._descend((tx, ty, tz + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m))
+        self._fly_to((tx, ty, p.cruise_z_m), speed=p.vertical_speed_m_s)
+
+    def _takeoff(self) -> None:
+        p = self.profile
+        state = self.link.state()
+        if state.battery_low or state.battery_v < p.min_takeoff_v:
+            raise self._ground(f"the battery is low ({state.battery_v:.2f} V)")
+        home = self.layout.home_m
+        if math.dist(state.position_m[:2], home[:2]) > 0.05:
+            self.actor.log("warning", f"the drone takes off at {_fmt(state.position_m)}, away from its home")
+        self.link.takeoff(p.cruise_z_m, p.takeoff_s)
+        self._empty_thrust = None
+
+    def _land(self) -> None:
+        p = self.profile
+        self._fly_to(self._above(self.layout.home_m))
+        self.link.land(p.land_s)
+
+    def _land_if_battery_low(self) -> None:
+        state = self.link.state()
+        if state.battery_low:
+            self.actor.log("error", f"the battery is low ({state.battery_v:.2f} V): landing; nothing new starts")
+            self._land()
+            self._ground(f"the battery is low ({state.battery_v:.2f} V)")
+
+    def _ground(self, why: str) -> FlightError:
+        self._grounded = f"{why}: the drone has landed and flies nothing new; replace the battery and restart the drone actor"
+        return FlightError(self._grounded)
+
+    # --- flying, inside the fence ----------------------------------------------------------------
+
+    def _above(self, point: Vec3) -> Vec3:
+        return (point[0], point[1], self.profile.cruise_z_m)
+
+    def _fly_to(
+        self, point: Vec3, speed: float | None = None, settle_s: float | None = None, tolerance_m: float | None = None
+    ) -> Vec3:
+        p = self.profile
+        if not self.layout.in_flight_volume(point):
+            raise Geofenced(self._outside(point))
+        here = self.link.state().position_m
+        duration = p.duration_s(math.dist(here, point), speed or p.transit_speed_m_s)
+        return self.link.go_to(
+            point, duration, tolerance_m or p.waypoint_tolerance_m, settle_s or p.settle_timeout_s
+        )
+
+    def _descend(self, point: Vec3) -> None:
+        """Down to a point, the last approach_m slowly."""
+        p = self.profile
+        x, y, z = point
+        self._fly_to((x, y, z + p.approach_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
+        self._fly_to(point, speed=p.approach_speed_m_s, settle_s=p.touch_timeout_s, tolerance_m=p.touch_tolerance_m)
+
+    def _outside(self, point: Vec3) -> str:
+        low, high = self.layout.flight_volume_m()
+        return f"the setpoint {_fmt(point)} is outside the flight volume {_fmt(low)} to {_fmt(high)}"
+
+    def _refuse(self, target: DroneTarget, error: str) -> PlaceResult:
+        self.actor.log("error", f"action {target.action_id} failed: {error}")
+        return PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=False, error=error)
+
+    def _event(self, target: DroneTarget, phase: Literal["picked", "released", "clear"], at: Vec3) -> None:
+        self.actor.publish(
+            keys.DRONE_EVENT,
+            DroneEvent(
+                build_id=target.build_id,
+                action_id=target.action_id,
+                stamp_ns=time.time_ns(),
+                phase=phase,
+                position_m=at,
+            ),
+        )
+
+
+def _link_message(exc: LinkError) -> str:
+    text = str(exc)
+    return text if text.startswith(LINK_LOST) else f"{LINK_LOST} failed: {text}"
+
+
+def _fmt(point: Vec3) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in point) + ") m"

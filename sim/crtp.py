@@ -1,0 +1,139 @@
+"""CRTP over UDP, the link that cflib's ``udp://`` driver speaks (cflib 0.1.32 and later).
+
+Each datagram holds one packet: a header byte, ``port << 4 | 0b1100 | channel`` (the two middle
+bits are set for the bootloader's sake, as cflib's crtpstack does), then up to 30 bytes of data.
+There is no framing, no checksum and no resending over UDP, so a peer answers every request it
+gets. cflib scans the ports 19850 to 19859 by sending a null packet (0xFF) and waiting 0.1 s for
+any answer.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import IntEnum
+
+MAX_DATA = 30
+FIRST_PORT = 19850
+"""The first UDP port that cflib scans; a site's drones take the ports from here up."""
+
+
+class Port(IntEnum):
+    CONSOLE = 0x0
+    PARAM = 0x2
+    COMMANDER = 0x3
+    MEM = 0x4
+    LOG = 0x5
+    LOCALIZATION = 0x6
+    GENERIC_SETPOINT = 0x7
+    HIGH_LEVEL = 0x8
+    SUPERVISOR = 0x9
+    PLATFORM = 0xD
+    LINK = 0xF
+
+
+@dataclass(frozen=True)
+class Packet:
+    port: int
+    channel: int
+    data: bytes = b""
+
+    @classmethod
+    def parse(cls, datagram: bytes) -> Packet | None:
+        if not datagram or len(datagram) > MAX_DATA + 1:
+            return None
+        header = datagram[0]
+        return cls(header >> 4, header & 0x3, bytes(datagram[1:]))
+
+    @property
+    def is_null(self) -> bool:
+        """The link's keep-alive and scan probe: port 15, channel 3."""
+        return self.port == Port.LINK and self.channel == 3
+
+    def encode(self) -> bytes:
+        if len(self.data) > MAX_DATA:
+            raise ValueError(f"a CRTP packet carries at most {MAX_DATA} bytes, not {len(self.data)}")
+        return bytes(((self.port & 0xF) << 4 | 0b1100 | (self.channel & 0x3),)) + self.data
+
+
+Handler = Callable[[Packet], list[Packet]]
+Tick = Callable[[float], list[Packet]]
+
+
+class UdpLink:
+    """Serves one simulated Crazyflie on one UDP port, on a thread of its own.
+
+    Replies go to whoever sent the request. Streamed packets (log blocks) go to the last client
+    that spoke, as a real Crazyflie has one radio link at a time. ``tick`` runs every
+    ``tick_s`` at least, with the monotonic time, and returns what to stream.
+    """
+
+    def __init__(
+        self, host: str, port: int, handle: Handler, tick: Tick, tick_s: float = 0.002
+    ) -> None:
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, port))
+        except OSError as exc:
+            self._sock.close()
+            raise OSError(f"cannot serve a simulated Crazyflie on udp://{host}:{port}: {exc}") from exc
+        self._sock.settimeout(tick_s)
+        self.address = self._sock.getsockname()
+        self._handle = handle
+        self._tick = tick
+        self._peer: tuple[str, int] | None = None
+        self._stopping = threading.Event()
+        self.packets_in = 0
+        self._thread = threading.Thread(target=self._run, name=f"crtp-{port}", daemon=True)
+
+    @property
+    def uri(self) -> str:
+        return f"udp://{self.address[0]}:{self.address[1]}"
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self._thread.join(timeout=2)
+        self._sock.close()
+
+    def _run(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                datagram, sender = self._sock.recvfrom(64)
+            except TimeoutError:
+                datagram, sender = b"", None
+            except OSError:
+                if self._stopping.is_set():
+                    return
+                continue
+            if sender is not None:
+                self._receive(datagram, sender)
+            if self._peer is not None:
+                for packet in self._tick(time.monotonic()):
+                    self._send(packet, self._peer)
+
+    def _receive(self, datagram: bytes, sender: tuple[str, int]) -> None:
+        packet = Packet.parse(datagram)
+        if packet is None:
+            return
+        self.packets_in += 1
+        if packet.is_null:
+            # A scan probe or keep-alive: answer with an empty packet, as the radio's ack would.
+            self._send(Packet(Port.LINK, 3), sender)
+            return
+        self._peer = sender
+        for reply in self._handle(packet):
+            self._send(reply, sender)
+
+    def _send(self, packet: Packet, to: tuple[str, int]) -> None:
+        try:
+            self._sock.sendto(packet.encode(), to)
+        except OSError:
+            # The client went away (ICMP port unreachable); it finds out from its own side.
+            if to == self._peer:
+                self._peer = None
