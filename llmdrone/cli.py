@@ -204,6 +204,24 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0 if result.ok else 1
 
 
+def cmd_drone_refill(args: argparse.Namespace) -> int:
+    from llmdrone.actors.runtime import QueryError
+    from llmdrone.schemas.messages import SupplyRefill
+
+    request = SupplyRefill(slots=args.slots)
+    with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
+        try:
+            supply = actor.query(keys.DRONE_REFILL, request, timeout_s=10)
+        except QueryError as exc:
+            print(f"drone refill: {exc}", file=sys.stderr)
+            return 2
+        if actor.alive("sim"):
+            # A simulated supply refills itself when told; a real one is refilled by hand.
+            actor.query(keys.SIM_REFILL, request, timeout_s=10)
+    print(f"the drone counts {supply.left} of {supply.slots} supply slots as full")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from llmdrone.demo import run_demo
 
@@ -488,7 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--runs", type=Path, default=Path("runs"), help="folder for run outputs (default runs/)"
     )
-    _deployment_arguments(demo, grid=5, misplace=1, misplace_by="0,1", preset="ideal", profile="fast", speed=2.0)
+    _deployment_arguments(
+        demo, grid=5, misplace=1, misplace_by="0,1", preset="ideal", profile="fast", speed=2.0
+    )
     demo.set_defaults(func=cmd_demo)
 
     record = sub.add_parser(
@@ -607,6 +627,24 @@ def build_parser() -> argparse.ArgumentParser:
     certs.add_argument("--deployment", type=Path, required=True, metavar="TOML", help="the deployment file")
     certs.add_argument("--out", type=Path, default=None, help="folder (default: the file's certs setting)")
     certs.set_defaults(func=cmd_deploy_certs)
+
+    drone = sub.add_parser("drone", help="tell the drone about its supply")
+    drone_what = drone.add_subparsers(dest="what", required=True, metavar="WHAT")
+    refill = drone_what.add_parser(
+        "refill",
+        help="the supply's pickup slots hold blocks again",
+        description="After putting blocks back in the supply's pickup slots, tell the drone, so "
+        "that it takes them from the first slot again. In the sim, the sim's slots are refilled too.",
+    )
+    refill.add_argument(
+        "--slots", type=int, default=0, metavar="N", help="how many slots hold a block now (default: all)"
+    )
+    refill.add_argument(
+        "--wait", type=float, default=10.0, help="seconds to wait for the drone actor (default 10)"
+    )
+    _connection_arguments(refill)
+    _deployment_file_arguments(refill)
+    refill.set_defaults(func=cmd_drone_refill)
 
     planner = sub.add_parser("planner", help="check the LLM planner's set-up")
     planner_what = planner.add_subparsers(dest="what", required=True, metavar="WHAT")

@@ -203,6 +203,8 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
                 extra += ["--misplace-by", args.misplace_by]
         if name == "drone":
             extra += ["--uri", f"udp://127.0.0.1:{args.crtp_port}", "--profile", args.profile]
+            if "sim" in names:
+                extra.append("--supply-full")  # a sim starts with every slot full
         if name == "planner" and args.planner_config:
             extra += ["--planner-config", str(args.planner_config)]
         if name == "recorder":

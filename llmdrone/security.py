@@ -8,12 +8,13 @@ by the role, what the session may publish, serve and ask:
 
 - every actor publishes, serves and declares its liveliness token under its own key,
   ``llmdrone/<site>/<actor>/**``, so only vision can publish observations;
-- commands are queries, and only the planner may query coordsync, only coordsync the drone, only
-  the drone the sim's vehicle, and only an operator the planner's build key;
+- commands are queries, and only the planner may query coordsync, only coordsync the drone, and
+  only an operator the planner's build key and the supply's refill keys;
 - a viewer subscribes to everything and can publish or command nothing.
 
 Routers trust each other (their links are mutually authenticated too): the router an actor
-connects to is the one that checks it.
+connects to is the one that checks it. The vehicle itself is not on the bus: the drone actor flies
+it through cflib, over a Crazyradio or, for the sim, CRTP over UDP.
 """
 
 from __future__ import annotations

@@ -37,7 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="passive, as in the paper, or a switchable magnet (param magnet.active)",
     )
     crazyflie.add_argument(
-        "--battery", type=float, default=1.0, metavar="CHARGE", help="state of charge at start, 0 to 1 (default 1)"
+        "--battery",
+        type=float,
+        default=1.0,
+        metavar="CHARGE",
+        help="state of charge at start, 0 to 1 (default 1)",
     )
     world = parser.add_argument_group("errors")
     world.add_argument(

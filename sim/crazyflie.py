@@ -194,7 +194,7 @@ class Crazyflie:
             Port.GENERIC_SETPOINT: self._generic_setpoint,
         }
         handler = handlers.get(Port(packet.port)) if packet.port in Port._value2member_map_ else None
-        if handler is None or not packet.data and packet.port not in (Port.LINK,):
+        if handler is None or (not packet.data and packet.port not in (Port.LINK,)):
             return []
         try:
             return handler(packet)
@@ -269,7 +269,11 @@ class Crazyflie:
             return result
         block = self.blocks.get(block_id)
         if block is None:
-            return errno.ENOENT if command in (LOG_APPEND, LOG_DELETE, LOG_START, LOG_STOP, LOG_START_MS) else errno.ENOEXEC
+            return (
+                errno.ENOENT
+                if command in (LOG_APPEND, LOG_DELETE, LOG_START, LOG_STOP, LOG_START_MS)
+                else errno.ENOEXEC
+            )
         if command == LOG_APPEND:
             return self._append(block, args)
         if command == LOG_DELETE:
@@ -381,7 +385,11 @@ class Crazyflie:
             with v.lock:
                 bits = v.supervisor.bitfield(v)
             if command == SUPERVISOR_BITFIELD:
-                return [Packet(Port.SUPERVISOR, SUPERVISOR_INFO, struct.pack("<BH", SUPERVISOR_REPLY | command, bits))]
+                return [
+                    Packet(
+                        Port.SUPERVISOR, SUPERVISOR_INFO, struct.pack("<BH", SUPERVISOR_REPLY | command, bits)
+                    )
+                ]
             if 1 <= command <= 11:
                 value = (bits >> (command - 1)) & 1
                 return [Packet(Port.SUPERVISOR, SUPERVISOR_INFO, bytes((SUPERVISOR_REPLY | command, value)))]
@@ -414,8 +422,8 @@ class Crazyflie:
 
 
 def _cast(type_id: int, value: float) -> float | int:
-    return value if LOG_FORMATS[type_id] in ("<f", "<e") else int(round(value))
+    return value if LOG_FORMATS[type_id] in ("<f", "<e") else round(value)
 
 
 def _cast_param(ctype: str, value: float) -> float | int:
-    return value if ctype == "float" else int(round(value))
+    return value if ctype == "float" else round(value)

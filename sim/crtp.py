@@ -10,8 +10,8 @@ any answer.
 from __future__ import annotations
 
 import socket
-import time
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
@@ -71,9 +71,7 @@ class UdpLink:
     ``tick_s`` at least, with the monotonic time, and returns what to stream.
     """
 
-    def __init__(
-        self, host: str, port: int, handle: Handler, tick: Tick, tick_s: float = 0.002
-    ) -> None:
+    def __init__(self, host: str, port: int, handle: Handler, tick: Tick, tick_s: float = 0.002) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((host, port))

@@ -50,7 +50,9 @@ class Sim:
         self.renderer = Renderer(
             layout,
             self.camera,
-            RenderOptions(noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed),
+            RenderOptions(
+                noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed
+            ),
         )
         self.links = [self._serve(i, drone) for i, drone in enumerate(self.world.drones)]
 
@@ -164,9 +166,9 @@ def scene_boxes(world: World) -> list[Box]:
     out = [Box(t.position_m, t.orientation_xyzw, (b, b, b), BLOCK_RGB) for t in world.truth()]
     for drone in world.drones:
         at = drone.position_m
-        end = np.asarray(at) - (0.0, 0.0, world.layout.tether_m)
+        end = np.asarray(at) - np.array([0.0, 0.0, world.layout.tether_m])
         if drone.held is not None:
-            end = world.position(drone.held) + (0.0, 0.0, b / 2)
+            end = world.position(drone.held) + np.array([0.0, 0.0, b / 2])
         out.append(Box(at, (0.0, 0.0, 0.0, 1.0), DRONE_BODY_M, DRONE_RGB))
         out.append(Box.between(at, (float(end[0]), float(end[1]), float(end[2])), 0.002, TETHER_RGB))
     return out

@@ -24,6 +24,7 @@ Where each number comes from:
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import threading
@@ -134,7 +135,7 @@ class Battery:
 
     def open_circuit_v(self) -> float:
         points = self._CURVE
-        for (c0, v0), (c1, v1) in zip(points, points[1:], strict=False):
+        for (c0, v0), (c1, v1) in itertools.pairwise(points):
             if self.charge <= c1:
                 return v0 + (v1 - v0) * (max(self.charge, c0) - c0) / (c1 - c0)
         return points[-1][1]
@@ -333,7 +334,13 @@ class Vehicle:
         return np.array([*self.estimate_m, self.yaw_rad])
 
     def _start(
-        self, start: np.ndarray, end: np.ndarray, duration_s: float, *, linear: bool = False, then_stop: bool = False
+        self,
+        start: np.ndarray,
+        end: np.ndarray,
+        duration_s: float,
+        *,
+        linear: bool = False,
+        then_stop: bool = False,
     ) -> None:
         self.segment = Segment(start, end, self.t_s, duration_s, linear=linear, then_stop=then_stop)
 
@@ -387,11 +394,17 @@ class Vehicle:
         tilt_cmd += np.degrees(np.arctan(acc[:2] / G))
         tilt_cmd = np.clip(tilt_cmd, -af.max_tilt_deg, af.max_tilt_deg)
         self._tilt += (tilt_cmd - self._tilt) * min(1.0, dt_s / af.attitude_lag_s)
-        units = self.thrust_base_units + k.vel_z_kp_units * vel_error[2] + k.vel_z_ki_units * self._vel_integral[2]
+        units = (
+            self.thrust_base_units
+            + k.vel_z_kp_units * vel_error[2]
+            + k.vel_z_ki_units * self._vel_integral[2]
+        )
         self.thrust_units = float(np.clip(units, k.thrust_min_units, THRUST_UNITS_MAX))
         thrust_n = self.thrust_units * af.newtons_per_unit
         tilt = np.radians(self._tilt)
-        return thrust_n * np.array([math.sin(tilt[0]), math.sin(tilt[1]), math.cos(tilt[0]) * math.cos(tilt[1])])
+        return thrust_n * np.array(
+            [math.sin(tilt[0]), math.sin(tilt[1]), math.cos(tilt[0]) * math.cos(tilt[1])]
+        )
 
     def _touch_ground(self) -> None:
         if self.position_m[2] > self.ground_z_m:

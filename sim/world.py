@@ -189,9 +189,13 @@ class World:
     def _box(self, size_m: Vec3, rgba: tuple[float, ...], at_m: Vec3, mass: float) -> int:
         half = [s / 2 for s in size_m]
         collision = (
-            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client) if mass > 0 else -1
+            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+            if mass > 0
+            else -1
         )
-        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
+        visual = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client
+        )
         return p.createMultiBody(mass, collision, visual, at_m, physicsClientId=self.client)
 
     def refill(self) -> int:
@@ -205,13 +209,20 @@ class World:
             x, y, _ = self.layout.supply_slot_m(slot)
             body = self._box((b, b, b), BLOCK_COLOUR, (x, y, b / 2), mass=self.layout.block_kg)
             p.changeDynamics(
-                body, -1, lateralFriction=0.9, restitution=0.05, linearDamping=0.2, physicsClientId=self.client
+                body,
+                -1,
+                lateralFriction=0.9,
+                restitution=0.05,
+                linearDamping=0.2,
+                physicsClientId=self.client,
             )
             self.blocks.append(Block(body, slot=slot))
             added += 1
         return added
 
-    def _drone(self, index: int, errors: Errors, rng: random.Random, magnet: MagnetKind, charge: float) -> Drone:
+    def _drone(
+        self, index: int, errors: Errors, rng: random.Random, magnet: MagnetKind, charge: float
+    ) -> Drone:
         hx, hy, hz = self.layout.home_m
         home = (hx, hy + 0.12 * index, hz)
         vehicle = Vehicle(position_m=np.array(home, float), errors=errors, rng=rng)
@@ -299,7 +310,9 @@ class World:
         return None
 
     def _any_block_near(self, magnet: np.ndarray, distance_m: float) -> bool:
-        return any(np.linalg.norm(magnet - self.position(b)) < distance_m for b in self.blocks if not b.on_magnet)
+        return any(
+            np.linalg.norm(magnet - self.position(b)) < distance_m for b in self.blocks if not b.on_magnet
+        )
 
     def _attach(self, drone: Drone, block: Block) -> None:
         block.held_by, block.slot = self.drones.index(drone), None
@@ -335,7 +348,10 @@ class World:
             if other is block or not other.on_magnet:
                 continue
             ox, oy, oz = self.position(other)
-            if math.hypot(x - ox, y - oy) < layout.block_m * 0.6 and 0 <= bottom - (oz + layout.block_m / 2) < DETACH_GAP_M:
+            if (
+                math.hypot(x - ox, y - oy) < layout.block_m * 0.6
+                and 0 <= bottom - (oz + layout.block_m / 2) < DETACH_GAP_M
+            ):
                 return True
         return False
 
@@ -359,7 +375,7 @@ class World:
             out.append(
                 BlockTruth(
                     position_m=(x, y, z),
-                    orientation_xyzw=tuple(orientation),  # type: ignore[arg-type]
+                    orientation_xyzw=tuple(orientation),
                     cell=cell,
                     level=level,
                     held=block.held_by is not None,
@@ -374,7 +390,9 @@ class World:
     def render(self, width_px: int, height_px: int, view: list[float], projection: list[float]) -> np.ndarray:
         """An RGB image from pybullet's own renderer: slow, kept to check the fast one against."""
         for drone in self.drones:
-            p.resetBasePositionAndOrientation(drone.body, drone.position_m, [0, 0, 0, 1], physicsClientId=self.client)
+            p.resetBasePositionAndOrientation(
+                drone.body, drone.position_m, [0, 0, 0, 1], physicsClientId=self.client
+            )
         _, _, rgba, _, _ = p.getCameraImage(
             width_px,
             height_px,

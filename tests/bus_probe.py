@@ -55,8 +55,8 @@ def main() -> None:
         request = m.DesignRequest(build_id="probe", text="row 0", grid=4)
         result["answers"] = answers(s, keys.PLANNER_BUILD.key(d.site), request)
     elif action == "fly":
-        command = m.DroneCommand(kind="goto", position_m=(5.0, 5.0, 1.0), speed_m_s=1.0)
-        result["answers"] = answers(s, keys.SIM_DRONE_COMMAND.key(d.site), command)
+        target = m.DroneTarget(build_id="probe", action_id=0, drop_m=(0.05, 0.05, 0.0))
+        result["answers"] = answers(s, keys.DRONE_PLACE.key(d.site), target)
     elif action == "forge":
         viewer = session(d, host, "viewer")
         got: list[str] = []

@@ -24,6 +24,27 @@ from llmdrone.actors.runtime import Actor, zenoh_config
 os.environ.setdefault("LLMDRONE_STATE_DIR", str(Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))))
 
 
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+SIM_TEST_DEFAULTS = {"--preset": "ideal", "--profile": "fast", "--speed": "2"}
+"""A sim deployment for tests: no random errors, the fast flight profile, twice real time."""
+
+
+def sim_test_args(args: tuple[str, ...]) -> list[str]:
+    """`up` options for a test: the defaults above unless given, and a free port for the sim's
+    Crazyflie so that tests never meet another sim."""
+    extra = [
+        word for option, value in SIM_TEST_DEFAULTS.items() if option not in args for word in (option, value)
+    ]
+    if "--crtp-port" not in args:
+        extra += ["--crtp-port", str(free_udp_port())]
+    return [*args, *extra]
+
+
 def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -105,7 +126,7 @@ def llmdrone_up(endpoint: str, site: str, log_dir: Path, *args: str) -> Iterator
         site,
         "--log-dir",
         str(log_dir),
-        *args,
+        *sim_test_args(args),
     ]
     log_dir.mkdir(parents=True, exist_ok=True)
     output = (log_dir / "up.log").open("wb")

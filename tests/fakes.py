@@ -12,9 +12,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from llmdrone.actors.drone.link import LinkError
+from llmdrone.actors.drone.link import VehicleState as DroneLinkState
 from llmdrone.actors.runtime import QueryError
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
 
 
 @dataclass
@@ -85,32 +88,85 @@ class FakeBus:
 
 @dataclass
 class FakeDroneLink:
-    """A vehicle that goes where it is told, and remembers every command."""
+    """A vehicle that goes where it is told and remembers every command. Its magnet is passive,
+    like the sim's: a block hangs under it after it comes down on a supply slot, and comes off
+    when it comes down on the pad. It needs more thrust to hover while it holds one."""
 
+    layout: PadLayout = field(default_factory=PadLayout)
     calls: list[tuple[Any, ...]] = field(default_factory=list)
     fail_on: str = ""
-    """A command name ("grab", "release", "goto") that fails with LinkError."""
+    """A command name ("connect", "takeoff", "go_to", "land") that fails with LinkError."""
     held: bool = False
+    flying: bool = False
+    battery_v: float = 4.1
+    battery_low: bool = False
+    misses: int = 0
+    """How many catches the magnet misses before one holds."""
+    uri: str = "fake://"
+    position_m: m.Vec3 = (-0.16, 0.095, 0.0)
+    _connected: bool = False
 
-    def holding(self) -> bool:
-        self.calls.append(("holding",))
-        return self.held
+    def connect(self) -> None:
+        self._do("connect")
+        self._connected = True
 
-    def goto(self, position_m: m.Vec3, speed_m_s: float) -> m.Vec3:
-        self._do("goto", position_m, speed_m_s)
-        return position_m
+    def connected(self) -> bool:
+        return self._connected
 
-    def grab(self) -> None:
-        self._do("grab")
-        self.held = True
+    def takeoff(self, height_m: float, duration_s: float) -> None:
+        self._do("takeoff", height_m)
+        self.flying = True
+        self.position_m = (self.position_m[0], self.position_m[1], height_m)
 
-    def release(self) -> None:
-        self._do("release")
-        self.held = False
+    def go_to(self, point_m: m.Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> m.Vec3:
+        self._do("go_to", point_m)
+        self.position_m = point_m
+        self._magnet(point_m)
+        return point_m
+
+    def hover(self, seconds: float) -> None:
+        self._do("hover", seconds)
+
+    def land(self, duration_s: float) -> None:
+        self._do("land")
+        self.flying = False
+        self.position_m = (self.position_m[0], self.position_m[1], 0.0)
+
+    def state(self) -> DroneLinkState:
+        return DroneLinkState(
+            position_m=self.position_m,
+            battery_v=self.battery_v,
+            battery_low=self.battery_low,
+            flying=self.flying,
+        )
+
+    def mean_thrust(self, window_s: float) -> float:
+        return 36000.0 * (1 + self.layout.block_kg / 0.0297 if self.held else 1.0)
+
+    def get_param(self, name: str) -> float:
+        return 0.0
+
+    def set_param(self, name: str, value: float) -> None:
+        self._do("set_param", name, value)
+
+    def close(self) -> None:
+        self._connected = False
+
+    def _magnet(self, point: m.Vec3) -> None:
+        layout = self.layout
+        magnet_z = point[2] - layout.tether_m
+        x, y, _ = point
+        slots = [layout.supply_slot_m(i) for i in range(layout.supply_slots)]
+        at_slot = any(abs(x - sx) < 0.003 and abs(y - sy) < 0.003 for sx, sy, _ in slots)
+        if not self.held and at_slot and magnet_z - layout.block_m < 0.006:
+            if self.misses:
+                self.misses -= 1
+            else:
+                self.held = True
+        elif self.held and not at_slot and magnet_z - layout.block_m < 0.003:
+            self.held = False
 
     def _do(self, name: str, *args: Any) -> None:
-        from llmdrone.actors.drone import LinkError
-
         self.calls.append((name, *args))
         if name == self.fail_on:
             raise LinkError(f"{name} failed: the fake was told to fail")

@@ -11,7 +11,6 @@ import msgspec
 import pytest
 
 from llmdrone.actors.coordsync import CoordSync, cell_to_world
-from llmdrone.actors.drone import CRUISE_Z_M, Drone, FlightRecord
 from llmdrone.actors.planner.backends import OfflineBackend
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.loop import Build, Observations
@@ -22,7 +21,7 @@ from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.supervisor import Supervisor, _Child
-from tests.fakes import FakeBus, FakeDroneLink, FakeNetwork
+from tests.fakes import FakeBus, FakeNetwork
 
 Lands = Callable[[int, m.Cell], m.Cell | None]
 """Where the block of an action that was meant for a cell lands (None: vision sees nothing)."""
@@ -132,34 +131,7 @@ def test_a_build_pauses_while_an_actor_it_needs_is_unreachable():
     assert "paused" in phases and "placing" not in phases, "no action starts while they are away"
 
 
-# --- the drone and coordsync ----------------------------------------------------------------------
-
-
-def test_the_drone_flies_pickup_then_drop_off_and_says_so(tmp_path):
-    network = FakeNetwork()
-    bus = FakeBus("drone", network)
-    link = FakeDroneLink()
-    layout = PadLayout(cells=4)
-    target = m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.2, 0.0))
-    result = Drone(bus, link, layout, FlightRecord(tmp_path / "drone.sqlite")).place(target)
-    assert result.ok
-    names = [c[0] for c in link.calls]
-    assert names == ["goto", "goto", "grab", "goto", "goto", "goto", "release", "goto", "goto"]
-    heights = [c[1][2] for c in link.calls if c[0] == "goto"]
-    assert heights[0] == CRUISE_Z_M and min(heights) < 0.1, "down to the supply and the pad"
-    release_at = link.calls[5][1]
-    assert release_at[:2] == (0.1, 0.2), "dropped over the target"
-    assert [e.phase for e in network.of(keys.DRONE_EVENT)] == ["picked", "released", "clear"]
-
-
-def test_a_link_failure_is_an_error_result_not_a_crash(tmp_path):
-    bus = FakeBus("drone")
-    link = FakeDroneLink(fail_on="grab")
-    result = Drone(bus, link, PadLayout(cells=4), FlightRecord(tmp_path / "d.sqlite")).place(
-        m.DroneTarget(build_id="b", action_id=0, drop_m=(0, 0, 0))
-    )
-    assert not result.ok and "grab failed" in result.error
-    assert ("drone", "error", "action 0 failed: grab failed: the fake was told to fail") in bus.network.logs
+# --- coordsync ----------------------------------------------------------------------
 
 
 def test_coordsync_sends_the_cell_centre_and_refuses_cells_off_the_pad():
@@ -317,58 +289,6 @@ def test_a_huge_request_is_refused_without_being_echoed():
     refused = planner.accept(m.DesignRequest(build_id="b", text=text, grid=4))
     assert not refused.ok and "10000 characters; at most 2000" in refused.error
     assert all(len(line) < 400 for _, _, line in network.logs)
-
-
-# --- the drone's record, geofence and recovery ----------------------------------------------------
-
-
-def drone_with(tmp_path, link=None):
-    network = FakeNetwork()
-    link = link or FakeDroneLink()
-    return Drone(
-        FakeBus("drone", network), link, PadLayout(cells=4), FlightRecord(tmp_path / "d.sqlite")
-    ), link
-
-
-def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_path):
-    drone, link = drone_with(tmp_path)
-    target = m.DroneTarget(build_id="b", action_id=1, drop_m=(0.1, 0.1, 0.0))
-    assert drone.place(target).ok
-    flown = len(link.calls)
-    again, _ = drone_with(tmp_path, link)  # a restarted actor, the same record
-    assert again.place(target).ok and len(link.calls) == flown, "nothing flown the second time"
-
-
-def test_a_target_outside_the_flight_volume_is_refused_whoever_asks(tmp_path):
-    drone, link = drone_with(tmp_path)
-    result = drone.place(m.DroneTarget(build_id="b", action_id=2, drop_m=(5.0, 0.1, 0.0)))
-    assert not result.ok and "outside the flight volume" in result.error and link.calls == []
-
-
-def test_a_restarted_drone_returns_a_held_block_and_flies_that_action_again(tmp_path):
-    record = FlightRecord(tmp_path / "d.sqlite")
-    record.mark("b/3", "releasing")
-    link = FakeDroneLink(held=True)
-    drone = Drone(FakeBus("drone"), link, PadLayout(cells=4), record)
-    drone.recover()
-    assert not link.held and ("release",) in link.calls, "the held block went back"
-    assert record.state("b/3")[0] == "aborted", "its release never happened"
-    calls = len(link.calls)
-    assert drone.place(m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.1, 0.0))).ok
-    assert len(link.calls) > calls, "so it is flown again"
-
-
-def test_a_restarted_drone_counts_a_release_under_way(tmp_path):
-    record = FlightRecord(tmp_path / "d.sqlite")
-    record.mark("b/3", "releasing")
-    record.mark("b/4", "flying")
-    link = FakeDroneLink(held=False)
-    drone = Drone(FakeBus("drone"), link, PadLayout(cells=4), record)
-    drone.recover()
-    assert record.state("b/3")[0] == "done" and record.state("b/4")[0] == "aborted"
-    target = m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.1, 0.0))
-    calls = len(link.calls)
-    assert drone.place(target).ok and len(link.calls) == calls, "the released block is not flown again"
 
 
 # --- builds that outlive the planner --------------------------------------------------------------

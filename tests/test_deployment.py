@@ -58,6 +58,8 @@ def test_each_router_connects_to_the_hosts_before_it_and_checks_access(tmp_path)
     assert rules["operator-asks"]["key_exprs"] == [
         "llmdrone/lab/planner/build",
         "llmdrone/lab/planner/status",
+        "llmdrone/lab/drone/refill",
+        "llmdrone/lab/sim/refill",
     ]
     assert "llmdrone/lab/camera/frame" in rules["sim-own"]["key_exprs"], "the sim stands in for the camera"
     viewer = next(p for p in acl["policies"] if p["subjects"] == ["viewer"])

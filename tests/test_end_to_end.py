@@ -81,16 +81,17 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
         plans = []
         for schema, channel, message in reader.iter_messages():
             counts[schema.name] = counts.get(schema.name, 0) + 1
-            if channel.metadata.get("derived") == "true":
-                continue
+            if channel.metadata.get("derived") == "true" or schema.name == "foxglove.CompressedImage":
+                continue  # views, and camera frames, stored as images (test_recorder reads those)
             topic = keys.topic_of(channel.topic)
             assert topic is not None and channel.metadata["key_expr"] == channel.topic
             decoded = codec.from_json(message.data, topic.message)
             if isinstance(decoded, m.Plan):
                 plans.append(decoded)
     assert summary is not None and summary.statistics.message_count == sum(counts.values())
-    assert counts["llmdrone.Frame"] > 10
-    assert counts["foxglove.CompressedImage"] == counts["llmdrone.Frame"]
+    assert counts["foxglove.CompressedImage"] > 10 and "llmdrone.Frame" not in counts, (
+        "frames once, as images"
+    )
     assert counts["foxglove.SceneUpdate"] == len(plans) + result.placed + second.placed
     assert counts["llmdrone.Observation"] == result.placed + second.placed
     assert counts["llmdrone.BuildResult"] == 2

@@ -89,7 +89,7 @@ def test_what_the_access_control_refuses(site):
     assert viewer["connected"] and viewer["messages"] > 0, "a viewer sees everything"
     assert probe(hosts, file, "gpu", "viewer", "build")["answers"] == [], "a viewer cannot start a build"
     assert probe(hosts, file, "gpu", "viewer", "fly")["answers"] == [], "a viewer cannot move the drone"
-    assert probe(hosts, file, "laptop", "planner", "fly")["answers"] == [], "only the drone flies the vehicle"
+    assert probe(hosts, file, "laptop", "planner", "fly")["answers"] == [], "only coordsync sends the drone"
     assert probe(hosts, file, "laptop", "coordsync", "forge")["seen"] == 0, "a forged observation is dropped"
     assert probe(hosts, file, "gpu", "vision", "forge")["seen"] == 1, "vision's own observation passes"
 

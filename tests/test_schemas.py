@@ -76,10 +76,27 @@ SAMPLES: list[m.Message] = [
     m.DroneTarget(build_id="b", action_id=3, drop_m=(0.1, 0.2, 0.0)),
     m.PlaceResult(build_id="b", action_id=3, ok=True),
     m.DroneEvent(build_id="b", action_id=3, stamp_ns=9, phase="clear", position_m=(0.0, 0.0, 0.3)),
-    m.DroneCommand(kind="goto", position_m=(1.0, 2.0, 3.0), speed_m_s=0.4),
-    m.DroneCommandResult(ok=True, position_m=(1.0, 2.0, 3.0)),
+    m.DroneState(
+        stamp_ns=1, uri="udp://127.0.0.1:19850", connected=True, position_m=(0.1, 0.2, 0.3), battery_v=3.9
+    ),
+    m.SupplyRefill(slots=15),
+    m.SupplyState(slots=15, next_slot=0, left=15),
     m.Observation(build_id="b", action_id=3, stamp_ns=9, pad_found=True, cell=None, changed_px=0),
-    m.SimTruth(stamp_ns=1, blocks_on_pad=[(1, 1)], drone_m=(0.0, 0.0, 0.3), carrying=False),
+    m.SimTruth(
+        stamp_ns=1,
+        blocks_on_pad=[(1, 1)],
+        drone_m=(0.0, 0.0, 0.3),
+        carrying=False,
+        blocks=[
+            m.BlockTruth(
+                position_m=(0.03, 0.03, 0.008),
+                orientation_xyzw=(0, 0, 0, 1),
+                cell=(1, 1),
+                level=0,
+                held=False,
+            )
+        ],
+    ),
     m.LogMessage(stamp_ns=1, actor="vision", level="warning", text="t", fields={"k": "v"}),
     m.StatusRequest(build_id="b"),
     m.BuildStatus(build_id="b", state="unknown", grid=10),

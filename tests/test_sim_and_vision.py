@@ -5,11 +5,18 @@ import numpy as np
 import pytest
 
 from llmdrone.actors.coordsync import cell_to_world
+from llmdrone.actors.drone.mission import Drone
+from llmdrone.actors.drone.profile import PROFILES
+from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.padview import PadFinder, changed_cell, decode_jpeg, rectify
-from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
-from llmdrone.sim.engine import Misplacement
+from llmdrone.sim.direct import DirectLink
+from llmdrone.sim.engine import scene_boxes
+from llmdrone.sim.render import Renderer
 from llmdrone.sim.world import World
+from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
 
@@ -26,28 +33,25 @@ def world(layout):
     w.close()
 
 
-def fly(world: World, target, speed_m=0.01) -> None:
-    while not world.move_drone_towards(target, speed_m):
-        world.step()
+@pytest.fixture
+def pilot(world, layout, tmp_path):
+    """The drone actor's own flight code, flying the sim's vehicle in this process."""
+    link = DirectLink(world, world.drones[0])
+    return Drone(FakeBus("drone"), link, layout, FlightRecord(tmp_path / "drone.sqlite"), PROFILES["paper"])
 
 
-def drop_block(world: World, layout: PadLayout, cell) -> None:
-    """Pick the supply block and drop it on a cell, the way the drone actor flies."""
-    sx, sy, _ = layout.supply_position_m()
-    fly(world, (sx, sy, layout.block_m + DRONE_BODY_M[2] / 2 + 0.005))
-    assert world.grab() == ""
-    x, y, _ = cell_to_world(layout, cell)
-    fly(world, (x, y, 0.3))
-    fly(world, (x, y, layout.block_m + DRONE_BODY_M[2] / 2 + 0.012))
-    assert world.release() == ""
-    fly(world, (sx, sy, 0.3))
-    for _ in range(240):
-        world.step()
+def drop_block(pilot: Drone, layout: PadLayout, cell, action: int = 0) -> None:
+    x, y, z = cell_to_world(layout, cell)
+    result = pilot.place(m.DroneTarget(build_id="b", action_id=action, drop_m=(x, y, z)))
+    assert result.ok, result.error
 
 
-def snapshot(world: World, camera: SimCamera) -> np.ndarray:
-    rgb = world.render(camera.width_px, camera.height_px, camera.view(), camera.projection())
-    return rgb[:, :, ::-1].copy()
+def snapshot(world: World, layout: PadLayout) -> np.ndarray:
+    """A frame as the sim publishes it: its own renderer, through JPEG."""
+    renderer = Renderer(layout, SimCamera.over(layout, 640, 480))
+    image = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
+    assert image is not None
+    return image
 
 
 def test_cell_mapping(layout):
@@ -55,21 +59,21 @@ def test_cell_mapping(layout):
     assert layout.cell_at(layout.size_m - 0.001, 0.0) == (5, 0)
     assert layout.cell_at(-0.001, 0.0) is None
     assert layout.cell_at(*layout.cell_centre_m((4, 2))) == (4, 2)
-    assert cell_to_world(layout, (1, 2), (1.0, 2.0, 0.5)) == pytest.approx((1.09, 2.15, 0.5))
+    x, y = layout.cell_centre_m((1, 2))
+    assert cell_to_world(layout, (1, 2), (1.0, 2.0, 0.5)) == pytest.approx((1.0 + x, 2.0 + y, 0.5))
 
 
 def test_vision_finds_the_pad_by_its_tags(world, layout):
-    pose = PadFinder(layout).find(snapshot(world, SimCamera.over(layout)))
+    pose = PadFinder(layout).find(snapshot(world, layout))
     assert pose is not None and pose.tags_seen == [0, 1, 2, 3]
 
 
 @pytest.mark.parametrize("cell", [(0, 0), (5, 5), (2, 3), (5, 0)])
-def test_vision_sees_the_cell_a_block_landed_in(world, layout, cell):
-    camera = SimCamera.over(layout)
+def test_vision_sees_the_cell_a_block_landed_in(world, layout, pilot, cell):
     finder = PadFinder(layout)
-    before = snapshot(world, camera)
-    drop_block(world, layout, cell)
-    after = snapshot(world, camera)
+    before = snapshot(world, layout)
+    drop_block(pilot, layout, cell)
+    after = snapshot(world, layout)
     assert world.block_cells() == [cell]
     pose = finder.find(after)
     assert pose is not None
@@ -78,8 +82,7 @@ def test_vision_sees_the_cell_a_block_landed_in(world, layout, cell):
 
 
 def test_no_change_means_no_cell(world, layout):
-    camera = SimCamera.over(layout)
-    image = snapshot(world, camera)
+    image = snapshot(world, layout)
     pose = PadFinder(layout).find(image)
     assert pose is not None
     view = rectify(image, pose, layout)
@@ -93,37 +96,17 @@ def test_corrupt_frames_are_not_images():
     assert ok and decode_jpeg(jpeg.tobytes()).shape == (4, 4, 3)
 
 
-def test_grab_needs_a_block_under_the_magnet(world):
-    assert "no block" in world.grab()
-    assert world.release() == "not holding a block"
-
-
-def test_misplacement_picks_an_in_bounds_neighbour(layout):
-    import random
-
-    corner = cell_to_world(layout, (0, 0))
-    for seed in range(20):
-        shift = Misplacement(1, layout, rng=random.Random(seed)).drift_m(1, corner)
-        assert shift is not None
-        cell = layout.cell_at(corner[0] + shift[0], corner[1] + shift[1])
-        assert cell in {(1, 0), (0, 1)}
-    assert Misplacement(2, layout).drift_m(1, corner) is None
-    fixed = Misplacement(1, layout, offset=(2, 1)).drift_m(1, corner)
-    assert fixed == pytest.approx((2 * layout.cell_m, layout.cell_m))
-
-
-def test_vision_sees_every_block_on_the_whole_pad(world, layout):
+def test_vision_sees_every_block_on_the_whole_pad(world, layout, pilot):
     from llmdrone.actors.padview import occupied_cells
 
-    camera = SimCamera.over(layout)
     finder = PadFinder(layout)
-    empty = snapshot(world, camera)
+    empty = snapshot(world, layout)
     pose = finder.find(empty)
     assert pose is not None and occupied_cells(rectify(empty, pose, layout), layout) == []
     cells = [(0, 0), (2, 3), (5, 5), (5, 0)]
-    for cell in cells:
-        drop_block(world, layout, cell)
-    image = snapshot(world, camera)
+    for action, cell in enumerate(cells):
+        drop_block(pilot, layout, cell, action)
+    image = snapshot(world, layout)
     pose = finder.find(image)
     assert pose is not None
     assert occupied_cells(rectify(image, pose, layout), layout) == sorted(cells)

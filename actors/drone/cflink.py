@@ -108,8 +108,13 @@ class CflibLink:
         cf = Crazyflie(rw_cache=str(self.cache_dir))
         done = threading.Event()
         failure: list[str] = []
+
+        def failed(_uri: str, message: str) -> None:
+            failure.append(str(message))
+            done.set()
+
         cf.fully_connected.add_callback(lambda uri: done.set())
-        cf.connection_failed.add_callback(lambda uri, msg: (failure.append(str(msg)), done.set()))
+        cf.connection_failed.add_callback(failed)
         cf.connection_lost.add_callback(self._on_lost)
         cf.link_statistics.latency_updated.add_callback(self._on_latency)
         self._lost = ""
@@ -125,7 +130,9 @@ class CflibLink:
         the battery, and arming."""
         cf = self._cf
         if self._param("deck.bcLighthouse4") != 1:
-            raise PreflightError("no Lighthouse deck on the Crazyflie (deck.bcLighthouse4 is 0): fit it and restart")
+            raise PreflightError(
+                "no Lighthouse deck on the Crazyflie (deck.bcLighthouse4 is 0): fit it and restart"
+            )
         self._start_telemetry()
         status = self._log_once("lighthouse.status", "uint8_t")
         if status != LIGHTHOUSE_OK:
@@ -191,7 +198,7 @@ class CflibLink:
             deadline = time.monotonic() + count * period_ms / 1000 + self.connect_timeout_s
             with got:
                 while len(samples) < count:
-                    if self._lost or not got.wait(0.1) and time.monotonic() > deadline:
+                    if self._lost or (not got.wait(0.1) and time.monotonic() > deadline):
                         raise LinkError(f"no {', '.join(names)} from {self.uri}")
             return samples[:count]
         finally:
@@ -295,7 +302,11 @@ class CflibLink:
             d = dict(self._latest)
         info = int(d.get("supervisor.info", 0))
         return VehicleState(
-            position_m=(d.get("stateEstimate.x", 0.0), d.get("stateEstimate.y", 0.0), d.get("stateEstimate.z", 0.0)),
+            position_m=(
+                d.get("stateEstimate.x", 0.0),
+                d.get("stateEstimate.y", 0.0),
+                d.get("stateEstimate.z", 0.0),
+            ),
             yaw_deg=d.get("stateEstimate.yaw", 0.0),
             battery_v=d.get("pm.vbat", 0.0),
             battery_low=int(d.get("pm.state", 0)) == LOW_POWER,
@@ -329,7 +340,8 @@ class CflibLink:
             raise LinkError(f"the link to the vehicle at {self.uri} was lost: {self._lost}")
         if self._latest_at and not self._fresh():
             raise LinkError(
-                f"the link to the vehicle at {self.uri} was lost: no telemetry for {self.link_timeout_s:.1f} s"
+                f"the link to the vehicle at {self.uri} was lost: "
+                f"no telemetry for {self.link_timeout_s:.1f} s"
             )
 
     def _wait(self, seconds: float) -> None:

@@ -121,10 +121,16 @@ class Drone:
             if state == "releasing":
                 build_id, _, action = key.rpartition("/")
                 self.record.mark(key, "done", PlaceResult(build_id=build_id, action_id=int(action), ok=True))
-                self.actor.log("warning", f"action {key} was being released when the drone actor stopped; counted as placed")
+                self.actor.log(
+                    "warning",
+                    f"action {key} was being released when the drone actor stopped; counted as placed",
+                )
             else:
                 self.record.mark(key, "aborted")
-                self.actor.log("warning", f"action {key} was cut short when the drone actor stopped; it can be flown again")
+                self.actor.log(
+                    "warning",
+                    f"action {key} was cut short when the drone actor stopped; it can be flown again",
+                )
 
     def ready(self) -> None:
         """Connected, checked, and in a safe state. A vehicle found in the air (after a restart
@@ -136,7 +142,10 @@ class Drone:
             self._empty_thrust = None
             self._set_thrust_base()
             if self.link.state().flying:
-                self.actor.log("warning", "the vehicle is in the air: leaving anything it holds in the tray, then landing")
+                self.actor.log(
+                    "warning",
+                    "the vehicle is in the air: leaving anything it holds in the tray, then landing",
+                )
                 self._leave_in_tray()
                 self._land()
 
@@ -218,7 +227,9 @@ class Drone:
             self._fly_to((sx, sy, p.cruise_z_m), speed=p.vertical_speed_m_s, settle_s=p.climb_timeout_s)
             if self._holding():
                 return
-            self.actor.log("warning", f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries})")
+            self.actor.log(
+                "warning", f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries})"
+            )
         raise FlightError(
             f"the drone caught no block at supply slot {slot} in {p.pickup_tries} tries: check that the "
             "slot holds a block, and the magnet; then `llmdrone drone refill` and send the build again"
@@ -264,12 +275,17 @@ class Drone:
     def _land_if_battery_low(self) -> None:
         state = self.link.state()
         if state.battery_low:
-            self.actor.log("error", f"the battery is low ({state.battery_v:.2f} V): landing; nothing new starts")
+            self.actor.log(
+                "error", f"the battery is low ({state.battery_v:.2f} V): landing; nothing new starts"
+            )
             self._land()
             self._ground(f"the battery is low ({state.battery_v:.2f} V)")
 
     def _ground(self, why: str) -> FlightError:
-        self._grounded = f"{why}: the drone has landed and flies nothing new; replace the battery and restart the drone actor"
+        self._grounded = (
+            f"{why}: the drone has landed and flies nothing new; "
+            "replace the battery and restart the drone actor"
+        )
         return FlightError(self._grounded)
 
     # --- flying, inside the fence ----------------------------------------------------------------
@@ -278,7 +294,11 @@ class Drone:
         return (point[0], point[1], self.profile.cruise_z_m)
 
     def _fly_to(
-        self, point: Vec3, speed: float | None = None, settle_s: float | None = None, tolerance_m: float | None = None
+        self,
+        point: Vec3,
+        speed: float | None = None,
+        settle_s: float | None = None,
+        tolerance_m: float | None = None,
     ) -> Vec3:
         p = self.profile
         if not self.layout.in_flight_volume(point):
@@ -294,7 +314,9 @@ class Drone:
         p = self.profile
         x, y, z = point
         self._fly_to((x, y, z + p.approach_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
-        self._fly_to(point, speed=p.approach_speed_m_s, settle_s=p.touch_timeout_s, tolerance_m=p.touch_tolerance_m)
+        self._fly_to(
+            point, speed=p.approach_speed_m_s, settle_s=p.touch_timeout_s, tolerance_m=p.touch_tolerance_m
+        )
 
     def _outside(self, point: Vec3) -> str:
         low, high = self.layout.flight_volume_m()

@@ -19,7 +19,9 @@ class FlightRecord:
         self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("CREATE TABLE IF NOT EXISTS flights (key TEXT PRIMARY KEY, state TEXT, result BLOB)")
-        self._db.execute("CREATE TABLE IF NOT EXISTS supply (id INTEGER PRIMARY KEY CHECK (id = 0), used INTEGER)")
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS supply (id INTEGER PRIMARY KEY CHECK (id = 0), used INTEGER)"
+        )
         self._db.execute("INSERT OR IGNORE INTO supply VALUES (0, 0)")
         self._lock = threading.Lock()
 

@@ -118,14 +118,19 @@ class PlannerActor:
         scene = None
         if self.actor.alive("vision"):
             try:
-                scene = self.actor.query(keys.VISION_SCENE, SceneRequest(stamp_ns=time.time_ns()), timeout_s=3.0)
+                scene = self.actor.query(
+                    keys.VISION_SCENE, SceneRequest(stamp_ns=time.time_ns()), timeout_s=3.0
+                )
             except QueryError as exc:
                 self.actor.log("warning", f"cannot ask vision for the pad, going by memory: {exc}")
         if scene is None or not scene.pad_found:
             return tuple(sorted(remembered))
         seen = {c for c in scene.cells if max(c) < grid}
         if seen != remembered:
-            self.actor.log("info", f"vision sees {len(seen)} block(s) on the pad; the planner remembered {len(remembered)}")
+            self.actor.log(
+                "info",
+                f"vision sees {len(seen)} block(s) on the pad; the planner remembered {len(remembered)}",
+            )
             self._on_pad = seen
         return tuple(sorted(seen))
 

@@ -1,0 +1,157 @@
+"""The drone actor's flight code on an in-memory vehicle (tests/fakes.py FakeDroneLink, whose
+magnet is passive like the sim's): the order of a pickup and a drop-off, the thrust check of what
+it carries, retries, the supply, the battery, the geofence, its record and its recovery."""
+
+from __future__ import annotations
+
+import pytest
+
+from llmdrone.actors.drone.mission import LINK_LOST, Drone
+from llmdrone.actors.drone.profile import PROFILES
+from llmdrone.actors.drone.record import FlightRecord
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
+from tests.fakes import FakeBus, FakeDroneLink, FakeNetwork
+
+LAYOUT = PadLayout(cells=4)
+
+
+def drone_with(tmp_path, link: FakeDroneLink | None = None, layout: PadLayout = LAYOUT):
+    network = FakeNetwork()
+    link = link or FakeDroneLink(layout=layout)
+    record = FlightRecord(tmp_path / "drone.sqlite")
+    return Drone(FakeBus("drone", network), link, layout, record, PROFILES["paper"]), link, network
+
+
+def target(action: int = 0, cell: m.Cell = (1, 2)) -> m.DroneTarget:
+    x, y = LAYOUT.cell_centre_m(cell)
+    return m.DroneTarget(build_id="b", action_id=action, drop_m=(x, y, 0.0))
+
+
+def points(link: FakeDroneLink) -> list[m.Vec3]:
+    return [c[1] for c in link.calls if c[0] == "go_to"]
+
+
+def test_a_placement_takes_off_picks_from_the_first_slot_and_lowers_the_block_onto_its_cell(tmp_path):
+    drone, link, network = drone_with(tmp_path)
+    result = drone.place(target())
+    assert result.ok, result.error
+    names = [c[0] for c in link.calls]
+    assert names[:2] == ["connect", "set_param"], "connects, then sets the thrust base"
+    assert names.index("takeoff") < names.index("go_to")
+    slot = LAYOUT.supply_slot_m(0)
+    lowest_at_slot = min(p[2] for p in points(link) if p[:2] == slot[:2])
+    assert lowest_at_slot == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m + 0.001), (
+        "magnet just over the block"
+    )
+    x, y, _ = target().drop_m
+    lowest_at_cell = min(p[2] for p in points(link) if p[:2] == (x, y))
+    assert lowest_at_cell == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m - 0.004), (
+        "block pressed onto the pad"
+    )
+    assert ("hover", PROFILES["paper"].swing_settle_s) in link.calls, "the swing settles before the drop"
+    assert not link.held, "the pad's magnet took the block"
+    assert [e.phase for e in network.of(keys.DRONE_EVENT)] == ["picked", "released", "clear"]
+    assert drone.supply().next_slot == 1
+
+
+def test_every_setpoint_stays_in_the_flight_volume(tmp_path):
+    drone, link, _ = drone_with(tmp_path)
+    for action, cell in enumerate([(0, 0), (3, 3), (0, 3)]):
+        assert drone.place(target(action, cell)).ok
+    assert all(LAYOUT.in_flight_volume(p) for p in points(link))
+
+
+def test_a_target_outside_the_flight_volume_is_refused_and_nothing_flies(tmp_path):
+    drone, link, _ = drone_with(tmp_path)
+    result = drone.place(m.DroneTarget(build_id="b", action_id=2, drop_m=(5.0, 0.1, 0.0)))
+    assert not result.ok and "outside the flight volume" in result.error
+    assert link.calls == []
+
+
+def test_a_missed_catch_is_retried_and_a_block_that_never_comes_fails_clearly(tmp_path):
+    drone, _link, network = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, misses=1))
+    assert drone.place(target()).ok
+    assert ("drone", "warning", "no block caught at supply slot 0 (try 1 of 3)") in network.logs
+    other = tmp_path / "other"
+    other.mkdir()
+    stubborn, _, _ = drone_with(other, FakeDroneLink(layout=LAYOUT, misses=9))
+    failed = stubborn.place(target(5))
+    assert (
+        not failed.ok
+        and "caught no block at supply slot" in failed.error
+        and "llmdrone drone refill" in failed.error
+    )
+
+
+def test_an_empty_supply_refuses_with_how_to_refill_and_a_refill_goes_on(tmp_path):
+    layout = PadLayout(cells=4, supply_slots=2)
+    drone, link, _ = drone_with(tmp_path, layout=layout)
+    assert drone.place(target(0, (0, 0))).ok and drone.place(target(1, (1, 1))).ok
+    flown = len(link.calls)
+    empty = drone.place(target(2, (2, 2)))
+    assert not empty.ok and "the supply is empty" in empty.error and "llmdrone drone refill" in empty.error
+    assert len(link.calls) == flown, "nothing flew"
+    assert drone.refill(m.SupplyRefill()).left == 2
+    assert drone.place(target(2, (2, 2))).ok
+
+
+def test_a_link_failure_fails_the_action_with_a_message_the_planner_sends_again(tmp_path):
+    drone, _, _network = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, fail_on="takeoff"))
+    result = drone.place(target())
+    assert not result.ok and result.error.startswith(LINK_LOST)
+    assert drone.record.state("b/0")[0] == "failed"
+
+
+def test_a_low_battery_refuses_to_take_off(tmp_path):
+    drone, link, _ = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, battery_v=3.5))
+    result = drone.place(target())
+    assert (
+        not result.ok and "battery is low (3.50 V)" in result.error and "replace the battery" in result.error
+    )
+    assert "takeoff" not in [c[0] for c in link.calls]
+
+
+def test_a_battery_that_runs_low_in_flight_lands_and_starts_nothing_new(tmp_path):
+    link = FakeDroneLink(layout=LAYOUT)
+    drone, _, network = drone_with(tmp_path, link)
+    link_state = link.state
+
+    def low_after_takeoff():
+        link.battery_low = link.flying or link.battery_low
+        return link_state()
+
+    link.state = low_after_takeoff
+    assert drone.place(target()).ok, "the action under way finishes"
+    assert not link.flying and link.calls[-1][0] == "land"
+    refused = drone.place(target(1, (2, 2)))
+    assert not refused.ok and "battery is low" in refused.error
+    assert any(level == "error" and "battery is low" in text for _, level, text in network.logs)
+
+
+def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_path):
+    drone, link, _ = drone_with(tmp_path)
+    assert drone.place(target(1)).ok
+    flown = len(link.calls)
+    again, _, _ = drone_with(tmp_path, link)  # a restarted actor, the same record
+    answer = again.place(target(1))
+    assert answer.ok and answer.from_record and len(link.calls) == flown
+
+
+def test_a_restarted_drone_settles_its_record(tmp_path):
+    drone, _, _ = drone_with(tmp_path)
+    drone.record.mark("b/3", "releasing")
+    drone.record.mark("b/4", "flying")
+    drone.settle_record()
+    assert drone.record.state("b/3")[0] == "done", "a block being let go counts as placed"
+    assert drone.record.state("b/4")[0] == "aborted", "anything else may fly again"
+
+
+def test_a_vehicle_found_in_the_air_leaves_its_block_in_the_tray_and_lands(tmp_path):
+    link = FakeDroneLink(layout=LAYOUT, held=True, flying=True, position_m=(0.0, 0.0, 0.1))
+    drone, _, _ = drone_with(tmp_path, link)
+    drone.ready()
+    tx, ty, _ = LAYOUT.tray_m
+    assert any(p[:2] == (tx, ty) for p in points(link)), "it went to the tray"
+    assert not link.held and not link.flying and link.calls[-1][0] == "land"
