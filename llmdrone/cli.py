@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, NoReturn
 from llmdrone.actors import registry
 from llmdrone.actors.planner.backends import BACKENDS
 from llmdrone.actors.planner.config import add_config_argument
-from llmdrone.deployment import deployment_specs
+from llmdrone.deployment import deployment_specs, fresh_sim_supply
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 
@@ -135,6 +135,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             verbose=args.verbose,
         )
+    fresh_sim_supply(supervisor.specs, supervisor.site)
     supervisor.start()
     return supervisor.run_until_stopped()
 

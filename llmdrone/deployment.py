@@ -203,8 +203,6 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
                 extra += ["--misplace-by", args.misplace_by]
         if name == "drone":
             extra += ["--uri", f"udp://127.0.0.1:{args.crtp_port}", "--profile", args.profile]
-            if "sim" in names:
-                extra.append("--supply-full")  # a sim starts with every slot full
         if name == "planner" and args.planner_config:
             extra += ["--planner-config", str(args.planner_config)]
         if name == "recorder":
@@ -213,6 +211,19 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
             extra += ["--output", str(record_to), "--this-site-only"]
         specs.append(ActorSpec(name, extra))
     return specs
+
+
+def fresh_sim_supply(specs: list[ActorSpec], site: str) -> None:
+    """A sim starts with every supply slot full, so when this host starts one beside the drone,
+    the drone's record of emptied slots starts again too. Restarts of either keep the record."""
+    from llmdrone.actors.drone.record import FlightRecord
+    from llmdrone.actors.runtime import state_dir
+
+    names = {spec.name for spec in specs}
+    if {"sim", "drone"} <= names:
+        path = state_dir(site) / "drone.sqlite"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        FlightRecord(path).refill()
 
 
 def default_recording() -> Path:

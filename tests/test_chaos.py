@@ -31,12 +31,11 @@ SEED = 7
 
 
 def chaos_file(hosts: Hosts, folder: Path, site: str) -> Path:
-    path = deployment_for(hosts, folder, grid=10)
+    pad = folder / "pad.toml"
+    pad.write_text(f"supply_slots = {BLOCKS}\n")  # the whole build from one full supply
+    sim = ("--speed", "3", "--fps", "10", "--pad", str(pad))
+    path = deployment_for(hosts, folder, grid=10, sim=sim, drone=("--pad", str(pad), "--profile", "fast"))
     text = re.sub(r'^site = "[^"]*"', f'site = "{site}"', path.read_text(), flags=re.M)
-    text = text.replace(
-        'actors = ["sim", "coordsync", "drone"]',
-        'actors = ["sim", "coordsync", "drone"]\noptions = { sim = ["--speed", "3", "--fps", "10"] }',
-    )
     path = folder / f"{site}.toml"
     path.write_text(text)
     return path

@@ -19,11 +19,23 @@ DEPLOY = Path(__file__).parents[1] / "deploy"
 HOSTS = ["drone", "gpu", "laptop"]
 
 
-def deployment_for(hosts: Hosts, folder: Path, grid: int = 4) -> Path:
+def deployment_for(
+    hosts: Hosts,
+    folder: Path,
+    grid: int = 4,
+    sim: tuple[str, ...] = ("--speed", "2", "--fps", "10"),
+    drone: tuple[str, ...] = ("--profile", "fast"),
+) -> Path:
+    """The shipped three-host file at this test's addresses, with the sim's and the drone's
+    options of a test: twice real time, the fast flight profile."""
     text = (DEPLOY / "three-hosts.toml").read_text()
     for name in HOSTS:
         text = re.sub(rf'(\[hosts\.{name}\]\naddress = )"[^"]*"', rf'\1"{hosts.address[name]}"', text)
     text = re.sub(r"^grid = \d+", f"grid = {grid}", text, flags=re.M)
+    line = 'actors = ["sim", "coordsync", "drone"]'
+    assert line in text, "the drone host of the shipped file runs the sim, coordsync and the drone"
+    options = f"options = {{ sim = {json.dumps(list(sim))}, drone = {json.dumps(list(drone))} }}"
+    text = text.replace(line, f"{line}\n{options}")
     path = folder / "three-hosts.toml"
     path.write_text(text)
     return path

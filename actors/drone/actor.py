@@ -42,12 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="passive (the paper's), or switchable through the param magnet.active",
     )
     parser.add_argument(
-        "--supply-full",
-        action="store_true",
-        help="every supply slot holds a block now (as when a sim starts); otherwise the drone "
-        "goes on from the slots it remembers emptying",
-    )
-    parser.add_argument(
         "--connect-timeout", type=float, default=5.0, help="seconds to wait for the Crazyflie (default 5)"
     )
 
@@ -67,8 +61,6 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
     link = CflibLink(args.uri, state_dir(actor.site) / "cflib-cache", connect_timeout_s=args.connect_timeout)
     drone = Drone(actor, link, layout, record, profile_of(args.profile), args.magnet)
     drone.settle_record()
-    if args.supply_full:
-        record.refill()
     actor.serve(keys.DRONE_PLACE, drone.place)
     actor.serve(keys.DRONE_REFILL, drone.refill)
     threading.Thread(target=_watch, args=(actor, drone), name="drone-watch", daemon=True).start()

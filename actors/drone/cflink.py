@@ -140,6 +140,8 @@ class CflibLink:
                 f"the Lighthouse deck sees no usable base stations (lighthouse.status {status:.0f}): "
                 "check that they are powered and calibrated (cfclient's Lighthouse tab)"
             )
+        if self.state().flying:
+            return  # found in the air (a restart, a lost link): the drone must land it, not check it
         self._reset_estimator()
         volts = self.state().battery_v
         if volts < 3.7:
@@ -318,6 +320,10 @@ class CflibLink:
     def close(self) -> None:
         cf, self._cf = self._cf, None
         if cf is not None:
+            if cf.link is not None:
+                # cflib's close_link sends a zero-thrust setpoint, which stops the motors of a
+                # drone that may still be in the air; closing the driver first keeps it unsent.
+                cf.link.close()
             cf.close_link()
         with self._data:
             self._latest, self._latest_at = {}, 0.0

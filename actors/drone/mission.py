@@ -197,7 +197,8 @@ class Drone:
         self._descend((x, y, drop_z))
         if self.magnet == "switchable":
             self.link.set_param("magnet.active", 0)
-        self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s)
+        # Settled, so that the thrust says what hangs under the drone and not how it climbs.
+        self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
         if self._holding():
             raise FlightError(
                 f"the block is still under the drone after the drop-off at {_fmt(target.drop_m)}: "
@@ -224,7 +225,12 @@ class Drone:
             # A caught block makes the drone sag until its thrust integrator catches up, as the
             # firmware's own comment on posCtlPid.thrustBase warns: climb back to cruise height
             # before flying on, so that the block clears whatever is on the pad.
-            self._fly_to((sx, sy, p.cruise_z_m), speed=p.vertical_speed_m_s, settle_s=p.climb_timeout_s)
+            self._fly_to(
+                (sx, sy, p.cruise_z_m),
+                speed=p.vertical_speed_m_s,
+                settle_s=p.climb_timeout_s,
+                tolerance_m=p.settle_tolerance_m,
+            )
             if self._holding():
                 return
             self.actor.log(

@@ -1,0 +1,260 @@
+"""Builds that fly through stock cflib over UDP, as the hardware is flown, with each actor its own
+process: one per error preset, and one for each fault the drone must meet cleanly: a link cut
+mid-flight, a plan that asks for a point outside the flight volume, a flat battery, an empty
+supply and a missed pickup."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO
+
+import pytest
+
+from llmdrone.client import follow_build
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
+from tests.conftest import actor, free_endpoint, free_udp_port, llmdrone, llmdrone_up
+
+pytestmark = pytest.mark.integration
+
+CORE = ("vision", "planner", "coordsync", "recorder")
+FAST = ("--profile", "fast")
+
+
+class Processes:
+    """Actors started one by one, each with the options a test needs; all stopped at the end."""
+
+    def __init__(self, router: str, site: str, logs: Path) -> None:
+        self.router, self.site, self.logs = router, site, logs
+        self.running: dict[str, subprocess.Popen[bytes]] = {}
+        self.outputs: list[IO[bytes]] = []
+        logs.mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, *args: str) -> None:
+        command = [sys.executable, "-m", "llmdrone", "actor", name, "--connect", self.router]
+        command += ["--site", self.site, *args]
+        if name == "recorder":
+            command += ["--output", str(self.logs / "build.mcap")]
+        log = (self.logs / f"{name}.log").open("wb")
+        self.outputs.append(log)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.running[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text(errors="replace")
+
+    def stop(self) -> None:
+        for name in ("drone", *[n for n in self.running if n != "drone"]):  # the drone lands first
+            process = self.running.get(name)
+            if process is not None and process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+                try:
+                    process.wait(20)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+        for output in self.outputs:
+            output.close()
+
+
+@contextmanager
+def system(
+    router: str,
+    site: str,
+    logs: Path,
+    grid: int = 4,
+    sim: tuple[str, ...] = (),
+    drone: tuple[str, ...] = (),
+    ports: tuple[int, int] | None = None,
+    skip: tuple[str, ...] = (),
+) -> Iterator[Processes]:
+    """A sim deployment, actor by actor: the sim's Crazyflie on a free UDP port, and the drone
+    flying it there; ports gives both, where a test puts something between them."""
+    port = free_udp_port()
+    sim_port, drone_port = ports or (port, port)
+    p = Processes(router, site, logs)
+    grid_args = ("--grid", str(grid))
+    try:
+        p.start("sim", *grid_args, "--crtp-port", str(sim_port), "--speed", "2", "--fps", "10", *sim)
+        for name in CORE:
+            if name not in skip:
+                p.start(name, *grid_args)
+        uri = f"udp://127.0.0.1:{drone_port}"
+        p.start("drone", *grid_args, "--uri", uri, *FAST, *drone)
+        yield p
+    finally:
+        p.stop()
+
+
+def build(router: str, site: str, text: str, grid: int = 4, timeout_s: float = 150) -> m.BuildResult:
+    with actor("cli", router, site) as cli:
+        assert cli.wait_for(["sim", "vision", "planner", "coordsync", "drone"], 60) == []
+        return follow_build(cli, text, grid, out=io.StringIO(), timeout_s=timeout_s)
+
+
+def last_truth(router: str, site: str) -> m.SimTruth:
+    got: list[m.SimTruth] = []
+    with actor("probe", router, site) as probe:
+        probe.subscribe(keys.SIM_TRUTH, got.append)
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.1)
+    assert got, "the sim publishes its truth"
+    return got[-1]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("preset", ["ideal", "lab", "windy"])
+def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset):
+    mcap = tmp_path / "build.mcap"
+    args = ("--grid", "4", "--preset", preset, "--seed", "2", "--record", str(mcap))
+    endpoint = free_endpoint()
+    with llmdrone_up(endpoint, site, tmp_path / "logs", *args):
+        result = build(endpoint, site, "a 2 by 1 rectangle", timeout_s=240)
+        truth = last_truth(endpoint, site)
+    assert result.ok, result.error
+    assert truth.blocks_on_pad == result.final_cells, "vision sees what the sim holds"
+    if preset == "ideal":
+        assert result.misplaced == 0 and result.iou_final == 1.0
+    drone_log = (tmp_path / "logs" / "drone.log").read_text()
+    assert "connected to the Crazyflie at udp://127.0.0.1:" in drone_log
+
+
+class Radio:
+    """A UDP relay between the drone and the sim's Crazyflie that a test can cut, as a radio
+    link drops when the drone flies out of range or the dongle is pulled."""
+
+    def __init__(self, sim_port: int) -> None:
+        self.sim = ("127.0.0.1", sim_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.upstream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.upstream.settimeout(0.05)
+        self.client: tuple[str, int] | None = None
+        self.cut = threading.Event()
+        self.stopping = threading.Event()
+        self.threads = [threading.Thread(target=f, daemon=True) for f in (self._up, self._down)]
+        for t in self.threads:
+            t.start()
+
+    def _up(self) -> None:
+        while not self.stopping.is_set():
+            try:
+                data, self.client = self.sock.recvfrom(64)
+            except TimeoutError:
+                continue
+            if not self.cut.is_set():
+                self.upstream.sendto(data, self.sim)
+
+    def _down(self) -> None:
+        while not self.stopping.is_set():
+            try:
+                data = self.upstream.recv(64)
+            except (TimeoutError, ConnectionRefusedError):
+                continue
+            if not self.cut.is_set() and self.client is not None:
+                self.sock.sendto(data, self.client)
+
+    def close(self) -> None:
+        self.stopping.set()
+        for t in self.threads:
+            t.join(2)
+        self.sock.close()
+        self.upstream.close()
+
+
+@pytest.mark.timeout(300)
+def test_a_link_cut_mid_flight_fails_the_action_cleanly_and_the_build_goes_on(router, site, tmp_path):
+    sim_port = free_udp_port()
+    radio = Radio(sim_port)
+    try:
+        with (
+            system(router, site, tmp_path / "logs", ports=(sim_port, radio.port)) as p,
+            actor("watch", router, site) as watch,
+        ):
+            flying = threading.Event()
+            watch.subscribe(keys.DRONE_STATE, lambda s: s.flying and flying.set())
+
+            def cut_once() -> None:
+                if flying.wait(120):
+                    time.sleep(1.0)
+                    radio.cut.set()
+                    time.sleep(3.0)
+                    radio.cut.clear()
+
+            cutter = threading.Thread(target=cut_once, daemon=True)
+            cutter.start()
+            result = build(router, site, "a 2 by 1 rectangle", timeout_s=240)
+            cutter.join(5)
+            drone_log = p.log("drone")
+            planner_log = p.log("planner")
+    finally:
+        radio.close()
+    assert flying.is_set() and not radio.cut.is_set(), "the cut happened, in flight"
+    assert "the link to the vehicle" in drone_log and "was lost" in drone_log
+    assert "sending it again" in planner_log, "the planner sent the action again after the reconnect"
+    assert result.ok, result.error
+
+
+@pytest.mark.timeout(180)
+def test_a_plan_that_asks_for_a_point_outside_the_flight_volume_is_refused(router, site, tmp_path):
+    with system(router, site, tmp_path / "logs", skip=("coordsync",)) as p:
+        # A coordsync that believes the pad is 2 m away sends targets no drone may fly to.
+        p.start("coordsync", "--grid", "4", "--pad-origin", "2.0,0,0")
+        result = build(router, site, "a 1 by 1 square at (1, 1)")
+        truth = last_truth(router, site)
+    assert not result.ok and "outside the flight volume" in result.error
+    assert truth.drone_m[2] < 0.01 and truth.supply_left == 15, "the drone never took off"
+
+
+@pytest.mark.timeout(180)
+def test_a_flat_battery_keeps_the_drone_on_the_ground_and_says_why(router, site, tmp_path):
+    with system(router, site, tmp_path / "logs", sim=("--battery", "0.06")) as p:
+        result = build(router, site, "a 1 by 1 square at (1, 1)", timeout_s=120)
+        truth = last_truth(router, site)
+        drone_log = p.log("drone")
+    assert not result.ok and "battery" in result.error and "charge or replace it" in result.error
+    assert truth.drone_m[2] < 0.01 and truth.blocks_on_pad == []
+    assert "the battery is at 3." in drone_log
+
+
+@pytest.mark.timeout(240)
+def test_an_empty_supply_stops_the_build_and_says_how_to_refill(router, site, tmp_path):
+    pad = tmp_path / "pad.toml"
+    pad.write_text("supply_slots = 2\n")
+    pad_args = ("--pad", str(pad))
+    with system(router, site, tmp_path / "logs", sim=pad_args, drone=pad_args):
+        result = build(router, site, "a 3 by 1 rectangle")
+        assert (
+            not result.ok
+            and "the supply is empty" in result.error
+            and "llmdrone drone refill" in result.error
+        )
+        assert result.placed == 2
+        assert last_truth(router, site).supply_left == 0
+        refill = llmdrone("drone", "refill", "--connect", router, "--site", site, timeout=60)
+        assert refill.returncode == 0, refill.stderr
+        assert "2 of 2 supply slots" in refill.stdout
+        assert last_truth(router, site).supply_left == 2, "the sim's slots were refilled too"
+
+
+@pytest.mark.timeout(180)
+def test_a_missed_pickup_is_tried_again_and_the_build_succeeds(router, site, tmp_path):
+    with system(router, site, tmp_path / "logs", sim=("--miss-pickup", "1")) as p:
+        result = build(router, site, "a 1 by 1 square at (2, 2)")
+        drone_log = p.log("drone")
+    assert result.ok, result.error
+    assert result.final_cells == [(2, 2)]
+    assert "no block caught at supply slot 0 (try 1 of 3)" in drone_log
