@@ -37,6 +37,8 @@ LOG_TYPES = {
     "FP16": (0x08, "<e"),
 }
 LOG_FORMATS = {type_id: fmt for type_id, fmt in LOG_TYPES.values()}
+FP16_OVERFLOW = 65520.0
+"""The smallest magnitude that rounds to infinity in IEEE half precision."""
 PARAM_TYPES = {
     "int8_t": (0x00, "<b"),
     "int16_t": (0x01, "<h"),
@@ -366,13 +368,16 @@ class Crazyflie:
             v.stop()
         elif command in (HL_TAKEOFF, HL_LAND):
             _, height, yaw, current_yaw, duration = struct.unpack("<Bff?f", p.data[1:])
+            _finite(height, yaw, duration)
             fly = v.takeoff if command == HL_TAKEOFF else v.land
             fly(height, None if current_yaw else yaw, duration)
         elif command == HL_GO_TO_2:
             _, relative, linear, x, y, z, yaw, duration = struct.unpack("<BBBfffff", p.data[1:])
+            _finite(x, y, z, yaw, duration)
             v.go_to((x, y, z, yaw), duration, relative=bool(relative), linear=bool(linear))
         elif command == HL_GO_TO:
             _, relative, x, y, z, yaw, duration = struct.unpack("<BBfffff", p.data[1:])
+            _finite(x, y, z, yaw, duration)
             v.go_to((x, y, z, yaw), duration, relative=bool(relative), linear=False)
         return []
 
@@ -421,8 +426,25 @@ class Crazyflie:
         return []
 
 
+def _finite(*values: float) -> None:
+    """A NaN or infinite setpoint would turn the vehicle's state (position, battery) into NaN for
+    good; such a packet is dropped as malformed."""
+    if not all(math.isfinite(value) for value in values):
+        raise ValueError(f"a high-level command with a non-finite value: {values}")
+
+
 def _cast(type_id: int, value: float) -> float | int:
-    return value if LOG_FORMATS[type_id] in ("<f", "<e") else round(value)
+    """A value as a log block fetches it. As the firmware's log.c, an integer type keeps the low
+    bytes of the value, so a value wider than the fetch type wraps rather than fails to pack (a
+    struct.error here would end the CRTP thread); FP16 overflows to infinity, as IEEE half does."""
+    fmt = LOG_FORMATS[type_id]
+    if fmt == "<f":
+        return value
+    if fmt == "<e":
+        return value if abs(value) < FP16_OVERFLOW else math.copysign(math.inf, value)
+    bits = 8 * struct.calcsize(fmt)
+    low = round(value) & ((1 << bits) - 1)
+    return low - (1 << bits) if fmt.islower() and low >> (bits - 1) else low
 
 
 def _cast_param(ctype: str, value: float) -> float | int:
