@@ -557,3 +557,5 @@ def setup_logging(verbose: bool = False) -> None:
         datefmt="%H:%M:%S",
         stream=sys.stderr,
     )
+    # cflib narrates every connection step at INFO; its warnings and errors are what matter here.
+    logging.getLogger("cflib").setLevel(logging.DEBUG if verbose else logging.WARNING)

@@ -19,6 +19,7 @@ from typing import IO
 
 import zenoh
 
+from llmdrone.actors import registry
 from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
 from llmdrone.deployment import ActorSpec
 from llmdrone.net import is_loopback
@@ -163,8 +164,10 @@ class Supervisor:
         if self._watcher.is_alive():
             self._watcher.join()
         children = list(self.children.values())
-        self._terminate([c for c in children if c.spec.name != "recorder"])
-        self._terminate([c for c in children if c.spec.name == "recorder"])
+        # The drone first, so that it lands while the sim still flies its vehicle; the recorder
+        # last, so that it writes down how everything else stopped.
+        for first in ({"drone"}, set(registry.NAMES) - {"drone", "recorder"}, {"recorder"}):
+            self._terminate([c for c in children if c.spec.name in first])
         self.children.clear()
         if self._router is not None:
             self._router.close()

@@ -165,13 +165,21 @@ class FoxgloveViews:
                     },
                 )
             )
-        elif isinstance(msg, m.SimTruth | m.DroneEvent):
-            where = msg.drone_m if isinstance(msg, m.SimTruth) else msg.position_m
+        elif isinstance(msg, m.DroneState) and msg.connected:
+            # Where the drone believes it is (its Lighthouse estimate); the sim's truth is beside it.
             out.append(
                 View(
                     _topic(site, "tf"),
                     "foxglove.FrameTransform",
-                    _transform(msg.stamp_ns, "world", "drone", where),
+                    _transform(msg.stamp_ns, "world", "drone", msg.position_m),
+                )
+            )
+        elif isinstance(msg, m.SimTruth):
+            out.append(
+                View(
+                    _topic(site, "tf"),
+                    "foxglove.FrameTransform",
+                    _transform(msg.stamp_ns, "world", "drone_truth", msg.drone_m),
                 )
             )
         elif isinstance(msg, m.Plan):

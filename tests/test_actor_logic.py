@@ -190,6 +190,12 @@ def test_foxglove_views_of_each_message():
     assert len(observed.message["entities"][0]["cubes"]) == 2, "observed blocks accumulate"
     assert views.views("lab", m.Observation(build_id="b", action_id=9, stamp_ns=9, pad_found=False, cell=None,
                                             changed_px=0), 9) == []  # fmt: skip
+    state = m.DroneState(stamp_ns=10, uri="udp://x", connected=True, position_m=(0.1, 0.2, 0.3))
+    (pose,) = views.views("lab", state, 10)
+    assert pose.topic == "/lab/tf" and pose.message["child_frame_id"] == "drone"
+    assert pose.message["translation"] == {"x": 0.1, "y": 0.2, "z": 0.3}
+    truth = m.SimTruth(stamp_ns=11, blocks_on_pad=[], drone_m=(0.0, 0.1, 0.0), carrying=False)
+    assert views.views("lab", truth, 11)[0].message["child_frame_id"] == "drone_truth"
 
 
 def test_key_filters_include_and_exclude():
