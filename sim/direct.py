@@ -69,9 +69,6 @@ class DirectLink:
             samples.append(self.vehicle.thrust_units)
         return float(np.mean(samples))
 
-    def get_param(self, name: str) -> float:
-        return float(self._param(name).read())
-
     def set_param(self, name: str, value: float) -> None:
         write = self._param(name).write
         assert write is not None, f"{name} is read-only"

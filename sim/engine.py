@@ -55,6 +55,8 @@ class Sim:
             ),
         )
         self.links = [self._serve(i, drone) for i, drone in enumerate(self.world.drones)]
+        self._refills = 0
+        """Refills asked for by the queryable's thread, done by the sim's."""
 
     def _serve(self, index: int, drone: Drone) -> UdpLink:
         firmware = Crazyflie(drone.vehicle, magnet_params(drone))
@@ -95,7 +97,6 @@ class Sim:
         steps = seq = 0
         start = time.monotonic()
         next_frame = next_truth = 0.0
-        self._refills = 0
         while not self.actor.stopping:
             now = time.monotonic() - start
             due = min(int(now * speed * PHYSICS_HZ) - steps, PHYSICS_HZ // 4)

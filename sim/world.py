@@ -43,6 +43,8 @@ MAGNET_HOLD_N = 0.5
 STRING_STIFFNESS_N_M = 30.0
 """The tether stretches about 1.6 mm under a 5 g block."""
 STRING_DAMPING_N_S_M = 0.4
+HELD_SPIN_DAMPING = 0.95
+"""pybullet's angular damping of a held block (its default is 0.04)."""
 
 MagnetKind = Literal["passive", "switchable"]
 
@@ -315,6 +317,8 @@ class World:
         )
 
     def _attach(self, drone: Drone, block: Block) -> None:
+        # Two flat magnets face to face resist twisting: a held block barely spins on its string.
+        p.changeDynamics(block.body, -1, angularDamping=HELD_SPIN_DAMPING, physicsClientId=self.client)
         block.held_by, block.slot = self.drones.index(drone), None
         drone.held = block
         drone.pickups += 1
@@ -325,6 +329,7 @@ class World:
 
     def _let_go(self, drone: Drone, on_magnet: bool = True) -> None:
         assert drone.held is not None
+        p.changeDynamics(drone.held.body, -1, angularDamping=0.04, physicsClientId=self.client)
         drone.held.held_by = None
         drone.held.on_magnet = on_magnet
         drone.held.placed_at_s = self.t_s

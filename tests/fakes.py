@@ -143,9 +143,6 @@ class FakeDroneLink:
     def mean_thrust(self, window_s: float) -> float:
         return 36000.0 * (1 + self.layout.block_kg / 0.0297 if self.held else 1.0)
 
-    def get_param(self, name: str) -> float:
-        return 0.0
-
     def set_param(self, name: str, value: float) -> None:
         self._do("set_param", name, value)
 

@@ -279,10 +279,6 @@ class CflibLink:
         self._wait(duration_s + 0.3)
         self._hl().stop()
 
-    def get_param(self, name: str) -> float:
-        self._check_link()
-        return self._param(name)
-
     def set_param(self, name: str, value: float) -> None:
         self._check_link()
         try:

@@ -188,26 +188,39 @@ class Drone:
         self._event(target, "picked", above_slot)
 
         x, y, z = target.drop_m
-        # Hover over the cell until the block stops swinging: let go while it swings, and it
-        # lands ahead of the drone, where the swing carried it.
-        self._fly_to((x, y, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
-        self.link.hover(p.swing_settle_s)
         drop_z = z + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m
         self.record.mark(key, "releasing")
-        self._descend((x, y, drop_z))
-        if self.magnet == "switchable":
-            self.link.set_param("magnet.active", 0)
-        # Settled, so that the thrust says what hangs under the drone and not how it climbs.
-        self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
-        if self._holding():
-            raise FlightError(
-                f"the block is still under the drone after the drop-off at {_fmt(target.drop_m)}: "
-                "the pad's magnet did not take it"
-            )
+        self._drop((x, y, drop_z), target)
         self._event(target, "released", (x, y, drop_z))
         clear = self._above(self.layout.home_m)
         self._fly_to(clear)
         self._event(target, "clear", clear)
+
+    def _drop(self, point: Vec3, target: DroneTarget) -> None:
+        """Lower the block onto its cell until the pad's magnet takes it. A block that comes down
+        on a neighbour's edge stays on the drone: it is tried again, a bounded number of times."""
+        p = self.profile
+        x, y, _ = point
+        for attempt in range(1, p.drop_tries + 1):
+            # Hover over the cell until the block stops swinging: let go while it swings, and it
+            # lands ahead of the drone, where the swing carried it.
+            self._fly_to((x, y, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
+            self.link.hover(p.swing_settle_s)
+            self._descend(point)
+            if self.magnet == "switchable":
+                self.link.set_param("magnet.active", 0)
+            # Settled, so that the thrust says what hangs under the drone and not how it climbs.
+            self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
+            if not self._holding():
+                return
+            self.actor.log(
+                "warning",
+                f"the pad did not take the block at {_fmt(target.drop_m)} (try {attempt} of {p.drop_tries})",
+            )
+        raise FlightError(
+            f"the block is still under the drone after {p.drop_tries} drop-offs at {_fmt(target.drop_m)}: "
+            "the pad's magnet did not take it; is something in the way?"
+        )
 
     def _pick(self, slot: int) -> None:
         """Come down on the slot's block until the magnet catches it; try a bounded number of

@@ -52,6 +52,7 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     hold_check_s: float = 0.4
     """How long the thrust is averaged over to tell whether a block hangs under the drone."""
     pickup_tries: int = 3
+    drop_tries: int = 2
     idle_land_s: float = 10.0
     """Land at home after this long with nothing to fly."""
     min_takeoff_v: float = 3.7
