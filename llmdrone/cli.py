@@ -209,7 +209,7 @@ def cmd_drone_refill(args: argparse.Namespace) -> int:
     from llmdrone.actors.runtime import QueryError
     from llmdrone.schemas.messages import SupplyRefill
 
-    request = SupplyRefill(slots=args.slots)
+    request = SupplyRefill()
     with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
         try:
             supply = actor.query(keys.DRONE_REFILL, request, timeout_s=10)
@@ -346,9 +346,7 @@ def _deployment_arguments(
         "--misplace-by",
         default=misplace_by,
         metavar="DX,DY",
-        help="cells to miss by (default: "
-        + (misplace_by or "one cell, in a direction chosen by --seed")
-        + ")",
+        help=f"cells the sim misses by (default {misplace_by or '0,1'})",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sim's errors")
     parser.add_argument(
@@ -636,9 +634,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="the supply's pickup slots hold blocks again",
         description="After putting blocks back in the supply's pickup slots, tell the drone, so "
         "that it takes them from the first slot again. In the sim, the sim's slots are refilled too.",
-    )
-    refill.add_argument(
-        "--slots", type=int, default=0, metavar="N", help="how many slots hold a block now (default: all)"
     )
     refill.add_argument(
         "--wait", type=float, default=10.0, help="seconds to wait for the drone actor (default 10)"

@@ -196,6 +196,8 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
     specs = []
     for name in names:
         extra = ["--grid", str(args.grid)] if registry.ACTORS[name].takes_grid else []
+        if registry.ACTORS[name].takes_grid and args.pad:
+            extra += ["--pad", str(args.pad)]
         if name == "sim":
             extra += ["--seed", str(args.seed), "--misplace", str(args.misplace), "--preset", args.preset]
             extra += ["--crtp-port", str(args.crtp_port), "--speed", str(args.speed)]

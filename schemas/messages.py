@@ -240,10 +240,7 @@ class DroneState(Message, frozen=True):
 
 
 class SupplyRefill(Message, frozen=True):
-    """Operator to the drone (and the sim): the supply's pickup slots are full again."""
-
-    slots: int = 0
-    """How many slots hold a block now; 0 means all of them."""
+    """Operator to the drone (and the sim): every pickup slot of the supply holds a block again."""
 
 
 class SupplyState(Message, frozen=True):

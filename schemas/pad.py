@@ -11,6 +11,8 @@ from pathlib import Path
 
 import msgspec
 
+from llmdrone.errors import LlmDroneError
+
 from .messages import Cell, Vec3
 
 DRONE_BODY_M: Vec3 = (0.092, 0.092, 0.03)
@@ -20,7 +22,7 @@ FLIGHT_MARGIN_M = 0.15
 FLIGHT_CEILING_M = 0.6
 
 
-class PadFileError(ValueError):
+class PadFileError(LlmDroneError):
     """A pad file that cannot be read or describes an impossible pad."""
 
 

@@ -81,7 +81,7 @@ class Drone:
             return self._refuse(
                 target,
                 f"the supply is empty: all {self.layout.supply_slots} pickup slots are used. Put a block "
-                "back in each slot, then run `llmdrone drone refill`; the build goes on from there",
+                "back in each slot, run `llmdrone drone refill`, then send the build again",
             )
         with self._lock:
             self.record.mark(key, "flying")
@@ -101,10 +101,8 @@ class Drone:
             return result
 
     def refill(self, request: SupplyRefill) -> SupplyState:
-        slots = self.layout.supply_slots
-        full = request.slots or slots
-        self.record.refill(used=slots - min(full, slots))
-        self.actor.log("info", f"supply refilled: {full} of {slots} slots hold a block")
+        self.record.refill()
+        self.actor.log("info", f"supply refilled: all {self.layout.supply_slots} slots hold a block")
         return self.supply()
 
     def supply(self) -> SupplyState:
@@ -182,8 +180,10 @@ class Drone:
         if not self.link.state().flying:
             self._takeoff()
         slot = self.record.slots_used()
-        self._pick(slot)
+        # The slot counts as used from the moment the drone goes for its block: if this actor
+        # dies now, the block may be under the drone, and a restart leaves it in the tray.
         self.record.use_slot()
+        self._pick(slot)
         above_slot = self._above(self.layout.supply_slot_m(slot))
         self._event(target, "picked", above_slot)
 

@@ -51,6 +51,6 @@ class FlightRecord:
         with self._lock:
             self._db.execute("UPDATE supply SET used = used + 1")
 
-    def refill(self, used: int = 0) -> None:
+    def refill(self) -> None:
         with self._lock:
-            self._db.execute("UPDATE supply SET used = ?", (used,))
+            self._db.execute("UPDATE supply SET used = 0")
