@@ -63,7 +63,7 @@ REGISTRY: tuple[ActorEntry, ...] = (
     ActorEntry(
         "drone",
         "llmdrone.actors.drone",
-        "flies pickups and drop-offs",
+        "flies a Crazyflie, real or simulated, through cflib: pickups and drop-offs",
         takes_grid=True,
         in_sim_deployment=True,
     ),

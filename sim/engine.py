@@ -46,6 +46,7 @@ class Sim:
             magnet=args.magnet,
             faults=faults,
             battery_charge=args.battery,
+            battery_ah=args.battery_mah / 1000,
         )
         self.renderer = Renderer(
             layout,

@@ -142,6 +142,7 @@ class World:
         magnet: MagnetKind = "passive",
         faults: Faults | None = None,
         battery_charge: float = 1.0,
+        battery_ah: float = 0.25,
     ) -> None:
         self.layout = layout
         self.faults = faults or Faults()
@@ -154,7 +155,9 @@ class World:
         self.blocks: list[Block] = []
         self.refill()
         self.drones = [
-            self._drone(i, errors or Errors(), random.Random(seed * 1000 + i), magnet, battery_charge)
+            self._drone(
+                i, errors or Errors(), random.Random(seed * 1000 + i), magnet, battery_charge, battery_ah
+            )
             for i in range(drones)
         ]
         self.t_s = 0.0
@@ -223,12 +226,19 @@ class World:
         return added
 
     def _drone(
-        self, index: int, errors: Errors, rng: random.Random, magnet: MagnetKind, charge: float
+        self,
+        index: int,
+        errors: Errors,
+        rng: random.Random,
+        magnet: MagnetKind,
+        charge: float,
+        capacity_ah: float,
     ) -> Drone:
         hx, hy, hz = self.layout.home_m
         home = (hx, hy + 0.12 * index, hz)
         vehicle = Vehicle(position_m=np.array(home, float), errors=errors, rng=rng)
         vehicle.battery.charge = charge
+        vehicle.battery.capacity_ah = capacity_ah
         drone = Drone(vehicle, home, magnet=magnet, magnet_on=magnet == "passive")
         drone.body = self._box(DRONE_BODY_M, DRONE_COLOUR, home, mass=0.0)
         return drone

@@ -33,7 +33,8 @@ SEED = 7
 def chaos_file(hosts: Hosts, folder: Path, site: str) -> Path:
     pad = folder / "pad.toml"
     pad.write_text(f"supply_slots = {BLOCKS}\n")  # the whole build from one full supply
-    sim = ("--speed", "3", "--fps", "10", "--pad", str(pad))
+    # A 20-block build flies longer than the stock battery's 7 minutes: the test's drone has two.
+    sim = ("--speed", "3", "--fps", "10", "--pad", str(pad), "--battery-mah", "600")
     path = deployment_for(hosts, folder, grid=10, sim=sim, drone=("--pad", str(pad), "--profile", "fast"))
     text = re.sub(r'^site = "[^"]*"', f'site = "{site}"', path.read_text(), flags=re.M)
     path = folder / f"{site}.toml"
