@@ -43,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="CHARGE",
         help="state of charge at start, 0 to 1 (default 1)",
     )
+    crazyflie.add_argument(
+        "--battery-mah",
+        type=float,
+        default=250.0,
+        help="battery capacity; the stock 250 mAh hovers about 7 minutes (default 250)",
+    )
     world = parser.add_argument_group("errors")
     world.add_argument(
         "--preset",
