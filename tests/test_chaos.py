@@ -32,7 +32,9 @@ SEED = 7
 
 def chaos_file(hosts: Hosts, folder: Path, site: str) -> Path:
     pad = folder / "pad.toml"
-    pad.write_text(f"supply_slots = {BLOCKS}\n")  # the whole build from one full supply
+    # The whole build from one full supply, with spares: a drone killed holding a block leaves
+    # it in the tray when it comes back, and that block is gone from the supply.
+    pad.write_text(f"supply_slots = {BLOCKS + 5}\n")
     # A 20-block build flies longer than the stock battery's 7 minutes: the test's drone has two.
     sim = ("--speed", "3", "--fps", "10", "--pad", str(pad), "--battery-mah", "600")
     path = deployment_for(hosts, folder, grid=10, sim=sim, drone=("--pad", str(pad), "--profile", "fast"))
