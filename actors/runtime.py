@@ -240,6 +240,13 @@ class Actor:
         self._liveliness = self.session.liveliness().declare_subscriber(
             keys.liveliness("*", site), self._on_liveliness, history=True
         )
+        # What this actor keeps is published through caches declared now, before anything is said:
+        # a recorder that starts at the same moment then finds the cache, and the first plan of a
+        # build, seconds later, is in it, instead of racing the cache's own declaration.
+        for topic in keys.TOPICS:
+            if topic.keep and topic.actor == name:
+                key = topic.key(site)
+                self._publishers[key] = self._declare_publisher(key, topic.keep)
         self._token = self.session.liveliness().declare_token(keys.liveliness(name, site))
 
     # --- publish and subscribe ---------------------------------------------------------------------
