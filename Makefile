@@ -43,6 +43,8 @@ bench: $(INSTALLED)
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/planner.py
 	$(BIN)/python bench/recorder.py
+	$(BIN)/python bench/sim.py
+	$(BIN)/python bench/render.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache .typecheck
