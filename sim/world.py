@@ -43,6 +43,10 @@ MAGNET_HOLD_N = 0.5
 STRING_STIFFNESS_N_M = 30.0
 """The tether stretches about 1.6 mm under a 5 g block."""
 STRING_DAMPING_N_S_M = 0.4
+STRING_TWIST_N_M_RAD = 2e-5
+"""Torsion of the tether: a held block, about 2e-7 kg m^2 about its vertical axis, turns back
+at about 1.5 Hz."""
+STRING_TWIST_DAMPING = 3e-6
 HELD_SPIN_DAMPING = 0.95
 """pybullet's angular damping of a held block (its default is 0.04)."""
 
@@ -85,6 +89,8 @@ class Block:
     """Let go onto the pad, a block on the pad, or the tray."""
     placed_at_s: float = 0.0
     """Sim time it was let go."""
+    caught_yaw: float = 0.0
+    """Its heading when the magnet caught it, which the string's twist holds it to."""
 
 
 @dataclass
@@ -268,6 +274,7 @@ class World:
         c = self.client
         position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=c)
         velocity, spin = p.getBaseVelocity(block.body, physicsClientId=c)
+        self._untwist(block, orientation, spin)
         rotation = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
         arm = rotation @ np.array([0.0, 0.0, self.layout.block_m / 2])
         top = np.asarray(position) + arm
@@ -288,6 +295,14 @@ class World:
         pull = tension * unit
         p.applyExternalForce(block.body, -1, pull.tolist(), top.tolist(), p.WORLD_FRAME, physicsClientId=c)
         return -pull
+
+    def _untwist(self, block: Block, orientation: tuple[float, ...], spin: tuple[float, ...]) -> None:
+        """The string resists twisting: a held block turns back towards the heading it was caught
+        at, or its corners, wider than its sides, would not fit between its neighbours."""
+        yaw = p.getEulerFromQuaternion(orientation)[2]
+        twist = math.remainder(yaw - block.caught_yaw, 2 * math.pi)
+        torque = -STRING_TWIST_N_M_RAD * twist - STRING_TWIST_DAMPING * spin[2]
+        p.applyExternalTorque(block.body, -1, [0.0, 0.0, torque], p.WORLD_FRAME, physicsClientId=self.client)
 
     def _magnet(self, drone: Drone) -> None:
         if drone.held is not None:
@@ -330,6 +345,8 @@ class World:
         # Two flat magnets face to face resist twisting: a held block barely spins on its string.
         p.changeDynamics(block.body, -1, angularDamping=HELD_SPIN_DAMPING, physicsClientId=self.client)
         block.held_by, block.slot = self.drones.index(drone), None
+        _, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
+        block.caught_yaw = p.getEulerFromQuaternion(orientation)[2]
         drone.held = block
         drone.pickups += 1
         if drone.pickups == self.faults.misplace_block:

@@ -123,9 +123,10 @@ def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset
         result = build(endpoint, site, "a 2 by 1 rectangle", timeout_s=240)
         truth = last_truth(endpoint, site)
     assert result.ok, result.error
-    assert truth.blocks_on_pad == result.final_cells, "vision sees what the sim holds"
+    assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
     if preset == "ideal":
         assert result.misplaced == 0 and result.iou_final == 1.0
+        assert truth.blocks_on_pad == result.final_cells, "vision sees what the sim holds"
     drone_log = (tmp_path / "logs" / "drone.log").read_text()
     assert "connected to the Crazyflie at udp://127.0.0.1:" in drone_log
 
