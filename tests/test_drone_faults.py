@@ -122,7 +122,13 @@ def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset
     with llmdrone_up(endpoint, site, tmp_path / "logs", *args):
         result = build(endpoint, site, "a 2 by 1 rectangle", timeout_s=240)
         truth = last_truth(endpoint, site)
-    assert result.ok, result.error
+    if preset != "ideal" and not result.ok:
+        # With the lab's and the draught's errors the hanging magnet can miss its block three
+        # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy): the build
+        # must then stop, clearly.
+        assert "caught no block at supply slot" in result.error, result.error
+    else:
+        assert result.ok, result.error
     assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
     if preset == "ideal":
         assert result.misplaced == 0 and result.iou_final == 1.0
