@@ -139,13 +139,36 @@ def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_p
     assert answer.ok and answer.from_record and len(link.calls) == flown
 
 
-def test_a_restarted_drone_settles_its_record(tmp_path):
+def test_a_restarted_drone_flies_again_what_it_cut_short_before_the_drop_off(tmp_path):
     drone, _, _ = drone_with(tmp_path)
-    drone.record.mark("b/3", "releasing")
     drone.record.mark("b/4", "flying")
     drone.settle_record()
-    assert drone.record.state("b/3")[0] == "done", "a block being let go counts as placed"
-    assert drone.record.state("b/4")[0] == "aborted", "anything else may fly again"
+    assert drone.record.state("b/4")[0] == "aborted"
+
+
+def test_a_drop_off_cut_short_with_the_block_still_held_is_flown_again(tmp_path):
+    """The chaos run's defect: the drone actor was killed on its way to the cell, and its
+    restart counted the block as placed while it still hung under the drone."""
+    link = FakeDroneLink(layout=LAYOUT, held=True, flying=True, position_m=(0.0, 0.0, 0.1))
+    drone, _, network = drone_with(tmp_path, link)
+    drone.record.mark("b/3", "releasing")
+    drone.settle_record()
+    answer = drone.place(target(3))
+    assert answer.ok and not answer.from_record, "flown again, not answered from the record"
+    tx, ty, _ = LAYOUT.tray_m
+    assert any(p[:2] == (tx, ty) for p in points(link)), "the held block went to the tray first"
+    assert drone.record.slots_used() == 1, "the new flight took a fresh block"
+    assert any("now in the tray" in text for _, _, text in network.logs)
+
+
+def test_a_drop_off_cut_short_after_the_pad_took_the_block_counts_as_placed(tmp_path):
+    link = FakeDroneLink(layout=LAYOUT, held=False, flying=True, position_m=(0.0, 0.0, 0.1))
+    drone, _, _ = drone_with(tmp_path, link)
+    drone.record.mark("b/3", "releasing")
+    drone.settle_record()
+    answer = drone.place(target(3))
+    assert answer.ok and answer.from_record
+    assert drone.record.slots_used() == 0, "nothing flown again"
 
 
 def test_a_vehicle_found_in_the_air_leaves_its_block_in_the_tray_and_lands(tmp_path):

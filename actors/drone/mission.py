@@ -69,8 +69,14 @@ class Drone:
 
     def place(self, target: DroneTarget) -> PlaceResult:
         key = f"{target.build_id}/{target.action_id}"
-        state, recorded = self.record.state(key)
-        if state == "done" and recorded is not None:
+        with self._lock:
+            try:
+                recorded = self._flown(key)
+            except LinkError as exc:
+                return self._refuse(target, _link_message(exc))
+            except PreflightError as exc:
+                return self._refuse(target, str(exc))
+        if recorded is not None:
             self.actor.log("info", f"action {key} was flown already; answering from the record")
             return msgspec.structs.replace(recorded, from_record=True)
         if not self.layout.in_flight_volume(target.drop_m):
@@ -100,6 +106,15 @@ class Drone:
             self._land_if_battery_low()
             return result
 
+    def _flown(self, key: str) -> PlaceResult | None:
+        """The recorded answer to an action flown already. One whose drop-off a restart cut
+        short is settled first, from what the vehicle holds."""
+        state, recorded = self.record.state(key)
+        if state == "releasing":
+            self.ready()
+            state, recorded = self.record.state(key)
+        return recorded if state == "done" else None
+
     def refill(self, request: SupplyRefill) -> SupplyState:
         self.record.refill()
         self.actor.log("info", f"supply refilled: all {self.layout.supply_slots} slots hold a block")
@@ -113,17 +128,11 @@ class Drone:
     # --- after a restart, and when idle ----------------------------------------------------------
 
     def settle_record(self) -> None:
-        """After a restart: a block that was being let go counts as placed; any other action cut
-        short may be flown again."""
+        """After a restart: an action cut short before its drop-off may be flown again. One cut
+        short during its drop-off is settled by ready(), once the vehicle says whether it still
+        holds the block."""
         for key, state in self.record.unfinished():
-            if state == "releasing":
-                build_id, _, action = key.rpartition("/")
-                self.record.mark(key, "done", PlaceResult(build_id=build_id, action_id=int(action), ok=True))
-                self.actor.log(
-                    "warning",
-                    f"action {key} was being released when the drone actor stopped; counted as placed",
-                )
-            else:
+            if state == "flying":
                 self.record.mark(key, "aborted")
                 self.actor.log(
                     "warning",
@@ -139,13 +148,37 @@ class Drone:
             self.link.connect()
             self._empty_thrust = None
             self._set_thrust_base()
+            held = False
             if self.link.state().flying:
                 self.actor.log(
                     "warning",
                     "the vehicle is in the air: leaving anything it holds in the tray, then landing",
                 )
-                self._leave_in_tray()
+                held = self._leave_in_tray()
                 self._land()
+            self._settle_drop_offs(held)
+
+    def _settle_drop_offs(self, held: bool) -> None:
+        """A drop-off cut short by a restart counts as placed, unless the vehicle came back
+        still holding its block: then the block is in the tray, and the action may fly again."""
+        for key, state in self.record.unfinished():
+            if state != "releasing":
+                continue
+            if held:
+                self.record.mark(key, "aborted")
+                self.actor.log(
+                    "warning",
+                    f"action {key} was cut short before the pad took its block, which is now in the "
+                    "tray; it can be flown again",
+                )
+            else:
+                build_id, _, action = key.rpartition("/")
+                self.record.mark(key, "done", PlaceResult(build_id=build_id, action_id=int(action), ok=True))
+                self.actor.log(
+                    "warning",
+                    f"action {key} was being released when the drone actor stopped, and the vehicle "
+                    "holds no block; counted as placed",
+                )
 
     def shutdown(self) -> None:
         """Land if flying, then let go of the link."""
@@ -263,17 +296,25 @@ class Drone:
 
     def _holding(self) -> bool:
         """Whether a block hangs under the drone, from the thrust it takes to hover."""
-        thrust = self.link.mean_thrust(self.profile.hold_check_s)
+        return self._held(self.link.mean_thrust(self.profile.hold_check_s))
+
+    def _held(self, thrust: float) -> bool:
+        """Whether this thrust to hover is the empty drone's plus at least half a block's."""
         empty = self._empty_thrust or thrust
         extra = self.layout.block_kg / DRONE_MASS_KG
         return thrust > empty * (1 + extra / 2)
 
-    def _leave_in_tray(self) -> None:
+    def _leave_in_tray(self) -> bool:
+        """Let whatever hangs under the drone go in the tray; whether something did, from the
+        thrust to hover before and after."""
         p = self.profile
         tx, ty, tz = self.layout.tray_m
-        self._fly_to((tx, ty, p.cruise_z_m))
+        self._fly_to((tx, ty, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
+        before = self.link.mean_thrust(p.hold_check_s)
         self._descend((tx, ty, tz + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m))
-        self._fly_to((tx, ty, p.cruise_z_m), speed=p.vertical_speed_m_s)
+        self._fly_to((tx, ty, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
+        self._empty_thrust = self.link.mean_thrust(p.hold_check_s)
+        return self._held(before)
 
     def _takeoff(self) -> None:
         p = self.profile
