@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import re
 import sys
 from pathlib import Path
@@ -20,6 +21,23 @@ if TYPE_CHECKING:
     from llmdrone.supervisor import Supervisor
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+TOOL_GROUPS = {
+    "camera": "set up a real camera",
+    "vision": "make the block detector's data and train it",
+}
+TOOLS = {
+    ("camera", "calibrate"): (
+        "llmdrone.actors.camera.calibrate",
+        "find a camera's intrinsics and distortion from views of a checkerboard or ChArUco board",
+    ),
+    ("vision", "dataset"): ("llmdrone.actors.vision.dataset", "render a labelled block dataset from the sim"),
+    ("vision", "train"): (
+        "llmdrone.actors.vision.train",
+        "train the block detector (YOLOv8n, from its yaml) and export it as ONNX; needs the train extra",
+    ),
+}
+"""Commands that are modules of their own: each has add_arguments(parser), main(args) -> exit code,
+and a docstring that --help shows. Each imports what is heavy inside main."""
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[\w.-]+):\d{1,5}$")
 
 
@@ -659,6 +677,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_argument(check, "--config")
     check.set_defaults(func=cmd_planner_check)
+
+    for group, help_text in TOOL_GROUPS.items():
+        group_parser = sub.add_parser(group, help=help_text)
+        tools = group_parser.add_subparsers(dest="what", required=True, metavar="WHAT")
+        for (of, name), (module_name, tool_help) in TOOLS.items():
+            if of == group:
+                module = importlib.import_module(module_name)
+                tool = tools.add_parser(name, help=tool_help, description=module.__doc__)
+                module.add_arguments(tool)
+                tool.set_defaults(func=module.main)
 
     report = sub.add_parser(
         "report",

@@ -57,6 +57,8 @@ COORDSYNC_PLACE = Topic("coordsync", "place", m.PlaceRequest, "query", m.PlaceRe
 DRONE_PLACE = Topic("drone", "place", m.DroneTarget, "query", m.PlaceResult, askers=("coordsync",))
 DRONE_EVENT = Topic("drone", "event", m.DroneEvent, keep=KEEP)
 VISION_OBSERVATION = Topic("vision", "observation", m.Observation, keep=KEEP)
+VISION_PAD = Topic("vision", "pad", m.PadPose, keep=1)
+VISION_PICKUP = Topic("vision", "pickup", m.PickupObservation, keep=KEEP)
 VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
 DRONE_STATE = Topic("drone", "state", m.DroneState)
 DRONE_REFILL = Topic("drone", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
@@ -81,6 +83,8 @@ TOPICS: tuple[Topic, ...] = (
     DRONE_PLACE,
     DRONE_EVENT,
     VISION_OBSERVATION,
+    VISION_PAD,
+    VISION_PICKUP,
     VISION_SCENE,
     DRONE_STATE,
     DRONE_REFILL,

@@ -252,6 +252,41 @@ class SupplyState(Message, frozen=True):
 # --- vision ----------------------------------------------------------------------------------------
 
 
+class Pose(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A rigid transform: a point p of the child frame is rotation * p + translation in the parent."""
+
+    translation_m: Vec3
+    rotation_xyzw: tuple[float, float, float, float]
+
+
+class PadPose(Message, frozen=True):
+    """Where the pad is: the pad frame (its first cell's bottom-left corner, x along the columns,
+    y along the rows, z up) in the world frame of the drone's positioning."""
+
+    stamp_ns: int
+    camera: str
+    method: Literal["apriltag", "hardcoded"]
+    pad_to_world: Pose
+    pad_to_camera: Pose | None = None
+    """From the pad's tags, for the AprilTag method."""
+    tags_seen: list[int] = msgspec.field(default_factory=list)
+    reprojection_px: float = 0.0
+    """RMS distance between the tags' corners seen and those the pose projects."""
+
+
+class PickupObservation(Message, frozen=True):
+    """What vision saw at the supply when the drone said it had picked a block."""
+
+    build_id: str
+    action_id: int
+    stamp_ns: int
+    picked: bool | None
+    """Whether a block rose from the supply: None when vision could not tell (no frames, no pad)."""
+    lift_px: float = 0.0
+    """The summed upward displacement of the tracked features, frame t to frame t + 3."""
+    reason: str = ""
+
+
 class Observation(Message, frozen=True):
     """What vision saw change on the pad across one drop-off."""
 
@@ -264,6 +299,13 @@ class Observation(Message, frozen=True):
     changed_px: int
     """Area of the changed region in the rectified pad image."""
     tags_seen: list[int] = msgspec.field(default_factory=list)
+    level: int = 0
+    """0 when the block sits on the pad, 1 when it came to rest on top of another, and so on."""
+    blocks_before: int = -1
+    """How many blocks the detector counted on the pad before the drop-off; -1 when it did not run."""
+    blocks_after: int = -1
+    reason: str = ""
+    """Why no cell was found, when none was."""
 
 
 class SceneRequest(Message, frozen=True):
@@ -272,12 +314,24 @@ class SceneRequest(Message, frozen=True):
     stamp_ns: int
 
 
+class CellState(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    cell: Cell
+    height: int
+    """Blocks stacked in the cell: 1 for a single block."""
+    confidence: float
+    """0 to 1."""
+
+
 class SceneState(Message, frozen=True):
     """Every cell vision sees a block in, from one frame taken after the request."""
 
     stamp_ns: int
     pad_found: bool
     cells: list[Cell] = msgspec.field(default_factory=list)
+    occupancy: list[CellState] = msgspec.field(default_factory=list)
+    """The occupied cells with their heights; cells holds the same cells, without them."""
+    reason: str = ""
+    """Why the pad was not found, when it was not."""
 
 
 # --- sim ground truth (never read by vision) --------------------------------------------------------

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from llmdrone.actors.padview import decode_jpeg
+from llmdrone.actors.vision.pad import decode_jpeg
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from tests.conftest import actor, llmdrone

@@ -101,7 +101,20 @@ SAMPLES: list[m.Message] = [
     m.StatusRequest(build_id="b"),
     m.BuildStatus(build_id="b", state="unknown", grid=10),
     m.SceneRequest(stamp_ns=1),
-    m.SceneState(stamp_ns=2, pad_found=True, cells=[(1, 2)]),
+    m.SceneState(
+        stamp_ns=2,
+        pad_found=True,
+        cells=[(1, 2)],
+        occupancy=[m.CellState(cell=(1, 2), height=2, confidence=0.9)],
+    ),
+    m.PadPose(
+        stamp_ns=3,
+        camera="sim",
+        method="apriltag",
+        pad_to_world=m.Pose(translation_m=(0.1, 0.2, 0.0), rotation_xyzw=(0.0, 0.0, 0.38, 0.92)),
+        tags_seen=[0, 1, 2, 3, 4],
+    ),
+    m.PickupObservation(build_id="b", action_id=1, stamp_ns=4, picked=True, lift_px=42.0),
     m.QueryRecord(stamp_ns=3, key="llmdrone/lab/coordsync/place", request="{}", reply="{}", duration_s=0.5),
 ]
 

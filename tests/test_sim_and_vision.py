@@ -8,7 +8,7 @@ from llmdrone.actors.coordsync import cell_to_world
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES
 from llmdrone.actors.drone.record import FlightRecord
-from llmdrone.actors.padview import PadFinder, changed_cell, decode_jpeg, rectify
+from llmdrone.actors.vision.pad import PadFinder, changed_cell, decode_jpeg, rectify
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
@@ -97,7 +97,7 @@ def test_corrupt_frames_are_not_images():
 
 
 def test_vision_sees_every_block_on_the_whole_pad(world, layout, pilot):
-    from llmdrone.actors.padview import occupied_cells
+    from llmdrone.actors.vision.pad import occupied_cells
 
     finder = PadFinder(layout)
     empty = snapshot(world, layout)

@@ -1,6 +1,8 @@
-"""The vision actor: watches the pad and reports the cell each dropped block landed in.
+"""The vision actor: finds the pad, syncs its pose to the world, and reports the cell each
+dropped block landed in.
 
-For every drop-off it takes the first frame after the drone has picked a block (the pad as it
+Every SYNC_PERIOD_S it decodes the latest frame and updates the pad's pose (sync.py). For every
+drop-off it takes the first frame after the drone has picked a block (the pad as it
 was) and the first frame after the drone is clear again (the pad as it is), rectifies both with
 the pad's AprilTags, and maps the centroid of the changed region to a cell.
 """
@@ -11,23 +13,28 @@ import argparse
 import threading
 import time
 
+import cv2
 import numpy as np
 
-from llmdrone.actors.padview import PadFinder, PadPose, changed_cell, decode_jpeg, occupied_cells, rectify
-from llmdrone.actors.registry import add_grid_argument
+from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor, Bus
+from llmdrone.actors.vision.pad import PadFinder, PadPose, changed_cell, decode_jpeg, occupied_cells, rectify
+from llmdrone.actors.vision.sync import PadSync, add_sync_arguments
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import DroneEvent, Frame, Observation, SceneRequest, SceneState
+from llmdrone.schemas.messages import CameraInfo, DroneEvent, Frame, Observation, SceneRequest, SceneState
 from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
+SYNC_PERIOD_S = 1.0
 
 
 class Vision:
-    def __init__(self, actor: Bus, layout: PadLayout) -> None:
+    def __init__(self, actor: Bus, layout: PadLayout, sync: PadSync) -> None:
         self.actor = actor
         self.layout = layout
+        self.sync = sync
         self.finder = PadFinder(layout)
+        self._info: CameraInfo | None = None
         self._latest: Frame | None = None
         self._new_frame = threading.Condition()
         self._before: dict[tuple[str, int], tuple[np.ndarray, PadPose]] = {}
@@ -37,6 +44,24 @@ class Vision:
         self.actor.subscribe(keys.CAMERA_FRAME, self.on_frame, queue_size=2)
         self.actor.subscribe(keys.DRONE_EVENT, self.on_drone_event)
         self.actor.serve(keys.VISION_SCENE, self.scene)
+        self.actor.subscribe(keys.CAMERA_INFO, self.on_camera_info)
+
+    def on_camera_info(self, info: CameraInfo) -> None:
+        self._info = info
+
+    def sync_once(self) -> None:
+        """Update the pad's pose from the latest frame, and publish it."""
+        with self._new_frame:
+            frame = self._latest
+        if frame is None:
+            return
+        image = decode_jpeg(frame.data)
+        if image is None:
+            return
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        pose = self.sync.update(gray, self._info, frame.stamp_ns, frame.camera)
+        if pose is not None:
+            self.actor.publish(keys.VISION_PAD, pose)
 
     def scene(self, request: SceneRequest) -> SceneState:
         """The whole pad as it is: every cell a block covers, from a frame taken after the request."""
@@ -99,9 +124,16 @@ class Vision:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
+    add_sync_arguments(parser)
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    Vision(actor, PadLayout(cells=args.grid)).start()
+    layout = pad_layout(args)
+    vision = Vision(actor, layout, PadSync(layout, args))
+    vision.start()
+    actor.stop_on_signals()
     actor.log("info", "vision ready")
-    actor.run_until_stopped()
+    while actor.sleep(SYNC_PERIOD_S):
+        vision.sync_once()
+    actor.log("info", "stopping")
+    actor.close()
