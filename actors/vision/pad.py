@@ -3,7 +3,7 @@ which cell changed between two views."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -25,6 +25,8 @@ class PadPose:
     image_to_pad: np.ndarray
     """Homography from image pixels to pad metres."""
     tags_seen: list[int]
+    tag_px: dict[int, tuple[float, float]] = field(default_factory=dict)
+    """Each corner tag's centre in the image."""
 
 
 class PadFinder:
@@ -45,7 +47,7 @@ class PadFinder:
         homography, _ = cv2.findHomography(image_pts, pad_pts)
         if homography is None:
             return None
-        return PadPose(homography, ids)
+        return PadPose(homography, ids, {i: (float(found[i][0]), float(found[i][1])) for i in ids})
 
 
 def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
