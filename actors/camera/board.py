@@ -94,8 +94,9 @@ class Board:
                     image[y : y + square, x : x + square] = 0
         return image
 
-    def write_png(self, path: Path, dpi: float, margin_mm: float = 15.0) -> tuple[float, float]:
-        """Write the board to print at 100% scale on a printer of dpi; returns its size in mm."""
+    def write_png(self, path: Path, dpi: float, margin_mm: float = 15.0) -> tuple[float, float, float]:
+        """Write the board to print at 100% scale on a printer of dpi; returns its width and height
+        and its squares' side in mm, as printed (a square is a whole number of dots)."""
         image = self.image(dpi / 25.4, margin_mm)
         ok, png = cv2.imencode(".png", image)
         if not ok:
@@ -103,7 +104,8 @@ class Board:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(_with_dpi(png.tobytes(), dpi))
         height, width = image.shape
-        return width * 25.4 / dpi, height * 25.4 / dpi
+        mm = 25.4 / dpi
+        return width * mm, height * mm, round(self.square_mm * dpi / 25.4) * mm
 
 
 class Detector:
