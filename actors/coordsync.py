@@ -1,45 +1,121 @@
 """The coordsync actor: turns pad cells into world points and hands them to the drone.
 
-This is the hardcoded method: the pad's pose in the world is known (``--pad-origin``), so a cell's
-world point is the pad origin plus the cell's centre. Placing a block takes a whole flight, so the
-reply to a place request comes when the drone is done.
+The pad frame's origin is the bottom-left corner of cell (0, 0); a cell's point is its centre on
+the pad's surface. Coordsync knows the pad's pose in the world by one of the paper's two methods:
+
+- hardcoded (the default): measured by hand, ``--pad-origin X,Y,Z`` and ``--pad-yaw DEG`` (the
+  pad's turn about the world's z, anticlockwise seen from above);
+- apriltag: the latest PadPose that vision publishes (vision's ``--sync apriltag``), with its
+  full rotation and height. Until one arrives, place requests are refused with a clear error.
+
+Placing a block takes a whole flight, so the reply to a place request comes when the drone is done.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import threading
+from typing import Any
 
-from llmdrone.actors.registry import add_grid_argument
+from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor, Bus, QueryError
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import Cell, DroneTarget, PlaceRequest, PlaceResult, Vec3
+from llmdrone.schemas.messages import Cell, DroneTarget, PadPose, PlaceRequest, PlaceResult, Pose, Vec3
 from llmdrone.schemas.pad import PadLayout
 
 PLACE_TIMEOUT_S = 120.0
+NO_POSE = (
+    "no pad pose from vision yet: coordsync runs with --sync apriltag, so it waits for vision "
+    "(--sync apriltag) to see the origin tag and the pad's four tags with a calibrated camera"
+)
 
 
-def cell_to_world(layout: PadLayout, cell: Cell, pad_origin_m: Vec3 = (0.0, 0.0, 0.0)) -> Vec3:
-    """The world point at the centre of a cell, on the pad's surface."""
+def cell_to_world(
+    layout: PadLayout, cell: Cell, pad_origin_m: Vec3 = (0.0, 0.0, 0.0), pad_yaw_deg: float = 0.0
+) -> Vec3:
+    """The world point at the centre of a cell, on the pad's surface, for a pad whose frame lies
+    at pad_origin_m, turned by pad_yaw_deg about z."""
     x, y = layout.cell_centre_m(cell)
+    c, s = math.cos(math.radians(pad_yaw_deg)), math.sin(math.radians(pad_yaw_deg))
     ox, oy, oz = pad_origin_m
-    return (ox + x, oy + y, oz)
+    return (ox + c * x - s * y, oy + s * x + c * y, oz)
+
+
+def pad_to_world_point(pose: Pose, point_m: Vec3) -> Vec3:
+    """A pad-frame point in the world, through a pose: rotation * p + translation."""
+    qx, qy, qz, qw = pose.rotation_xyzw
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    px, py, pz = point_m
+    # v' = v + 2w (q x v) + 2 q x (q x v)
+    cx, cy, cz = qy * pz - qz * py, qz * px - qx * pz, qx * py - qy * px
+    ccx, ccy, ccz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
+    tx, ty, tz = pose.translation_m
+    return (
+        px + 2 * (qw * cx + ccx) + tx,
+        py + 2 * (qw * cy + ccy) + ty,
+        pz + 2 * (qw * cz + ccz) + tz,
+    )
+
+
+def cell_to_world_by_pose(layout: PadLayout, cell: Cell, pose: Pose) -> Vec3:
+    """The world point at the centre of a cell, on the pad's surface, for a pad at a pose."""
+    x, y = layout.cell_centre_m(cell)
+    return pad_to_world_point(pose, (x, y, 0.0))
 
 
 class CoordSync:
-    def __init__(self, actor: Bus, layout: PadLayout, pad_origin_m: Vec3) -> None:
+    def __init__(
+        self,
+        actor: Bus,
+        layout: PadLayout,
+        pad_origin_m: Vec3,
+        pad_yaw_deg: float = 0.0,
+        sync: str = "hardcoded",
+    ) -> None:
         self.actor = actor
         self.layout = layout
         self.pad_origin_m = pad_origin_m
+        self.pad_yaw_deg = pad_yaw_deg
+        self.sync = sync
+        self.pose: PadPose | None = None
+        """The latest pad pose from vision (apriltag only)."""
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        if self.sync == "apriltag":
+            self.actor.subscribe(keys.VISION_PAD, self.on_pad_pose, history=True)
+
+    def on_pad_pose(self, pose: PadPose) -> None:
+        if pose.method != "apriltag":
+            return
+        with self._lock:
+            first, self.pose = self.pose is None, pose
+        if first:
+            x, y, z = pose.pad_to_world.translation_m
+            self.actor.log(
+                "info",
+                f"pad pose from vision: its origin at ({x:.4f}, {y:.4f}, {z:.4f}) m",
+                tags=",".join(str(t) for t in pose.tags_seen),
+            )
+
+    def world_point(self, cell: Cell) -> Vec3 | None:
+        """Where a cell is in the world; None while the apriltag method has no pose yet."""
+        if self.sync != "apriltag":
+            return cell_to_world(self.layout, cell, self.pad_origin_m, self.pad_yaw_deg)
+        with self._lock:
+            pose = self.pose
+        return None if pose is None else cell_to_world_by_pose(self.layout, cell, pose.pad_to_world)
 
     def place(self, request: PlaceRequest) -> PlaceResult:
         if not self.layout.contains(request.cell):
             n = self.layout.cells
             return self._fail(request, f"cell {request.cell} is off the {n}x{n} pad")
-        target = DroneTarget(
-            build_id=request.build_id,
-            action_id=request.action_id,
-            drop_m=cell_to_world(self.layout, request.cell, self.pad_origin_m),
-        )
+        point = self.world_point(request.cell)
+        if point is None:
+            return self._fail(request, NO_POSE)
+        target = DroneTarget(build_id=request.build_id, action_id=request.action_id, drop_m=point)
         try:
             return self.actor.query(keys.DRONE_PLACE, target, timeout_s=PLACE_TIMEOUT_S)
         except QueryError as exc:
@@ -58,18 +134,39 @@ def parse_point(text: str) -> Vec3:
     return x, y, z
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_grid_argument(parser)
+def add_pad_pose_arguments(parser: Any) -> None:
+    """The hand-measured pad pose of the hardcoded method (an ArgumentParser or a group of one)."""
     parser.add_argument(
         "--pad-origin",
         type=parse_point,
         default=(0.0, 0.0, 0.0),
         metavar="X,Y,Z",
-        help="world position of the pad's bottom-left grid corner, metres (default 0,0,0)",
+        help="hardcoded: world position of the pad's bottom-left grid corner, metres (default 0,0,0)",
+    )
+    parser.add_argument(
+        "--pad-yaw",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="hardcoded: the pad's turn about the world's z, anticlockwise from above (default 0)",
     )
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_grid_argument(parser)
+    parser.add_argument(
+        "--sync",
+        choices=["hardcoded", "apriltag"],
+        default="hardcoded",
+        help="where the pad is: hardcoded from --pad-origin and --pad-yaw, or apriltag, the pose "
+        "vision publishes (default hardcoded)",
+    )
+    add_pad_pose_arguments(parser)
+
+
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    actor.serve(keys.COORDSYNC_PLACE, CoordSync(actor, PadLayout(cells=args.grid), args.pad_origin).place)
-    actor.log("info", "coordsync ready")
+    coordsync = CoordSync(actor, pad_layout(args), args.pad_origin, args.pad_yaw, args.sync)
+    coordsync.start()
+    actor.serve(keys.COORDSYNC_PLACE, coordsync.place)
+    actor.log("info", f"coordsync ready ({args.sync} sync)")
     actor.run_until_stopped()

@@ -20,6 +20,8 @@ DRONE_BODY_M: Vec3 = (0.092, 0.092, 0.03)
 FLIGHT_MARGIN_M = 0.15
 """How far the drone may stray beyond the pad, the supply and its home."""
 FLIGHT_CEILING_M = 0.6
+ORIGIN_TAG_GAP_M = 0.02
+"""Between the printed pad's edge and the default origin tag's white border."""
 
 
 class PadFileError(LlmDroneError):
@@ -53,6 +55,16 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """A magnetic tray beside home, where the drone drops a block it should not hold."""
     tether_m: float = 0.04
     """How far below the drone's centre its magnet hangs."""
+    origin_tag_id: int = 4
+    """The world's origin tag, for vision's AprilTag sync: a tag36h11 tag lying at a known pose
+    in the world frame (the drone's positioning frame), beside the pad, in the camera's view."""
+    origin_tag_m: Vec3 | None = None
+    """World position of the origin tag's centre; by default ORIGIN_TAG_GAP_M beyond the printed
+    pad's right edge, level with the pad's middle row, on the floor."""
+    origin_tag_size_m: float = 0.04
+    """Side of the origin tag's black square."""
+    origin_tag_yaw_deg: float = 0.0
+    """The origin tag's turn about the world's z: 0 has its top row towards the world's +y."""
 
     @classmethod
     def load(cls, path: Path | None, cells: int | None = None) -> PadLayout:
@@ -77,6 +89,10 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             raise PadFileError(f"a block of {self.block_m} m does not fit a cell of {self.cell_m} m")
         if self.supply_slots < 1 or self.supply_pitch_m < self.block_m:
             raise PadFileError("the supply needs at least one slot, each wider than a block")
+        if self.origin_tag_id in self.tag_centres_m():
+            raise PadFileError(f"the origin tag's id {self.origin_tag_id} is one of the pad's tags, 0 to 3")
+        if self.origin_tag_size_m <= 0:
+            raise PadFileError("the origin tag needs a positive size")
 
     @property
     def size_m(self) -> float:
@@ -102,6 +118,13 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         offset = self.tag_gap_m + self.tag_m / 2
         lo, hi = -offset, self.size_m + offset
         return {0: (lo, lo), 1: (hi, lo), 2: (hi, hi), 3: (lo, hi)}
+
+    def origin_tag_centre_m(self) -> Vec3:
+        """Where the origin tag's centre lies in the world (see origin_tag_m)."""
+        if self.origin_tag_m is not None:
+            return self.origin_tag_m
+        x = self.size_m + self.margin_m + ORIGIN_TAG_GAP_M + self.origin_tag_size_m * 0.75
+        return (x, self.size_m / 2, 0.0)
 
     def supply_slot_m(self, slot: int) -> Vec3:
         """Where a slot's block rests, on the floor; slots count from 0 at the row's low-y end."""

@@ -49,6 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=250.0,
         help="battery capacity; the stock 250 mAh hovers about 7 minutes (default 250)",
     )
+    parser.add_argument(
+        "--pad-pose",
+        type=parse_pad_pose,
+        default=(0.0, 0.0, 0.0),
+        metavar="X,Y,YAW_DEG",
+        help="where the printed pad (grid and corner tags) lies in the world: its bottom-left grid "
+        "corner at X,Y metres, turned YAW_DEG about z; the supply, home, tray and origin tag stay "
+        "put (default 0,0,0)",
+    )
     world = parser.add_argument_group("errors")
     world.add_argument(
         "--preset",
@@ -99,6 +108,14 @@ def parse_offset(text: str) -> Cell:
     if (dx, dy) == (0, 0):
         raise argparse.ArgumentTypeError("a misplacement of 0,0 is no misplacement")
     return dx, dy
+
+
+def parse_pad_pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,YAW_DEG (metres, degrees), got {text!r}") from None
+    return x, y, yaw
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:

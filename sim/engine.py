@@ -18,7 +18,7 @@ from llmdrone.sim.crazyflie import Crazyflie
 from llmdrone.sim.crtp import UdpLink
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer, RenderOptions
-from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, World, magnet_params
+from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, PadPlacement, World, magnet_params
 
 CAMERA_NAME = "sim"
 TRUTH_HZ = 5.0
@@ -33,6 +33,7 @@ class Sim:
         self.args = args
         self.layout = layout
         self.camera = SimCamera.over(layout, args.width, args.height)
+        pad_pose = PadPlacement(*getattr(args, "pad_pose", (0.0, 0.0, 0.0)))
         faults = Faults(
             misplace_block=args.misplace,
             misplace_by_m=tuple(v * layout.cell_m for v in (args.misplace_by or (0, 1))),  # type: ignore[arg-type]
@@ -47,6 +48,7 @@ class Sim:
             faults=faults,
             battery_charge=args.battery,
             battery_ah=args.battery_mah / 1000,
+            pad_pose=pad_pose,
         )
         self.renderer = Renderer(
             layout,
@@ -54,6 +56,7 @@ class Sim:
             RenderOptions(
                 noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed
             ),
+            pad_pose=pad_pose,
         )
         self.links = [self._serve(i, drone) for i, drone in enumerate(self.world.drones)]
         self._refills = 0

@@ -25,7 +25,13 @@ import pybullet as p
 from llmdrone.schemas.messages import Vec3
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import NEAR_M, SimCamera
-from llmdrone.sim.world import pad_texture
+from llmdrone.sim.world import (
+    ORIGIN_TAG_BORDER,
+    PadPlacement,
+    origin_tag_plane,
+    origin_tag_texture,
+    pad_texture,
+)
 
 Quaternion = tuple[float, float, float, float]
 Rgb = tuple[int, int, int]
@@ -130,10 +136,15 @@ class Renderer:
     """Frames of one camera over one pad. Not thread-safe: frames share one drawing buffer."""
 
     def __init__(
-        self, layout: PadLayout, camera: SimCamera, options: RenderOptions = RenderOptions()
+        self,
+        layout: PadLayout,
+        camera: SimCamera,
+        options: RenderOptions = RenderOptions(),
+        pad_pose: PadPlacement | None = None,
     ) -> None:
         self.layout = layout
         self.camera = camera
+        self.pad_pose = pad_pose or PadPlacement()
         self.options = options
         self._k = camera.intrinsics()
         self._rotation, self._translation = camera.extrinsics()
@@ -226,10 +237,10 @@ class Renderer:
     # --- the background --------------------------------------------------------------------------
 
     def _draw_background(self) -> Image:
-        """Ground, pad and sky in BGR, drawn SUPERSAMPLE times finer then averaged down.
+        """Ground, pad, origin tag and sky in BGR, drawn SUPERSAMPLE times finer then averaged down.
 
         The ground is taken as unbounded: World's is a 10 m square, which this camera never sees
-        past. The pad is drawn at z=0, half a millimetre under World's quad.
+        past. The pad and the origin tag are drawn at z=0, half a millimetre under World's quads.
         """
         w, h = self.camera.width_px, self.camera.height_px
         size = (w * SUPERSAMPLE, h * SUPERSAMPLE)
@@ -237,8 +248,14 @@ class Renderer:
         fine[:] = GROUND_RGB[::-1]
         px_per_m = self._texture_scale()
         texture = pad_texture(self.layout, px_per_m)
-        to_fine = _FINE @ self._plane_to_image() @ self._texel_to_plane(px_per_m)
+        to_fine = _FINE @ self._plane_to_image() @ self.pad_pose.plane() @ self._texel_to_plane(px_per_m)
         cv2.warpPerspective(texture, to_fine, size, dst=fine, borderMode=cv2.BORDER_TRANSPARENT)
+        tag = origin_tag_texture(self.layout, px_per_m)
+        half = self.layout.origin_tag_size_m * ORIGIN_TAG_BORDER / 2
+        s = (2 * half) / tag.shape[0]
+        tag_texel_to_plane = np.array([[s, 0, s / 2 - half], [0, -s, half - s / 2], [0, 0, 1]])
+        to_fine = _FINE @ self._plane_to_image() @ origin_tag_plane(self.layout) @ tag_texel_to_plane
+        cv2.warpPerspective(tag, to_fine, size, dst=fine, borderMode=cv2.BORDER_TRANSPARENT)
         plane = self._lighting(np.array([0.0, 0.0, 1.0]), np.asarray(self.camera.target_m, np.float64))
         cv2.convertScaleAbs(fine, dst=fine, alpha=float(plane))
         fine[~self._sees_ground(size)] = SKY_RGB[::-1]
@@ -267,7 +284,8 @@ class Renderer:
     def _texture_scale(self) -> float:
         """Texture pixels per metre: about one texel per fine sample where the pad looks largest."""
         lo, hi = -self.layout.margin_m, self.layout.size_m + self.layout.margin_m
-        corners = self.camera.project([(lo, lo, 0), (hi, lo, 0), (hi, hi, 0), (lo, hi, 0)])
+        on_floor = [self.pad_pose.to_world(x, y) for x, y in ((lo, lo), (hi, lo), (hi, hi), (lo, hi))]
+        corners = self.camera.project([(x, y, 0.0) for x, y in on_floor])
         edges_px = np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)
         widest = np.nanmax(edges_px) if np.isfinite(edges_px).any() else 1.0
         return float(np.clip(widest / (hi - lo) * SUPERSAMPLE, 200.0, MAX_TEXTURE_PX / (hi - lo)))

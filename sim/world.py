@@ -78,6 +78,61 @@ def pad_texture(layout: PadLayout, px_per_m: float = 2400.0) -> np.ndarray:
     return image
 
 
+ORIGIN_TAG_BORDER = 1.5
+"""The origin tag is printed on a white square this many times its side, for the detector's sake."""
+
+
+def origin_tag_texture(layout: PadLayout, px_per_m: float = 2400.0) -> np.ndarray:
+    """The printed origin tag as a BGR image, row 0 at the tag's top: a white square with the tag
+    in its middle (see ORIGIN_TAG_BORDER). The image spans the white square exactly, and every bit
+    of the tag's 8 is a whole number of pixels, so that the tag keeps its size and place exactly."""
+    bit_px = max(1, round(layout.origin_tag_size_m * px_per_m / 8))
+    tag_px, side_px = 8 * bit_px, 12 * bit_px
+    image = np.full((side_px, side_px, 3), 255, np.uint8)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    tag = cv2.aruco.generateImageMarker(dictionary, layout.origin_tag_id, tag_px)
+    at = 2 * bit_px
+    image[at : at + tag_px, at : at + tag_px] = tag[:, :, None]
+    return image
+
+
+@dataclass(frozen=True)
+class PadPlacement:
+    """Where the printed pad lies on the floor of the world: its frame's origin (the bottom-left
+    corner of cell (0, 0)) at (x_m, y_m), turned by yaw_deg about z. The default puts the pad frame
+    on the world frame. The supply, the drone's home and the tray stay where the layout puts them,
+    in world coordinates."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_deg: float = 0.0
+
+    def plane(self) -> np.ndarray:
+        """The 3x3 homogeneous transform of floor points from the pad frame to the world's."""
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        return np.array([[c, -s, self.x_m], [s, c, self.y_m], [0.0, 0.0, 1.0]])
+
+    def to_world(self, x_m: float, y_m: float) -> tuple[float, float]:
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        return self.x_m + c * x_m - s * y_m, self.y_m + s * x_m + c * y_m
+
+    def to_pad(self, x_m: float, y_m: float) -> tuple[float, float]:
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        dx, dy = x_m - self.x_m, y_m - self.y_m
+        return c * dx + s * dy, -s * dx + c * dy
+
+    def quaternion(self) -> tuple[float, float, float, float]:
+        half = math.radians(self.yaw_deg) / 2
+        return (0.0, 0.0, math.sin(half), math.cos(half))
+
+
+def origin_tag_plane(layout: PadLayout) -> np.ndarray:
+    """The 3x3 homogeneous transform of floor points from the origin tag's frame (its centre, x
+    to its right, y to its top) to the world's."""
+    x, y, _ = layout.origin_tag_centre_m()
+    return PadPlacement(x, y, layout.origin_tag_yaw_deg).plane()
+
+
 @dataclass
 class Block:
     body: int
@@ -149,8 +204,10 @@ class World:
         faults: Faults | None = None,
         battery_charge: float = 1.0,
         battery_ah: float = 0.25,
+        pad_pose: PadPlacement | None = None,
     ) -> None:
         self.layout = layout
+        self.pad_pose = pad_pose or PadPlacement()
         self.faults = faults or Faults()
         self.client = p.connect(p.DIRECT)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
@@ -158,6 +215,7 @@ class World:
         self._tmp = tempfile.TemporaryDirectory(prefix="llmdrone-sim-")
         self._ground()
         self._pad()
+        self._origin_tag()
         self.blocks: list[Block] = []
         self.refill()
         self.drones = [
@@ -179,11 +237,32 @@ class World:
         p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
 
     def _pad(self) -> None:
-        """A textured quad lying on the ground, a little above it so that it always draws on top."""
+        """A textured quad lying on the ground at the pad's pose, a little above the ground so
+        that it always draws on top."""
         layout = self.layout
-        path = Path(self._tmp.name) / "pad.png"
-        cv2.imwrite(str(path), pad_texture(layout))
         lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
+        pose = self.pad_pose
+        self._printed_quad("pad.png", pad_texture(layout), lo, hi, (pose.x_m, pose.y_m), pose.quaternion())
+
+    def _origin_tag(self) -> None:
+        """The world's origin tag, printed on the floor beside the pad."""
+        layout = self.layout
+        half = layout.origin_tag_size_m * ORIGIN_TAG_BORDER / 2
+        x, y, _ = layout.origin_tag_centre_m()
+        turn = PadPlacement(yaw_deg=layout.origin_tag_yaw_deg).quaternion()
+        self._printed_quad("origin-tag.png", origin_tag_texture(layout), -half, half, (x, y), turn)
+
+    def _printed_quad(
+        self,
+        name: str,
+        image: np.ndarray,
+        lo: float,
+        hi: float,
+        at_m: tuple[float, float],
+        orientation_xyzw: tuple[float, float, float, float],
+    ) -> None:
+        path = Path(self._tmp.name) / name
+        cv2.imwrite(str(path), image)
         z = 0.0005
         visual = p.createVisualShape(
             p.GEOM_MESH,
@@ -193,7 +272,9 @@ class World:
             normals=[[0, 0, 1]] * 4,
             physicsClientId=self.client,
         )
-        body = p.createMultiBody(0, -1, visual, [0, 0, 0], physicsClientId=self.client)
+        body = p.createMultiBody(
+            0, -1, visual, [at_m[0], at_m[1], 0], orientation_xyzw, physicsClientId=self.client
+        )
         texture = p.loadTexture(str(path), physicsClientId=self.client)
         p.changeVisualShape(body, -1, textureUniqueId=texture, physicsClientId=self.client)
 
@@ -366,7 +447,8 @@ class World:
     def _pulled_off(self, block: Block) -> bool:
         """Whether a held block has come down onto a magnet that is stronger than the drone's."""
         layout = self.layout
-        x, y, z = self.position(block)
+        wx, wy, z = self.position(block)
+        x, y = self.pad_pose.to_pad(wx, wy)
         bottom = z - layout.block_m / 2
         over_pad = -layout.margin_m <= x <= layout.size_m + layout.margin_m and (
             -layout.margin_m <= y <= layout.size_m + layout.margin_m
@@ -374,14 +456,14 @@ class World:
         if over_pad and bottom < DETACH_GAP_M:
             return True
         tx, ty, _ = layout.tray_m
-        if math.hypot(x - tx, y - ty) < 0.03 and bottom < DETACH_GAP_M:
+        if math.hypot(wx - tx, wy - ty) < 0.03 and bottom < DETACH_GAP_M:
             return True
         for other in self.blocks:
             if other is block or not other.on_magnet:
                 continue
             ox, oy, oz = self.position(other)
             if (
-                math.hypot(x - ox, y - oy) < layout.block_m * 0.6
+                math.hypot(wx - ox, wy - oy) < layout.block_m * 0.6
                 and 0 <= bottom - (oz + layout.block_m / 2) < DETACH_GAP_M
             ):
                 return True
@@ -402,7 +484,8 @@ class World:
         for block in self.blocks:
             position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
             x, y, z = position
-            cell = layout.cell_at(x, y) if block.on_magnet and block.held_by is None else None
+            on_pad = self.pad_pose.to_pad(x, y)
+            cell = layout.cell_at(*on_pad) if block.on_magnet and block.held_by is None else None
             level = max(0, round((z - layout.block_m / 2) / layout.block_m))
             out.append(
                 BlockTruth(

@@ -95,8 +95,9 @@ def test_tags_are_found_where_the_camera_projects_them(scene, layout, width, hei
     _, boxes = scene
     camera = SimCamera.over(layout, width, height)
     found = tag_centres(Renderer(layout, camera).render(boxes))
-    assert sorted(found) == [0, 1, 2, 3]
-    for tag_id, (x, y) in layout.tag_centres_m().items():
+    assert sorted(found) == [0, 1, 2, 3, layout.origin_tag_id], "the pad's tags and the world's origin tag"
+    centres = {**layout.tag_centres_m(), layout.origin_tag_id: layout.origin_tag_centre_m()[:2]}
+    for tag_id, (x, y) in centres.items():
         expected = camera.project([(x, y, 0.0)])[0]
         assert np.linalg.norm(found[tag_id] - expected) < 2.0, f"tag {tag_id}"
 
@@ -107,7 +108,7 @@ def test_noise_and_blur_keep_the_tags_and_follow_the_seed(scene, layout):
     options = RenderOptions(noise_sigma=4.0, blur_sigma_px=0.8, seed=7)
     first, again = Renderer(layout, camera, options), Renderer(layout, camera, options)
     frames = [first.render(boxes) for _ in range(2)]
-    assert sorted(tag_centres(frames[0])) == [0, 1, 2, 3]
+    assert sorted(tag_centres(frames[0])) == [0, 1, 2, 3, layout.origin_tag_id]
     assert not np.array_equal(frames[0], frames[1]), "noise must change from frame to frame"
     assert np.array_equal(again.render(boxes), frames[0])
     sharp = Renderer(layout, camera).render(boxes)
@@ -211,3 +212,29 @@ def test_a_tether_runs_between_its_ends(layout):
         point = np.add(start, np.subtract(end, start) * t)
         u, v = np.rint(camera.project([point])[0]).astype(int)
         assert of_colour(frame, 1)[v, u], f"at {t:.0%} of its length"
+
+
+def test_a_moved_pad_is_drawn_where_pybullet_draws_it(layout):
+    """The sim's --pad-pose: both renderers put the pad's tags where its pose takes them, the origin
+    tag stays put, and the truth's cells follow the pad."""
+    from llmdrone.sim.world import PadPlacement
+
+    pose = PadPlacement(0.03, -0.01, 20.0)
+    world = World(layout, pad_pose=pose)
+    try:
+        camera = SimCamera.over(layout, 1280, 720)
+        ours = tag_centres(Renderer(layout, camera, pad_pose=pose).render([]))
+        theirs = tag_centres(world.render(1280, 720, camera.view(), camera.projection()))
+        centres = {i: pose.to_world(x, y) for i, (x, y) in layout.tag_centres_m().items()}
+        centres[layout.origin_tag_id] = layout.origin_tag_centre_m()[:2]
+        for frame in (ours, theirs):
+            for tag_id, (x, y) in centres.items():
+                if tag_id == 3:
+                    continue  # behind the supply's blocks in pybullet's frame, at this turn
+                expected = camera.project([(x, y, 0.0)])[0]
+                assert np.linalg.norm(frame[tag_id] - expected) < 2.0, f"tag {tag_id}"
+        x, y = pose.to_world(*layout.cell_centre_m((2, 7)))
+        assert layout.cell_at(*pose.to_pad(x, y)) == (2, 7)
+        assert pose.to_pad(*pose.to_world(0.01, 0.02)) == pytest.approx((0.01, 0.02))
+    finally:
+        world.close()

@@ -129,7 +129,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
     layout = pad_layout(args)
-    vision = Vision(actor, layout, PadSync(layout, args))
+    vision = Vision(actor, layout, PadSync(layout, args, actor.log))
     vision.start()
     actor.stop_on_signals()
     actor.log("info", "vision ready")

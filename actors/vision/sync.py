@@ -1,22 +1,283 @@
-"""Placeholder: being written (the pad's pose in the world)."""
+"""Coordinate sync: the pad's pose in the world frame of the drone's positioning, by either of the
+paper's two methods.
+
+- hardcoded: the pad lies at a pose measured by hand (``--pad-origin``, ``--pad-yaw``).
+- apriltag: an origin tag lies at a known pose in the world (the pad file's origin_tag_* fields, or
+  ``--origin-tag-*``). The camera sees it and the pad's four corner tags; solving each for its
+  pose in the camera frame gives the pad's pose in the world:
+
+      T_world_pad = T_world_origin @ inv(T_cam_origin) @ T_cam_pad
+
+  T_cam_pad comes from all 16 corners of the pad's tags at once (their pad-frame coordinates are
+  known), which is far more accurate than any one tag; T_cam_origin from the origin tag's own 4
+  corners. The camera's intrinsics and distortion come from its CameraInfo. The pose is the mean
+  of the syncs since the camera last moved: when the pad's pose in the camera frame jumps by more
+  than MOVED_M or MOVED_DEG between syncs, the camera (or the pad) moved, the mean starts again,
+  and ``moved_since`` tells the rest of vision that frames before and after are not comparable.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
-from llmdrone.schemas.messages import CameraInfo, PadPose
+from llmdrone.actors.coordsync import add_pad_pose_arguments, parse_point
+from llmdrone.actors.vision.tags import (
+    Matrix,
+    TagDetector,
+    camera_matrix,
+    compose,
+    difference,
+    from_pose,
+    inverse,
+    mean_pose,
+    rot_z,
+    se3,
+    solve_in_plane,
+    solve_planar,
+    tag_corners,
+    to_pose,
+)
+from llmdrone.schemas.messages import CameraInfo, PadPose, Vec3
 from llmdrone.schemas.pad import PadLayout
+
+SyncMethod = Literal["apriltag", "hardcoded"]
+OriginPlane = Literal["pad", "own"]
+"""How the origin tag's pose in the camera is found: "pad", in the plane of the pad's tags (both
+lie flat on the same floor), or "own", from its 4 corners alone."""
+MOVED_M = 0.004
+"""A jump of the pad's position in the camera frame beyond this between syncs is a camera move."""
+MOVED_DEG = 1.0
+MEAN_OF = 20
+"""The published pose is the mean of up to this many syncs since the camera last moved."""
+PAD_TAGS = (0, 1, 2, 3)
+
+Log = Callable[..., None]
+
+
+def pad_object_points(layout: PadLayout) -> dict[int, Matrix]:
+    """The 4 corners of each of the pad's tags in the pad frame, in the detector's corner order."""
+    return {i: tag_corners(centre, layout.tag_m) for i, centre in layout.tag_centres_m().items()}
+
+
+class OriginTag:
+    """The world's origin tag: its id, side, and pose in the world (flat on the floor, turned
+    by yaw about z)."""
+
+    def __init__(self, tag_id: int, size_m: float, centre_m: Vec3, yaw_deg: float = 0.0) -> None:
+        self.tag_id = tag_id
+        self.size_m = size_m
+        self.world_from_tag = se3(rot_z(yaw_deg), centre_m)
+
+    @classmethod
+    def of(cls, layout: PadLayout, args: argparse.Namespace | None = None) -> OriginTag:
+        """The layout's origin tag, with any --origin-tag-* option over it."""
+
+        def option(name: str, default: object) -> object:
+            value = getattr(args, name, None) if args is not None else None
+            return default if value is None else value
+
+        return cls(
+            int(option("origin_tag_id", layout.origin_tag_id)),  # type: ignore[call-overload]
+            float(option("origin_tag_size", layout.origin_tag_size_m)),  # type: ignore[arg-type]
+            option("origin_tag_at", layout.origin_tag_centre_m()),  # type: ignore[arg-type]
+            float(option("origin_tag_yaw", layout.origin_tag_yaw_deg)),  # type: ignore[arg-type]
+        )
+
+
+class Estimate:
+    """One frame's AprilTag sync: both tags' poses in the camera frame and the pad's in the world."""
+
+    def __init__(self, cam_origin: Matrix, cam_pad: Matrix, world_pad: Matrix, tags: list[int], rms: float):
+        self.cam_origin, self.cam_pad, self.world_pad = cam_origin, cam_pad, world_pad
+        self.tags_seen, self.reprojection_px = tags, rms
+
+
+class TagSync:
+    """The AprilTag method on one frame, with no memory: the pure part of PadSync."""
+
+    def __init__(
+        self,
+        layout: PadLayout,
+        origin: OriginTag,
+        detector: TagDetector | None = None,
+        origin_plane: OriginPlane = "pad",
+    ) -> None:
+        self.layout = layout
+        self.origin = origin
+        self.origin_plane = origin_plane
+        self.detector = detector or TagDetector()
+        self._pad_points = pad_object_points(layout)
+
+    def estimate(self, gray: npt.NDArray[np.uint8], info: CameraInfo) -> Estimate | str:
+        """The pad's pose from one grey frame, or why there is none."""
+        tags = self.detector.detect(gray)
+        missing = [i for i in PAD_TAGS if i not in tags]
+        if missing:
+            return f"cannot see the pad's tag(s) {missing}"
+        if self.origin.tag_id not in tags:
+            return f"cannot see the origin tag {self.origin.tag_id}"
+        k, distortion = camera_matrix(info)
+        pad_obj = np.concatenate([self._pad_points[i] for i in PAD_TAGS])
+        pad_img = np.concatenate([tags[i].corners_px for i in PAD_TAGS])
+        cam_pad, pad_rms = solve_planar(pad_obj, pad_img, k, distortion)
+        origin_obj = tag_corners((0.0, 0.0), self.origin.size_m)
+        origin_img = tags[self.origin.tag_id].corners_px
+        if self.origin_plane == "pad":
+            cam_origin, origin_rms = solve_in_plane(cam_pad, origin_obj, origin_img, k, distortion)
+        else:
+            # The pad lies flat, so the origin tag's z axis, seen from the camera, is about the
+            # pad's turned by the tag's own tilt in the world. That picks between a small tag's
+            # two likely poses.
+            expected_normal = cam_pad[:3, :3] @ self.origin.world_from_tag[:3, 2]
+            cam_origin, origin_rms = solve_planar(
+                origin_obj, origin_img, k, distortion, prefer_normal=expected_normal
+            )
+        world_pad = compose(self.origin.world_from_tag, inverse(cam_origin), cam_pad)
+        rms = math.sqrt((16 * pad_rms**2 + 4 * origin_rms**2) / 20)
+        return Estimate(cam_origin, cam_pad, world_pad, sorted([*PAD_TAGS, self.origin.tag_id]), rms)
 
 
 class PadSync:
-    def __init__(self, layout: PadLayout, args: argparse.Namespace) -> None:
-        self.layout = layout
+    """The pad's pose in the world, synced from frames (apriltag) or fixed (hardcoded)."""
 
-    def update(self, gray: np.ndarray, info: CameraInfo | None, stamp_ns: int, camera: str) -> PadPose | None:
-        return None
+    def __init__(
+        self,
+        layout: PadLayout,
+        args: argparse.Namespace,
+        log: Log | None = None,
+        detector: TagDetector | None = None,
+    ) -> None:
+        self.layout = layout
+        self._detector = detector
+        self.method: SyncMethod = getattr(args, "sync", "apriltag")
+        self.log = log if log is not None else (lambda level, text, **fields: None)
+        origin = getattr(args, "pad_origin", None) or (0.0, 0.0, 0.0)
+        self.hardcoded = se3(rot_z(getattr(args, "pad_yaw", None) or 0.0), origin)
+        self.origin_tag = OriginTag.of(layout, args)
+        self.origin_plane: OriginPlane = getattr(args, "origin_tag_plane", None) or "pad"
+        self._tags: TagSync | None = None
+        self._history: list[Estimate] = []
+        self._moves: list[int] = []
+        self._last_stamp_ns = 0
+        self._warned: set[str] = set()
+        self.pose: PadPose | None = None
+        """The latest pose published."""
+
+    def update(
+        self, gray: npt.NDArray[np.uint8], info: CameraInfo | None, stamp_ns: int, camera: str
+    ) -> PadPose | None:
+        """The pad's pose from a grey frame taken at stamp_ns, or None (warned once) when it cannot
+        be found."""
+        if self.method == "hardcoded":
+            self.pose = PadPose(
+                stamp_ns=stamp_ns, camera=camera, method="hardcoded", pad_to_world=to_pose(self.hardcoded)
+            )
+            return self.pose
+        if info is None:
+            self._warn_once("no CameraInfo from the camera yet: cannot sync the pad's pose by its AprilTags")
+            return None
+        if self._tags is None:
+            self._tags = TagSync(self.layout, self.origin_tag, self._detector, self.origin_plane)
+        estimate = self._tags.estimate(gray, info)
+        if isinstance(estimate, str):
+            self._warn_once(f"{estimate}: cannot sync the pad's pose by its AprilTags")
+            return None
+        self._warned.clear()
+        self._track(estimate, stamp_ns)
+        world_pad = mean_pose([e.world_pad for e in self._history])
+        self.pose = PadPose(
+            stamp_ns=stamp_ns,
+            camera=camera,
+            method="apriltag",
+            pad_to_world=to_pose(world_pad),
+            pad_to_camera=to_pose(estimate.cam_pad),
+            tags_seen=estimate.tags_seen,
+            reprojection_px=estimate.reprojection_px,
+        )
+        return self.pose
+
+    def moved_since(self, stamp_ns: int) -> bool:
+        """Whether the camera (or the pad) moved after a frame taken at stamp_ns, as far as syncs
+        have seen: a move found at a sync is dated to that sync's frame, though it happened some
+        time since the sync before. So a drop-off whose before and after frames straddle a move
+        is caught once the next sync has run."""
+        return any(moved > stamp_ns for moved in self._moves)
+
+    def _track(self, estimate: Estimate, stamp_ns: int) -> None:
+        if self._history:
+            was = mean_pose([e.cam_pad for e in self._history])
+            moved_m, moved_deg = difference(was, estimate.cam_pad)
+            if moved_m > MOVED_M or moved_deg > MOVED_DEG:
+                self._moves.append(stamp_ns)
+                self._history.clear()
+                self.log(
+                    "warning",
+                    "the camera moved: re-synced the pad's pose",
+                    moved_mm=f"{moved_m * 1000:.1f}",
+                    turned_deg=f"{moved_deg:.2f}",
+                )
+        self._history = [*self._history, estimate][-MEAN_OF:]
+        self._last_stamp_ns = stamp_ns
+
+    def _warn_once(self, text: str) -> None:
+        if text not in self._warned:
+            self._warned.add(text)
+            self.log("warning", text)
+
+
+def pad_pose_matrix(pose: PadPose) -> Matrix:
+    """T_world_pad of a PadPose."""
+    return from_pose(pose.pad_to_world)
 
 
 def add_sync_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    group = parser.add_argument_group("coordinate sync: the pad's pose in the world")
+    group.add_argument(
+        "--sync",
+        choices=["apriltag", "hardcoded"],
+        default="apriltag",
+        help="apriltag: from the origin tag and the pad's tags, seen by the calibrated camera; "
+        "hardcoded: --pad-origin and --pad-yaw (default apriltag)",
+    )
+    group.add_argument(
+        "--origin-tag-id",
+        type=int,
+        default=None,
+        help="id of the origin tag (tag36h11; default the pad file's, 4)",
+    )
+    group.add_argument(
+        "--origin-tag-at",
+        type=parse_point,
+        default=None,
+        metavar="X,Y,Z",
+        help="world position of the origin tag's centre, metres, the tag lying flat (default the pad "
+        "file's: beside the pad's right edge)",
+    )
+    group.add_argument(
+        "--origin-tag-size",
+        type=float,
+        default=None,
+        metavar="M",
+        help="side of its black square (default 0.04)",
+    )
+    group.add_argument(
+        "--origin-tag-yaw",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="its turn about z; 0 has its top towards the world's +y (default 0)",
+    )
+    group.add_argument(
+        "--origin-tag-plane",
+        choices=["pad", "own"],
+        default="pad",
+        help="pad: the origin tag lies in the plane of the pad's tags (both flat on one floor), which "
+        "fixes its tilt far better than its own 4 corners; own: from its 4 corners alone (default pad)",
+    )
+    add_pad_pose_arguments(group)

@@ -1,0 +1,102 @@
+"""Coordsync's two methods on the fake bus: a hardcoded pad turned about z, and the pose vision
+publishes (apriltag), refused until one arrives."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from llmdrone.actors import coordsync as cs
+from llmdrone.actors.coordsync import CoordSync, cell_to_world, cell_to_world_by_pose
+from llmdrone.actors.vision import tags as T
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
+from tests.fakes import FakeBus, FakeNetwork
+
+LAYOUT = PadLayout(cells=4)
+
+
+def drone(network: FakeNetwork) -> list[m.DroneTarget]:
+    targets: list[m.DroneTarget] = []
+    FakeBus("drone", network).serve(
+        keys.DRONE_PLACE,
+        lambda t: targets.append(t) or m.PlaceResult(build_id=t.build_id, action_id=t.action_id, ok=True),
+    )
+    return targets
+
+
+def test_a_hardcoded_pad_turned_a_quarter():
+    # Turned 90 degrees anticlockwise: the pad's x runs along the world's y, its y against the world's x.
+    x, y = LAYOUT.cell_centre_m((2, 1))
+    assert cell_to_world(LAYOUT, (2, 1), (1.0, 2.0, 0.1), 90.0) == pytest.approx((1.0 - y, 2.0 + x, 0.1))
+    assert cell_to_world(LAYOUT, (2, 1), (1.0, 2.0, 0.1), 0.0) == pytest.approx((1.0 + x, 2.0 + y, 0.1))
+
+
+def test_a_pose_maps_cells_with_its_full_rotation_and_height():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        world_pad = T.se3(T.quat_to_matrix(rng.normal(size=4)), rng.normal(size=3))
+        x, y = LAYOUT.cell_centre_m((3, 2))
+        expected = T.apply(world_pad, [x, y, 0.0])
+        assert cell_to_world_by_pose(LAYOUT, (3, 2), T.to_pose(world_pad)) == pytest.approx(tuple(expected))
+    # A pose that only turns about z agrees with the hardcoded method.
+    pose = T.to_pose(T.se3(T.rot_z(20), (0.03, 0.01, 0.002)))
+    assert cell_to_world_by_pose(LAYOUT, (1, 3), pose) == pytest.approx(
+        cell_to_world(LAYOUT, (1, 3), (0.03, 0.01, 0.002), 20.0)
+    )
+
+
+def test_hardcoded_coordsync_sends_the_turned_cell():
+    network = FakeNetwork()
+    targets = drone(network)
+    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, (0.1, 0.0, 0.0), pad_yaw_deg=30.0)
+    sync.start()
+    assert sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(2, 3))).ok
+    assert targets[0].drop_m == pytest.approx(cell_to_world(LAYOUT, (2, 3), (0.1, 0.0, 0.0), 30.0))
+
+
+def pad_pose(world_pad: np.ndarray, method: str = "apriltag") -> m.PadPose:
+    return m.PadPose(
+        stamp_ns=1, camera="cam", method=method, pad_to_world=T.to_pose(world_pad), tags_seen=[0, 1, 2, 3, 4]
+    )  # type: ignore[arg-type]
+
+
+def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_latest():
+    network = FakeNetwork()
+    targets = drone(network)
+    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, (0.0, 0.0, 0.0), sync="apriltag")
+    sync.start()
+    refused = sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(1, 1)))
+    assert not refused.ok and refused.error.startswith("no pad pose from vision yet: ")
+    assert targets == [] and any("no pad pose from vision yet" in text for _, _, text in network.logs)
+
+    vision = FakeBus("vision", network)
+    vision.publish(keys.VISION_PAD, pad_pose(T.se3(T.rot_z(5), (1.0, 1.0, 1.0)), method="hardcoded"))
+    assert not sync.place(m.PlaceRequest(build_id="b", action_id=1, cell=(1, 1))).ok, "not an AprilTag pose"
+
+    first = T.se3(T.rot_z(20), (0.03, -0.01, 0.004))
+    vision.publish(keys.VISION_PAD, pad_pose(first))
+    assert sync.place(m.PlaceRequest(build_id="b", action_id=2, cell=(1, 2))).ok
+    x, y = LAYOUT.cell_centre_m((1, 2))
+    assert targets[-1].drop_m == pytest.approx(tuple(T.apply(first, [x, y, 0.0])))
+    assert targets[-1].drop_m[2] == pytest.approx(0.004 + 0.0, abs=1e-12), "the pad's height"
+
+    second = T.se3(T.rot_z(-10), (0.0, 0.02, 0.0))
+    vision.publish(keys.VISION_PAD, pad_pose(second))
+    assert sync.place(m.PlaceRequest(build_id="b", action_id=3, cell=(1, 2))).ok
+    assert targets[-1].drop_m == pytest.approx(tuple(T.apply(second, [x, y, 0.0])))
+    assert next(text for _, level, text in network.logs if level == "info").startswith("pad pose from vision")
+
+
+def test_coordsync_options():
+    parser = argparse.ArgumentParser()
+    cs.add_arguments(parser)
+    args = parser.parse_args([])
+    assert (args.sync, args.pad_origin, args.pad_yaw) == ("hardcoded", (0.0, 0.0, 0.0), 0.0)
+    args = parser.parse_args(["--sync", "apriltag", "--pad-yaw", "12.5", "--pad-origin", "1,2,3"])
+    assert (args.sync, args.pad_origin, args.pad_yaw) == ("apriltag", (1.0, 2.0, 3.0), 12.5)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--sync", "guess"])
