@@ -181,6 +181,12 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
     if args.video and len(found) > (args.views or DEFAULT_VIEWS["video"]):
         keep = np.linspace(0, len(found) - 1, args.views or DEFAULT_VIEWS["video"]).round().astype(int)
         found = [found[i] for i in sorted(set(keep))]
+    if len(found) < args.min_views and len(found) == seen:
+        raise CalibrateError(
+            f"{seen} views, all with the board, and calibrating needs at least {args.min_views} "
+            "(--min-views): give more views, of the board in other places and at other angles",
+            1,
+        )
     if len(found) < args.min_views:
         raise CalibrateError(
             f"only {len(found)} of {seen} views show the {board.describe()}; calibrating needs at least "
