@@ -1,5 +1,6 @@
-"""Foxglove views of bus messages: logs as foxglove.Log, the pad, its tags and the drone as
-foxglove.FrameTransform, and the planned and observed blocks as foxglove.SceneUpdate cubes. Field
+"""Foxglove views of bus messages: logs as foxglove.Log, the pad, its tags, the drone and the
+camera as foxglove.FrameTransform (the pad at the world origin until vision publishes its pose,
+then where vision found it), and the planned and observed blocks as foxglove.SceneUpdate cubes. Field
 names follow Foxglove's published message schemas.
 
 These views are derived channels beside the raw ones; replay uses only the raw channels. Camera
@@ -127,6 +128,34 @@ def _transform(stamp_ns: int, parent: str, child: str, xyz: tuple[float, float, 
     }
 
 
+def _rotate(xyzw: tuple[float, float, float, float], v: tuple[float, float, float]) -> list[float]:
+    """A vector turned by a unit quaternion: v + 2w (q x v) + 2 q x (q x v)."""
+    x, y, z, w = xyzw
+    cx, cy, cz = y * v[2] - z * v[1], z * v[0] - x * v[2], x * v[1] - y * v[0]
+    dx, dy, dz = y * cz - z * cy, z * cx - x * cz, x * cy - y * cx
+    return [v[0] + 2 * (w * cx + dx), v[1] + 2 * (w * cy + dy), v[2] + 2 * (w * cz + dz)]
+
+
+def _pose_transform(
+    stamp_ns: int, parent: str, child: str, pose: m.Pose, invert: bool = False
+) -> dict[str, Any]:
+    """The child frame's pose in the parent's; invert when the pose is the parent's in the child's."""
+    x, y, z, w = pose.rotation_xyzw
+    norm = (x * x + y * y + z * z + w * w) ** 0.5
+    q = (x / norm, y / norm, z / norm, w / norm)
+    t = list(pose.translation_m)
+    if invert:
+        q = (-q[0], -q[1], -q[2], q[3])
+        t = [-c for c in _rotate(q, pose.translation_m)]
+    return {
+        "timestamp": _time(stamp_ns),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": dict(zip("xyz", t, strict=True)),
+        "rotation": dict(zip("xyzw", q, strict=True)),
+    }
+
+
 @dataclass
 class View:
     """One derived message: its channel's topic, its schema's name, and the message."""
@@ -182,6 +211,25 @@ class FoxgloveViews:
                     _transform(msg.stamp_ns, "world", "drone_truth", msg.drone_m),
                 )
             )
+        elif isinstance(msg, m.PadPose):
+            # Where vision found the pad: its frame, and the tags' and the blocks' with it, moves there.
+            out.append(
+                View(
+                    _topic(site, "tf"),
+                    "foxglove.FrameTransform",
+                    _pose_transform(msg.stamp_ns, "world", "pad", msg.pad_to_world),
+                )
+            )
+            if msg.pad_to_camera is not None:
+                out.append(
+                    View(
+                        _topic(site, "tf"),
+                        "foxglove.FrameTransform",
+                        _pose_transform(
+                            msg.stamp_ns, "pad", f"camera_{msg.camera}", msg.pad_to_camera, invert=True
+                        ),
+                    )
+                )
         elif isinstance(msg, m.Plan):
             out.append(
                 self._cubes(site, "scene/plan", f"plan-{msg.build_id}", msg.target, PLANNED_RGBA, log_time_ns)

@@ -4,6 +4,7 @@ publishes (apriltag), refused until one arrives."""
 from __future__ import annotations
 
 import argparse
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -21,10 +22,12 @@ LAYOUT = PadLayout(cells=4)
 
 def drone(network: FakeNetwork) -> list[m.DroneTarget]:
     targets: list[m.DroneTarget] = []
-    FakeBus("drone", network).serve(
-        keys.DRONE_PLACE,
-        lambda t: targets.append(t) or m.PlaceResult(build_id=t.build_id, action_id=t.action_id, ok=True),
-    )
+
+    def fly(target: m.DroneTarget) -> m.PlaceResult:
+        targets.append(target)
+        return m.PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=True)
+
+    FakeBus("drone", network).serve(keys.DRONE_PLACE, fly)
     return targets
 
 
@@ -58,10 +61,10 @@ def test_hardcoded_coordsync_sends_the_turned_cell():
     assert targets[0].drop_m == pytest.approx(cell_to_world(LAYOUT, (2, 3), (0.1, 0.0, 0.0), 30.0))
 
 
-def pad_pose(world_pad: np.ndarray, method: str = "apriltag") -> m.PadPose:
+def pad_pose(world_pad: np.ndarray, method: Literal["apriltag", "hardcoded"] = "apriltag") -> m.PadPose:
     return m.PadPose(
         stamp_ns=1, camera="cam", method=method, pad_to_world=T.to_pose(world_pad), tags_seen=[0, 1, 2, 3, 4]
-    )  # type: ignore[arg-type]
+    )
 
 
 def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_latest():

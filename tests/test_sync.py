@@ -19,7 +19,7 @@ from llmdrone.actors.vision.sync import (
     add_sync_arguments,
     pad_object_points,
 )
-from llmdrone.schemas.messages import CameraInfo
+from llmdrone.schemas.messages import CameraInfo, PadPose
 from llmdrone.schemas.pad import PadFileError, PadLayout
 
 RNG = np.random.default_rng(11)
@@ -173,7 +173,7 @@ def test_tag_sync_recovers_a_moved_and_turned_pad_through_a_distorted_camera(pla
     centre = (LAYOUT.size_m / 2, LAYOUT.size_m / 2, 0.0)
     eye = (centre[0] + rng.uniform(-0.1, 0.1), centre[1] - rng.uniform(0.1, 0.4), rng.uniform(0.4, 1.0))
     world_cam = looking_at(eye, centre)
-    sync = TagSync(LAYOUT, ORIGIN, ProjectingDetector(world_pad, world_cam, ORIGIN), origin_plane=plane)  # type: ignore[arg-type]
+    sync = TagSync(LAYOUT, ORIGIN, ProjectingDetector(world_pad, world_cam, ORIGIN), origin_plane=plane)
     found = sync.estimate(GRAY, INFO)
     assert not isinstance(found, str), found
     moved_m, turned_deg = T.difference(found.world_pad, world_pad)
@@ -184,9 +184,9 @@ def test_tag_sync_recovers_a_moved_and_turned_pad_through_a_distorted_camera(pla
 
 def test_tag_sync_says_which_tags_it_cannot_see():
     world_cam = looking_at((0.1, -0.2, 0.5), (0.1, 0.1, 0.0))
-    hidden = TagSync(LAYOUT, ORIGIN, ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(2,)))  # type: ignore[arg-type]
+    hidden = TagSync(LAYOUT, ORIGIN, ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(2,)))
     assert hidden.estimate(GRAY, INFO) == "cannot see the pad's tag(s) [2]"
-    no_origin = TagSync(LAYOUT, ORIGIN, ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(4,)))  # type: ignore[arg-type]
+    no_origin = TagSync(LAYOUT, ORIGIN, ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(4,)))
     assert no_origin.estimate(GRAY, INFO) == "cannot see the origin tag 4"
 
 
@@ -208,7 +208,7 @@ def test_pad_sync_warns_once_without_camera_info_or_tags_and_publishes_when_it_c
     logs = Logs()
     world_cam = looking_at((0.1, -0.2, 0.5), (0.1, 0.1, 0.0))
     detector = ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(0,))
-    sync = PadSync(LAYOUT, vision_args(), logs, detector)  # type: ignore[arg-type]
+    sync = PadSync(LAYOUT, vision_args(), logs, detector)
     for stamp in range(3):
         assert sync.update(GRAY, None, stamp, "cam") is None
     assert logs == [
@@ -230,7 +230,7 @@ def test_pad_sync_finds_a_camera_that_moved():
     world_pad = T.se3(T.rot_z(20), (0.03, 0.0, 0.0))
     world_cam = looking_at((0.1, -0.2, 0.5), (0.1, 0.1, 0.0))
     detector = ProjectingDetector(world_pad, world_cam, ORIGIN)
-    sync = PadSync(LAYOUT, vision_args(), logs, detector)  # type: ignore[arg-type]
+    sync = PadSync(LAYOUT, vision_args(), logs, detector)
     for stamp in (10, 20, 30):
         assert sync.update(GRAY, INFO, stamp, "cam") is not None
     assert not sync.moved_since(0) and logs == []
@@ -268,3 +268,31 @@ def test_the_origin_tag_comes_from_the_pad_file_or_the_command_line():
     assert told.tag_id == 7 and np.allclose(told.world_from_tag, T.se3(T.rot_z(90), (1, 2, 0)))
     with pytest.raises(PadFileError, match="one of the pad's tags"):
         PadLayout(origin_tag_id=2).check()
+
+
+def test_foxglove_shows_the_pad_and_the_camera_where_vision_found_them():
+    from llmdrone.recorder.foxglove import FoxgloveViews
+
+    world_pad = T.se3(T.rot_z(20), (0.03, 0.01, 0.0))
+    world_cam = looking_at((0.1, -0.2, 0.5), (0.1, 0.1, 0.0))
+    cam_pad = T.compose(T.inverse(world_cam), world_pad)
+    pose = PadPose(
+        stamp_ns=7,
+        camera="sim",
+        method="apriltag",
+        pad_to_world=T.to_pose(world_pad),
+        pad_to_camera=T.to_pose(cam_pad),
+    )
+    views = FoxgloveViews(LAYOUT)
+    views.views("lab", pose, 7)  # the first message brings the pad's default frames
+    pad, camera = views.views("lab", pose, 8)
+
+    def matrix(message: dict) -> np.ndarray:
+        r, t = message["rotation"], message["translation"]
+        return T.se3(T.quat_to_matrix([r["x"], r["y"], r["z"], r["w"]]), [t["x"], t["y"], t["z"]])
+
+    assert pad.topic == "/lab/tf" and pad.schema == "foxglove.FrameTransform"
+    assert (pad.message["parent_frame_id"], pad.message["child_frame_id"]) == ("world", "pad")
+    assert np.allclose(matrix(pad.message), world_pad)
+    assert (camera.message["parent_frame_id"], camera.message["child_frame_id"]) == ("pad", "camera_sim")
+    assert np.allclose(T.compose(matrix(pad.message), matrix(camera.message)), world_cam)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -114,7 +114,7 @@ class TagSync:
         self.detector = detector or TagDetector()
         self._pad_points = pad_object_points(layout)
 
-    def estimate(self, gray: npt.NDArray[np.uint8], info: CameraInfo) -> Estimate | str:
+    def estimate(self, gray: npt.NDArray[Any], info: CameraInfo) -> Estimate | str:
         """The pad's pose from one grey frame, or why there is none."""
         tags = self.detector.detect(gray)
         missing = [i for i in PAD_TAGS if i not in tags]
@@ -170,7 +170,7 @@ class PadSync:
         """The latest pose published."""
 
     def update(
-        self, gray: npt.NDArray[np.uint8], info: CameraInfo | None, stamp_ns: int, camera: str
+        self, gray: npt.NDArray[Any], info: CameraInfo | None, stamp_ns: int, camera: str
     ) -> PadPose | None:
         """The pad's pose from a grey frame taken at stamp_ns, or None (warned once) when it cannot
         be found."""

@@ -165,7 +165,7 @@ class TagDetector:
             families=TAG_FAMILY, nthreads=threads, quad_decimate=1.0, refine_edges=True
         )
 
-    def detect(self, gray: npt.NDArray[np.uint8]) -> dict[int, Tag]:
+    def detect(self, gray: npt.NDArray[Any]) -> dict[int, Tag]:
         """Every tag seen, by id; of a duplicated id, the one the detector is surest of."""
         found: dict[int, tuple[float, Tag]] = {}
         for d in self._detector.detect(np.ascontiguousarray(gray)):
