@@ -157,7 +157,7 @@ def test_the_jpeg_quality_is_the_one_asked_for():
         args = argparse.Namespace(
             jpeg_quality=quality, name="c", calibration=None, focal_px=None, retry_s=1, fps=1
         )
-        Streamer(stub, args, Source("x.mp4"), None).publish(image)  # type: ignore[arg-type]
+        Streamer(stub, args, Source("x.mp4"), None).publish(image)
         frame = stub.published[0][1]
         assert isinstance(frame, m.Frame)
         sizes[quality] = len(frame.data)

@@ -139,7 +139,7 @@ class Detector:
             return None
         if self._charuco.checkCharucoCornersCollinear(ids):
             return None
-        object_points, image_points = self._charuco.matchImagePoints(corners, ids)
+        object_points, image_points = self._charuco.matchImagePoints(corners, ids)  # type: ignore[call-overload]
         return View(
             object_points.reshape(-1, 3).astype(np.float32), image_points.reshape(-1, 2).astype(np.float32)
         )

@@ -199,10 +199,10 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
     image_points = [v.image_points for _, v, _ in found]
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
     print(f"calibrating from {len(found)} views of {size[0]}x{size[1]} ...", flush=True)
-    rms, matrix, distortion, _, _, deviations, _, per_view = cv2.calibrateCameraExtended(
-        object_points, image_points, size, None, None, flags=flags
+    rms, matrix, coefficients, _, _, deviations, _, per_view = cv2.calibrateCameraExtended(
+        object_points, image_points, size, np.eye(3), np.zeros(5), flags=flags
     )
-    distortion = [float(k) for k in distortion.ravel()[:5]]
+    distortion = [float(k) for k in np.asarray(coefficients).ravel()[:5]]
     fx, fy, cx, cy = float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]), float(matrix[1, 2])
     sd = deviations.ravel()
     print(
