@@ -226,6 +226,8 @@ def test_no_views_and_bad_options_are_clear_errors(tmp_path):
     assert empty.returncode == 2 and "holds no images" in empty.stderr and "Traceback" not in empty.stderr
     missing = llmdrone("camera", "calibrate", "--video", str(tmp_path / "none.mp4"), "--checkerboard", "9x6")
     assert missing.returncode == 2 and "cannot open" in missing.stderr
+    file = llmdrone("camera", "calibrate", "--source", str(tmp_path / "a.mp4"), "--checkerboard", "9x6")
+    assert file.returncode == 2 and "for a video file, give --video" in file.stderr
     bad = llmdrone("camera", "calibrate", "--images", str(tmp_path), "--checkerboard", "9")
     assert bad.returncode == 2 and "'9' is not COLSxROWS" in bad.stderr
     board = tmp_path / "board.png"

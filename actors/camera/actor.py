@@ -194,6 +194,12 @@ class Streamer:
         now = time.monotonic()
         if (width, height) != self._size:
             self._size = (width, height)
+            asked = self.source.size
+            if self.source.kind == "device" and asked is not None and asked != (width, height):
+                self.actor.log(
+                    "warning",
+                    f"asked {self.source.label} for {asked[0]}x{asked[1]} images; it gives {width}x{height}",
+                )
             self._intrinsics = self._fit(width, height)
         elif now - self._info_at < INFO_EVERY_S:
             return

@@ -151,6 +151,13 @@ def _main(args: argparse.Namespace) -> int:
             return 0
     if not (args.images or args.video or args.source):
         raise CalibrateError("give the views: --images DIR, --video FILE or --source SRC", 2)
+    if args.source:
+        from llmdrone.actors.camera.source import kind_of
+
+        if kind_of(args.source) == "file":
+            raise CalibrateError(
+                f"--source takes a device or a stream URL; for a video file, give --video {args.source}", 2
+            )
     return calibrate(args, board)
 
 
@@ -158,7 +165,7 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
     import cv2
 
     detector = board.detector()
-    found: list[tuple[str, View, np.ndarray]] = []
+    found: list[tuple[str, View, np.ndarray | None]] = []  # images kept only to draw them
     size: tuple[int, int] | None = None
     seen = 0
     for label, image in _views(args, detector):
@@ -172,7 +179,7 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
             continue
         view = detector.find(_gray(image))
         if view is not None:
-            found.append((label, view, image))
+            found.append((label, view, image if args.draw else None))
         if not args.source:
             state = f"board found, {len(view.image_points)} corners" if view else "no board"
             print(f"  {label}: {state}", flush=True)
@@ -362,11 +369,12 @@ def _sleep(seconds: float) -> bool:
     return True
 
 
-def _draw(folder: Path, board: Board, found: list[tuple[str, View, np.ndarray]]) -> None:
+def _draw(folder: Path, board: Board, found: list[tuple[str, View, np.ndarray | None]]) -> None:
     import cv2
 
     folder.mkdir(parents=True, exist_ok=True)
     for n, (label, view, image) in enumerate(found):
+        assert image is not None
         drawn = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
         for x, y in view.image_points:
             cv2.circle(drawn, (round(float(x)), round(float(y))), 4, (0, 0, 255), 1, cv2.LINE_AA)
