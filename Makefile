@@ -7,6 +7,7 @@ PYTHON ?= $(shell for p in python3.11 python3.12 python3.13 python3; do \
 VENV ?= .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
+INSTALLED_TRAIN := $(VENV)/.installed-train
 
 .PHONY: demo test test-fast lint typecheck format bench clean
 
@@ -17,11 +18,17 @@ $(INSTALLED): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $@
 
+# The train extra (ultralytics, torch, onnx) for `llmdrone vision train` and its test; nothing else
+# needs it, so `make test-fast` and `make demo` go without.
+$(INSTALLED_TRAIN): $(INSTALLED)
+	$(BIN)/pip install --quiet -e '.[dev,train]'
+	touch $@
+
 demo: $(INSTALLED)
 	$(BIN)/llmdrone demo
 
 # Everything: lint, format, types, and every test, multi-process and multi-host ones included.
-test: lint typecheck
+test: lint typecheck $(INSTALLED_TRAIN)
 	$(BIN)/pytest
 
 # Unit tests only, on the in-memory bus and fakes: under 30 s.
