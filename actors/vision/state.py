@@ -1,0 +1,366 @@
+"""The current-state detector: which cell a dropped block landed in, and at what level.
+
+The changed region between a frame from before a drop-off and one from after it is the new
+block, less whatever nearer blocks hide of it. Three ways to turn it into a cell are kept, so that
+bench/vision.py can measure each against the sim's truth:
+
+- ``interpolated``: the paper's. The region's centroid is placed between the four corner tags by
+  bilinear interpolation, which ignores perspective.
+- ``homography``: the centroid through the homography of the four tags onto the pad plane.
+- either of those, ``height-corrected``: the block's centre is half a block above the pad, so its
+  image lies on a ray that meets the pad plane beyond it, away from the camera. The camera's
+  centre (from the tags' SE(3) pose) gives that ray, and the point half a block up on it.
+
+Stacked or placed behind: a block that comes to rest on an occupied cell and one that lands in
+the cell behind it both change a region next to the occupied cell. The paper tells them apart by
+the distance to the occupied cell and the area of the change (``paper_level``). The model-based
+classifier (``classify``) instead predicts, for every candidate cell and the level it would rest
+at, the region the new block would change (its projected cube, less what nearer blocks hide), and
+takes the candidate whose prediction overlaps the observed region best.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from llmdrone.schemas.messages import CameraInfo, Cell, Pose
+from llmdrone.schemas.pad import PadLayout
+
+Mask = npt.NDArray[np.bool_]
+Floats = npt.NDArray[np.float64]
+
+DIFF_THRESHOLD = 40
+"""Grey-level change (largest over the three channels) that counts as changed."""
+MIN_BLOCK_FRACTION = 0.1
+"""A changed region smaller than this share of a block's image is noise."""
+STACK_DISTANCE_CELLS = 1.0
+"""The paper's rule: a change whose centre maps this close to an occupied cell's centre is that
+cell's block, stacked or behind. Chosen on bench/vision.py's placements."""
+STACK_AREA_FRACTION = 0.9
+"""The paper's rule: a change near an occupied cell larger than this share of a lone block's
+image is a stacked block; smaller, one behind (partly hidden). Chosen on bench/vision.py."""
+STACK_SEARCH_CELLS = 1.5
+"""The model-based classifier tries stacking on occupied cells this close to the centroid."""
+STACK_INSIDE_SHARE = 0.85
+"""A change at least this much on an occupied cell's block image is a block stacked on it."""
+STACK_GROW_PX = 3
+"""How far a block's image is grown for that share: a stacked block may be offset a little."""
+FIT_STEPS = 6
+
+
+@dataclass(frozen=True)
+class PadCamera:
+    """The camera seen from the pad: x_camera = rotation @ x_pad + translation, then OpenCV's
+    pinhole with distortion."""
+
+    k: Floats
+    distortion: Floats
+    rotation: Floats
+    translation: Floats
+
+    @classmethod
+    def from_pose(cls, info: CameraInfo, pad_to_camera: Pose) -> PadCamera:
+        x, y, z, w = pad_to_camera.rotation_xyzw
+        rotation = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        k = np.array([[info.fx_px, 0, info.cx_px], [0, info.fy_px, info.cy_px], [0, 0, 1]], np.float64)
+        return cls(
+            k, np.asarray(info.distortion, np.float64), rotation, np.asarray(pad_to_camera.translation_m)
+        )
+
+    @property
+    def centre_m(self) -> Floats:
+        """The camera's centre in the pad frame."""
+        return -self.rotation.T @ self.translation
+
+    def project(self, points_m: npt.ArrayLike) -> Floats:
+        points = np.asarray(points_m, np.float64).reshape(-1, 3)
+        rvec, _ = cv2.Rodrigues(self.rotation)
+        pixels, _ = cv2.projectPoints(points, rvec, self.translation, self.k, self.distortion)
+        return pixels.reshape(-1, 2)
+
+    def undistort(self, pixel: tuple[float, float]) -> tuple[float, float]:
+        """The pixel a distortion-free camera with the same K would have seen."""
+        if not self.distortion.size:
+            return pixel
+        out = cv2.undistortPoints(np.array([[pixel]], np.float64), self.k, self.distortion, P=self.k)
+        return float(out[0, 0, 0]), float(out[0, 0, 1])
+
+
+@dataclass(frozen=True)
+class Region:
+    """The largest changed region between two frames."""
+
+    mask: Mask
+    centroid_px: tuple[float, float]
+    area_px: int
+
+
+@dataclass(frozen=True)
+class Placement:
+    cell: Cell | None
+    level: int
+    score: float
+    """How well the prediction fits: the overlap (IoU) for the model-based classifier."""
+
+
+def changed_region(before: np.ndarray, after: np.ndarray, roi: Mask | None = None) -> Region | None:
+    """The largest region that differs between two frames of the same size, within roi."""
+    diff = cv2.absdiff(before, after)
+    if diff.ndim == 3:
+        diff = diff.max(axis=2)
+    mask = (diff > DIFF_THRESHOLD).astype(np.uint8)
+    if roi is not None:
+        mask &= roi.astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(mask)
+    if count <= 1:
+        return None
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    u, v = centroids[largest]
+    return Region(labels == largest, (float(u), float(v)), int(stats[largest, cv2.CC_STAT_AREA]))
+
+
+def pad_roi(camera: PadCamera, layout: PadLayout, shape: tuple[int, ...], levels: int = 3) -> Mask:
+    """Where in the image a block on the grid can appear, stacked up to `levels` high."""
+    s, h = layout.size_m, levels * layout.block_m
+    corners = [(x, y, z) for x in (0.0, s) for y in (0.0, s) for z in (0.0, h)]
+    return _hull_mask(camera.project(corners), shape)
+
+
+# --- from a pixel to a pad point ------------------------------------------------------------------
+
+
+def by_homography(image_to_pad: Floats, pixel: tuple[float, float]) -> tuple[float, float]:
+    point = cv2.perspectiveTransform(np.array([[pixel]], np.float64), image_to_pad)
+    return float(point[0, 0, 0]), float(point[0, 0, 1])
+
+
+def by_interpolation(
+    tag_pixels: Mapping[int, tuple[float, float]], layout: PadLayout, pixel: tuple[float, float]
+) -> tuple[float, float] | None:
+    """The paper's mapping: the pixel's place inside the quadrilateral of the four tag centres,
+    found by inverting the bilinear blend of its corners, then the same place between the tags'
+    pad positions. None without all four tags."""
+    if not all(i in tag_pixels for i in range(4)):
+        return None
+    p00, p10, p11, p01 = (np.asarray(tag_pixels[i], np.float64) for i in range(4))
+    target = np.asarray(pixel, np.float64)
+    s = t = 0.5
+    for _ in range(20):  # Newton's method on the bilinear map; it converges in a few steps.
+        blend = (1 - s) * (1 - t) * p00 + s * (1 - t) * p10 + s * t * p11 + (1 - s) * t * p01
+        d_s = (1 - t) * (p10 - p00) + t * (p11 - p01)
+        d_t = (1 - s) * (p01 - p00) + s * (p11 - p10)
+        jacobian = np.column_stack([d_s, d_t])
+        step = np.linalg.solve(jacobian, target - blend)
+        s, t = s + step[0], t + step[1]
+        if abs(step).max() < 1e-9:
+            break
+    centres = layout.tag_centres_m()
+    (x0, y0), (x1, y1) = centres[0], centres[2]
+    return float(x0 + s * (x1 - x0)), float(y0 + t * (y1 - y0))
+
+
+def height_corrected(point_m: tuple[float, float], camera_m: Floats, height_m: float) -> tuple[float, float]:
+    """The pad point under a point `height_m` up, whose image meets the pad plane at `point_m`."""
+    keep = (camera_m[2] - height_m) / camera_m[2]
+    return (
+        float(camera_m[0] + (point_m[0] - camera_m[0]) * keep),
+        float(camera_m[1] + (point_m[1] - camera_m[1]) * keep),
+    )
+
+
+# --- stacked or behind ----------------------------------------------------------------------------
+
+
+def block_area_px(camera: PadCamera, layout: PadLayout, cell: Cell, shape: tuple[int, ...]) -> int:
+    """The image area of a lone block resting in a cell."""
+    return int(_block_mask(camera, layout, cell, 0, shape).sum())
+
+
+def paper_level(
+    point_m: tuple[float, float],
+    area_px: int,
+    lone_block_px: int,
+    heights: Mapping[Cell, int],
+    layout: PadLayout,
+    distance_cells: float = STACK_DISTANCE_CELLS,
+    area_fraction: float = STACK_AREA_FRACTION,
+) -> Placement:
+    """The paper's rule: a change close to an occupied cell and smaller than a lone block's (a
+    block's top on another's top changes nothing) is a block stacked there; any other is a block
+    in the cell under the point, behind its neighbour or not."""
+    occupied = [c for c, h in heights.items() if h > 0]
+    if occupied:
+        nearest = min(occupied, key=lambda c: _distance_cells(point_m, c, layout))
+        close = _distance_cells(point_m, nearest, layout) < distance_cells
+        if close and area_px < area_fraction * lone_block_px:
+            return Placement(nearest, heights[nearest], 1.0)
+    here = layout.cell_at(*point_m)
+    return Placement(here, heights.get(here, 0) if here else 0, 1.0)
+
+
+def classify(
+    region: Region,
+    camera: PadCamera,
+    layout: PadLayout,
+    heights: Mapping[Cell, int],
+    near_m: tuple[float, float],
+    lone_block_px: int,
+    area_fraction: float = STACK_AREA_FRACTION,
+    inside_share: float = STACK_INSIDE_SHARE,
+) -> Placement:
+    """Where the new block rests, from the shape of the change it made.
+
+    Seen from above, a block set on another changes only the thin outline where the two differ:
+    a small change, nearly all of it on the image of the block below. Any other change is a
+    block on the pad: its position is moved until the centroid of the change it would make (its
+    projected cube, less what nearer blocks hide) meets the observed centroid, and that position
+    gives the cell."""
+    window = _Window.around(region, camera, layout)
+    observed = window.crop(region.mask)
+    target = _centroid(observed)
+    if target is None:
+        return Placement(None, 0, 0.0)
+    if region.area_px < area_fraction * lone_block_px:
+        on, share = window.best_base(observed, heights, near_m)
+        if on is not None and share >= inside_share:
+            return Placement(on, heights[on], share)
+    x, y = near_m
+    predicted = observed
+    for _ in range(FIT_STEPS):
+        predicted = window.change(x, y, 0, heights)
+        seen = _centroid(predicted)
+        if seen is None:
+            break
+        dx, dy = window.pad_step(x, y, 0, (target[0] - seen[0], target[1] - seen[1]))
+        x, y = x + dx, y + dy
+        if abs(dx) + abs(dy) < 2e-4:
+            break
+    union = int((predicted | observed).sum())
+    iou = int((predicted & observed).sum()) / union if union else 0.0
+    cell = layout.cell_at(x, y)
+    return Placement(cell, heights.get(cell, 0) if cell else 0, iou)
+
+
+def _centroid(mask: Mask) -> tuple[float, float] | None:
+    ys, xs = np.nonzero(mask)
+    return (float(xs.mean()), float(ys.mean())) if xs.size else None
+
+
+class _Window:
+    """Block images drawn in a crop of the frame around a changed region, each drawn once."""
+
+    def __init__(self, camera: PadCamera, layout: PadLayout, box: tuple[int, int, int, int]) -> None:
+        self.camera, self.layout, self.box = camera, layout, box
+        self._drawn: dict[tuple[float, float, float, tuple[int, ...]], Mask] = {}
+
+    @classmethod
+    def around(cls, region: Region, camera: PadCamera, layout: PadLayout) -> _Window:
+        ys, xs = np.nonzero(region.mask)
+        reach = 3 * block_side_px(camera, layout)
+        h, w = region.mask.shape
+        x0, y0 = max(int(xs.min() - reach), 0), max(int(ys.min() - reach), 0)
+        return cls(camera, layout, (x0, y0, min(int(xs.max() + reach), w), min(int(ys.max() + reach), h)))
+
+    def crop(self, mask: Mask) -> Mask:
+        x0, y0, x1, y1 = self.box
+        return mask[y0:y1, x0:x1]
+
+    def change(self, x: float, y: float, level: int, heights: Mapping[Cell, int]) -> Mask:
+        """Where a new block at (x, y) and level would change the image."""
+        centre = np.array([x, y, (level + 0.5) * self.layout.block_m])
+        return self._cube(centre, (-1, 1)) & ~self._nearer(heights, centre)
+
+    def best_base(
+        self, observed: Mask, heights: Mapping[Cell, int], near_m: tuple[float, float]
+    ) -> tuple[Cell | None, float]:
+        """The occupied cell near near_m whose top block's image, a little grown, holds the largest
+        share of the observed change, and that share."""
+        total = int(observed.sum())
+        best: tuple[Cell | None, float] = (None, 0.0)
+        grow = np.ones((2 * STACK_GROW_PX + 1, 2 * STACK_GROW_PX + 1), np.uint8)
+        for cell, height in heights.items():
+            if height <= 0 or _distance_cells(near_m, cell, self.layout) > STACK_SEARCH_CELLS:
+                continue
+            image = self._cube(_block_centre(self.layout, cell, height - 1), (-1, 1))
+            grown = cv2.dilate(image.astype(np.uint8), grow).astype(bool)
+            share = int((observed & grown).sum()) / total if total else 0.0
+            if share > best[1]:
+                best = (cell, share)
+        return best
+
+    def pad_step(self, x: float, y: float, level: int, pixels: tuple[float, float]) -> tuple[float, float]:
+        """The pad move of a point at (x, y) and a block's height that moves its image by pixels."""
+        z = (level + 0.5) * self.layout.block_m
+        d = 0.001
+        ends = self.camera.project([(x, y, z), (x + d, y, z), (x, y + d, z)])
+        jacobian = np.column_stack([ends[1] - ends[0], ends[2] - ends[0]]) / d
+        step = np.linalg.solve(jacobian, np.asarray(pixels))
+        limit = self.layout.cell_m / 2
+        return float(np.clip(step[0], -limit, limit)), float(np.clip(step[1], -limit, limit))
+
+    def _nearer(self, heights: Mapping[Cell, int], centre: Floats) -> Mask:
+        """The image of every known block nearer the camera than a block at centre would be."""
+        eye = self.camera.centre_m
+        mine = np.linalg.norm(centre - eye)
+        x0, y0, x1, y1 = self.box
+        hidden = np.zeros((y1 - y0, x1 - x0), bool)
+        for other, height in heights.items():
+            for lvl in range(height):
+                block = _block_centre(self.layout, other, lvl)
+                if np.abs(block[:2] - centre[:2]).max() > 2.5 * self.layout.cell_m:
+                    continue
+                if np.linalg.norm(block - eye) < mine:
+                    hidden |= self._cube(block, (-1, 1))
+        return hidden
+
+    def _cube(self, centre: Floats, faces: tuple[int, ...]) -> Mask:
+        """The filled image of a block's corners at the given heights (-1 bottom, 1 top)."""
+        key = (round(centre[0], 5), round(centre[1], 5), round(centre[2], 5), faces)
+        if key not in self._drawn:
+            x0, y0, x1, y1 = self.box
+            half = self.layout.block_m / 2
+            corners = [centre + np.array([a, b, c]) * half for a in (-1, 1) for b in (-1, 1) for c in faces]
+            self._drawn[key] = _hull_mask(self.camera.project(corners) - (x0, y0), (y1 - y0, x1 - x0))
+        return self._drawn[key]
+
+
+def block_side_px(camera: PadCamera, layout: PadLayout) -> float:
+    """About how many pixels a block's side spans, at the middle of the pad."""
+    mid = layout.size_m / 2
+    ends = camera.project([(mid, mid, 0.0), (mid + layout.block_m, mid, 0.0)])
+    return float(np.linalg.norm(ends[1] - ends[0]))
+
+
+def _block_centre(layout: PadLayout, cell: Cell, level: int) -> Floats:
+    x, y = layout.cell_centre_m(cell)
+    return np.array([x, y, (level + 0.5) * layout.block_m])
+
+
+def _block_mask(camera: PadCamera, layout: PadLayout, cell: Cell, level: int, shape: tuple[int, ...]) -> Mask:
+    window = _Window(camera, layout, (0, 0, shape[1], shape[0]))
+    return window._cube(_block_centre(layout, cell, level), (-1, 1))
+
+
+def _hull_mask(pixels: Floats, shape: tuple[int, ...]) -> Mask:
+    mask = np.zeros(shape[:2], np.uint8)
+    hull = cv2.convexHull(np.round(pixels * 16).astype(np.int32))
+    cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, 4)
+    return mask.astype(bool)
+
+
+def _distance_cells(point_m: tuple[float, float], cell: Cell, layout: PadLayout) -> float:
+    x, y = layout.cell_centre_m(cell)
+    return float(np.hypot(point_m[0] - x, point_m[1] - y) / layout.cell_m)
