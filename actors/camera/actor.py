@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from llmdrone.actors.camera.calibration import Calibration, CalibrationError
-from llmdrone.actors.camera.source import Reopener, Source, size_type
+from llmdrone.actors.camera.source import Reopener, Source, quiet_backends, size_type
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import CameraInfo, Frame
@@ -249,6 +249,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
             calibration = Calibration.load(args.calibration)
         except CalibrationError as exc:
             raise SystemExit(f"camera: {exc}") from None
+    quiet_backends()
     size = args.size
     if size is None and calibration is not None:
         size = (calibration.width_px, calibration.height_px)

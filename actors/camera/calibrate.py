@@ -306,8 +306,9 @@ def _video(path: Path, views: int) -> Iterator[tuple[str, np.ndarray]]:
 
 def _live(args: argparse.Namespace, detector: Detector) -> Iterator[tuple[str, np.ndarray]]:
     """Views of a live source, one every --every-s that shows the board somewhere new."""
-    from llmdrone.actors.camera.source import Reopener, Source
+    from llmdrone.actors.camera.source import Reopener, Source, quiet_backends
 
+    quiet_backends()
     wanted = args.views or DEFAULT_VIEWS["live"]
     source = Source(args.source)
     reopener = Reopener(source, 2.0, lambda level, text: print(f"  {level}: {text}", flush=True), _sleep)

@@ -3,6 +3,7 @@ through cv2.VideoCapture, and opened again when it goes away, at a bounded rate,
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Callable
@@ -17,6 +18,14 @@ _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 
 REMIND_EVERY_S = 60.0
 """While a source stays away, how often its status is said again (for viewers that come late)."""
+
+
+def quiet_backends() -> None:
+    """Leave saying why a source is away to the Reopener: OpenCV's and FFmpeg's own warnings would
+    repeat at every try. Call before the first capture; OPENCV_FFMPEG_LOGLEVEL=16 in the
+    environment shows FFmpeg's errors (a refused login, a wrong path) again."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 
 def kind_of(spec: str) -> Kind:
