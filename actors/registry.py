@@ -35,7 +35,7 @@ REGISTRY: tuple[ActorEntry, ...] = (
     ActorEntry(
         "camera",
         "llmdrone.actors.camera",
-        "publishes frames from an OpenCV device or a video file",
+        "publishes frames from an OpenCV device, a stream URL or a video file, with its calibration",
         takes_grid=False,
         in_sim_deployment=False,
     ),
