@@ -272,7 +272,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
             f"no --calibration: CameraInfo guesses a focal length of {focal} and no distortion; "
             "`llmdrone camera calibrate` makes a calibration file",
         )
-    actor.log("info", f"camera streaming {source.label} at {args.fps:g} fps")
+    actor.log("info", f"streaming {source.label} at {args.fps:g} fps")
     actor.log("info", "camera ready")
     try:
         Streamer(actor, args, source, calibration).run()

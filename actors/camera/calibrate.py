@@ -60,6 +60,17 @@ def _positive(text: str) -> float:
     return value
 
 
+def _size(text: str) -> tuple[int, int]:
+    from llmdrone.actors.camera.source import size_type
+
+    try:
+        return size_type(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a size: write WIDTHxHEIGHT, e.g. 1280x720"
+        ) from None
+
+
 def _count(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number above 0")
@@ -80,6 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=f"views to take from a live source (default {DEFAULT_VIEWS['live']}), or at most to "
         f"use from a video (default {DEFAULT_VIEWS['video']})",
+    )
+    views.add_argument(
+        "--size",
+        type=_size,
+        default=None,
+        metavar="WxH",
+        help="image size to ask a live device for: the size the camera will run at",
     )
     views.add_argument(
         "--every-s", type=_positive, default=1.0, help="seconds between views of a live source (default 1)"
@@ -310,7 +328,7 @@ def _live(args: argparse.Namespace, detector: Detector) -> Iterator[tuple[str, n
 
     quiet_backends()
     wanted = args.views or DEFAULT_VIEWS["live"]
-    source = Source(args.source)
+    source = Source(args.source, size=args.size)
     reopener = Reopener(source, 2.0, lambda level, text: print(f"  {level}: {text}", flush=True), _sleep)
     print(
         f"taking {wanted} views of the board from {source.label}, one every {args.every_s:g} s: move it "
