@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
-from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,9 +27,8 @@ import numpy as np
 from llmdrone.errors import LlmDroneError
 
 if TYPE_CHECKING:
-    from llmdrone.actors.camera.board import Board, Detector, View
+    from llmdrone.actors.camera.board import Board, View
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}
 DEFAULT_VIEWS = {"live": 20, "video": 40}
 
 
@@ -133,11 +130,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from llmdrone.actors.camera.views import ViewsError
+
     try:
         return _main(args)
     except CalibrateError as exc:
         print(f"calibrate: {exc}", file=sys.stderr)
         return exc.code
+    except ViewsError as exc:
+        print(f"calibrate: {exc}", file=sys.stderr)
+        return 2
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -182,11 +184,15 @@ def _main(args: argparse.Namespace) -> int:
 def calibrate(args: argparse.Namespace, board: Board) -> int:
     import cv2
 
+    from llmdrone.actors.camera.views import gray, views
+
     detector = board.detector()
     found: list[tuple[str, View, np.ndarray | None]] = []  # images kept only to draw them
     size: tuple[int, int] | None = None
     seen = 0
-    for label, image in _views(args, detector):
+    for label, image in views(
+        args, detector, args.views or DEFAULT_VIEWS["live" if args.source else "video"]
+    ):
         seen += 1
         if size is None:
             size = (image.shape[1], image.shape[0])
@@ -195,7 +201,7 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
                 f"  {label}: {image.shape[1]}x{image.shape[0]}, not {size[0]}x{size[1]} as the first; skipped"
             )
             continue
-        view = detector.find(_gray(image))
+        view = detector.find(gray(image))
         if view is not None:
             found.append((label, view, image if args.draw else None))
         if not args.source:
@@ -264,128 +270,6 @@ def calibrate(args: argparse.Namespace, board: Board) -> int:
         _draw(args.draw, board, found)
     print(f"wrote {output}; run the camera with --calibration {output}")
     return 0
-
-
-def _gray(image: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-
-
-def _views(args: argparse.Namespace, detector: Detector) -> Iterator[tuple[str, np.ndarray]]:
-    if args.images:
-        yield from _folder(args.images)
-    elif args.video:
-        yield from _video(args.video, args.views or DEFAULT_VIEWS["video"])
-    else:
-        yield from _live(args, detector)
-
-
-def _folder(folder: Path) -> Iterator[tuple[str, np.ndarray]]:
-    import cv2
-
-    if not folder.is_dir():
-        raise CalibrateError(f"{folder} is not a folder", 2)
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise CalibrateError(f"{folder} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})", 2)
-    print(f"looking for the board in {len(files)} images of {folder}", flush=True)
-    for path in files:
-        image = cv2.imread(str(path))
-        if image is None:
-            print(f"  {path.name}: not an image OpenCV can read; skipped")
-            continue
-        yield path.name, image
-
-
-def _video(path: Path, views: int) -> Iterator[tuple[str, np.ndarray]]:
-    """Frames spread over a video: about three for each view wanted, as some lack the board."""
-    from llmdrone.actors.camera.source import Source
-
-    source = Source(str(path))
-    if source.kind != "file" or not source.open():
-        raise CalibrateError(f"cannot open {path} (no such file, or not a video OpenCV can read)", 2)
-    assert source.capture is not None
-    import cv2
-
-    count = int(source.capture.get(cv2.CAP_PROP_FRAME_COUNT))
-    stride = max(1, count // (3 * views))
-    every = f", every {stride}th" if stride > 1 else ""
-    print(f"looking for the board in {path}" + (f", {count} frames{every}" if count > 0 else ""), flush=True)
-    index = 0
-    try:
-        while source.grab():
-            if index % stride == 0 and (image := source.retrieve()) is not None:
-                yield f"frame {index}", image
-            index += 1
-    finally:
-        source.release()
-
-
-def _live(args: argparse.Namespace, detector: Detector) -> Iterator[tuple[str, np.ndarray]]:
-    """Views of a live source, one every --every-s that shows the board somewhere new."""
-    from llmdrone.actors.camera.source import Reopener, Source, quiet_backends
-
-    quiet_backends()
-    wanted = args.views or DEFAULT_VIEWS["live"]
-    source = Source(args.source, size=args.size)
-    reopener = Reopener(source, 2.0, lambda level, text: print(f"  {level}: {text}", flush=True), _sleep)
-    print(
-        f"taking {wanted} views of the board from {source.label}, one every {args.every_s:g} s: move it "
-        "near and far, to every part of the image, and tilt it (Ctrl-C to stop and use what was taken)",
-        flush=True,
-    )
-    taken: list[np.ndarray] = []
-    last: View | None = None
-    due = time.monotonic() + args.every_s
-    said_none = 0.0
-    try:
-        while len(taken) < wanted:
-            if not source.is_open and not reopener.open():
-                break
-            if not source.grab():
-                reopener.lost("stopped giving frames")
-                continue
-            if time.monotonic() < due:
-                continue
-            image = source.retrieve()
-            if image is None:
-                continue
-            due = time.monotonic() + args.every_s
-            view = detector.find(_gray(image))
-            if view is None:
-                if time.monotonic() - said_none > 3:
-                    print("  no board in view", flush=True)
-                    said_none = time.monotonic()
-                continue
-            diagonal = float(np.hypot(image.shape[0], image.shape[1]))
-            if last is not None and _moved(last, view) < 0.02 * diagonal:
-                print("  the board has not moved: move it to a new place or angle", flush=True)
-                continue
-            last = view
-            taken.append(image)
-            print(f"  view {len(taken)}/{wanted}: {len(view.image_points)} corners", flush=True)
-            yield f"view {len(taken)}", image
-    except KeyboardInterrupt:
-        print(f"  stopped with {len(taken)} views", flush=True)
-    finally:
-        source.release()
-
-
-def _moved(a: View, b: View) -> float:
-    """How far the corners that two views share moved in the image, on average (px)."""
-    where = {tuple(o): i for o, i in zip(a.object_points.tolist(), a.image_points, strict=True)}
-    shifts = [
-        float(np.hypot(*(i - where[tuple(o)])))
-        for o, i in zip(b.object_points.tolist(), b.image_points, strict=True)
-        if tuple(o) in where
-    ]
-    return float(np.mean(shifts)) if len(shifts) >= 4 else float("inf")
-
-
-def _sleep(seconds: float) -> bool:
-    time.sleep(seconds)
-    return True
 
 
 def _draw(folder: Path, board: Board, found: list[tuple[str, View, np.ndarray | None]]) -> None:
