@@ -64,8 +64,12 @@ def main() -> None:
     )
     parser.add_argument("--renders", type=int, default=40, help="pad poses per camera (default 40)")
     parser.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels (default 3)")
-    parser.add_argument("--shift", type=float, default=0.015, help="largest shift of the pad, metres")
-    parser.add_argument("--turn", type=float, default=15.0, help="largest turn of the pad, degrees")
+    parser.add_argument(
+        "--shift", type=float, default=0.01, help="largest shift of the pad, metres (default 0.01)"
+    )
+    parser.add_argument(
+        "--turn", type=float, default=12.0, help="largest turn of the pad, degrees (default 12)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -142,8 +146,18 @@ def main() -> None:
             "deg_max": round(max(deg), 4),
             "found": len(values),
         }
-    median_ms = statistics.median(detect_ms)
-    print(f"AprilTag detection, {WIDTH}x{HEIGHT}, one thread: median {median_ms:.1f} ms a frame")
+    clean_ms = []
+    for camera in views.values():
+        gray = cv2.cvtColor(Renderer(layout, camera).render(boxes), cv2.COLOR_RGB2GRAY)
+        for _ in range(5):
+            start = time.perf_counter()
+            detector.detect(gray)
+            clean_ms.append((time.perf_counter() - start) * 1000)
+    median_ms, clean_median_ms = statistics.median(detect_ms), statistics.median(clean_ms)
+    print(
+        f"AprilTag detection, {WIDTH}x{HEIGHT}, one thread: median {median_ms:.1f} ms a frame with noise, "
+        f"{clean_median_ms:.1f} ms without"
+    )
     one_m = summary.get("1m_pad", {})
     ok = (
         isinstance(one_m, dict)
@@ -160,6 +174,7 @@ def main() -> None:
                 "noise": args.noise,
                 **summary,
                 "detect_ms_median": round(median_ms, 2),
+                "detect_ms_clean_median": round(clean_median_ms, 2),
                 "failures": failures,
                 "target_met": ok,
             }

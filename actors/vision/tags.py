@@ -11,6 +11,7 @@ The SE(3) part is numpy only; OpenCV and pupil_apriltags load when a detector or
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -155,20 +156,45 @@ class Tag:
     centre_px: Matrix
 
 
+QUAD_SIGMA = 0.8
+"""Blur of the image the detector finds quads in (pixels of sigma); the corners are refined on the
+image itself. Measured by bench/vision_sync.py on frames with sensor noise: five times faster than
+no blur, and more accurate, since noise no longer breaks the tags' edges into short segments."""
+
+_SHARED: dict[tuple[int, float], tuple[Any, threading.Lock]] = {}
+"""pupil_apriltags' Detector can corrupt the heap when one is freed (it frees its tag family
+before the detector that uses it), so each configuration is made once and kept for the process."""
+
+
+_SHARING = threading.Lock()
+
+
+def _new_detector(threads: int, quad_sigma: float) -> tuple[Any, threading.Lock]:
+    import pupil_apriltags
+
+    detector = pupil_apriltags.Detector(
+        families=TAG_FAMILY, nthreads=threads, quad_decimate=1.0, quad_sigma=quad_sigma, refine_edges=True
+    )
+    return detector, threading.Lock()
+
+
 class TagDetector:
-    """tag36h11 tags in a grey image, at full resolution with edges refined."""
+    """tag36h11 tags in a grey image, at full resolution with edges refined. Detectors of one
+    configuration share one native detector, one thread at a time."""
 
-    def __init__(self, threads: int = 1) -> None:
-        import pupil_apriltags
-
-        self._detector = pupil_apriltags.Detector(
-            families=TAG_FAMILY, nthreads=threads, quad_decimate=1.0, refine_edges=True
-        )
+    def __init__(self, threads: int = 1, quad_sigma: float = QUAD_SIGMA) -> None:
+        key = (threads, quad_sigma)
+        with _SHARING:
+            if key not in _SHARED:
+                _SHARED[key] = _new_detector(threads, quad_sigma)
+        self._detector, self._lock = _SHARED[key]
 
     def detect(self, gray: npt.NDArray[Any]) -> dict[int, Tag]:
         """Every tag seen, by id; of a duplicated id, the one the detector is surest of."""
         found: dict[int, tuple[float, Tag]] = {}
-        for d in self._detector.detect(np.ascontiguousarray(gray)):
+        with self._lock:
+            detections = self._detector.detect(np.ascontiguousarray(gray))
+        for d in detections:
             corners = np.asarray(d.corners, np.float64) - APRILTAG_PIXEL_OFFSET
             tag = Tag(int(d.tag_id), corners, np.asarray(d.center, np.float64) - APRILTAG_PIXEL_OFFSET)
             margin = float(d.decision_margin)
