@@ -145,7 +145,7 @@ class ProjectingDetector:
     def __init__(self, world_pad: np.ndarray, world_cam: np.ndarray, origin: OriginTag, hide=()) -> None:
         self.world_pad, self.world_cam, self.origin, self.hide = world_pad, world_cam, origin, set(hide)
 
-    def detect(self, gray: np.ndarray) -> dict[int, T.Tag]:
+    def detect(self, gray: np.ndarray, want: set[int] | None = None) -> dict[int, T.Tag]:
         out = {}
         for tag_id, corners in pad_object_points(LAYOUT).items():
             out[tag_id] = T.apply(self.world_pad, corners)

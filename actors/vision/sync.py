@@ -33,7 +33,6 @@ from llmdrone.actors.vision.tags import (
     camera_matrix,
     compose,
     difference,
-    from_pose,
     inverse,
     mean_pose,
     rot_z,
@@ -116,7 +115,7 @@ class TagSync:
 
     def estimate(self, gray: npt.NDArray[Any], info: CameraInfo) -> Estimate | str:
         """The pad's pose from one grey frame, or why there is none."""
-        tags = self.detector.detect(gray)
+        tags = self.detector.detect(gray, want={*PAD_TAGS, self.origin.tag_id})
         missing = [i for i in PAD_TAGS if i not in tags]
         if missing:
             return f"cannot see the pad's tag(s) {missing}"
@@ -164,7 +163,6 @@ class PadSync:
         self._tags: TagSync | None = None
         self._history: list[Estimate] = []
         self._moves: list[int] = []
-        self._last_stamp_ns = 0
         self._warned: set[str] = set()
         self.pose: PadPose | None = None
         """The latest pose published."""
@@ -223,17 +221,11 @@ class PadSync:
                     turned_deg=f"{moved_deg:.2f}",
                 )
         self._history = [*self._history, estimate][-MEAN_OF:]
-        self._last_stamp_ns = stamp_ns
 
     def _warn_once(self, text: str) -> None:
         if text not in self._warned:
             self._warned.add(text)
             self.log("warning", text)
-
-
-def pad_pose_matrix(pose: PadPose) -> Matrix:
-    """T_world_pad of a PadPose."""
-    return from_pose(pose.pad_to_world)
 
 
 def add_sync_arguments(parser: argparse.ArgumentParser) -> None:

@@ -187,13 +187,25 @@ class TagDetector:
         with _SHARING:
             if key not in _SHARED:
                 _SHARED[key] = _new_detector(threads, quad_sigma)
+            if quad_sigma > 0 and (threads, 0.0) not in _SHARED:
+                _SHARED[(threads, 0.0)] = _new_detector(threads, 0.0)
         self._detector, self._lock = _SHARED[key]
+        self._sharp = _SHARED[(threads, 0.0)]
 
-    def detect(self, gray: npt.NDArray[Any]) -> dict[int, Tag]:
-        """Every tag seen, by id; of a duplicated id, the one the detector is surest of."""
+    def detect(self, gray: npt.NDArray[Any], want: set[int] | None = None) -> dict[int, Tag]:
+        """Every tag seen, by id; of a duplicated id, the one the detector is surest of. When tags
+        in want are missing (small, far tags the blur can lose), a second pass without the blur
+        looks for them."""
+        found = self._detect(self._detector, self._lock, gray)
+        if want and not want <= found.keys() and self._sharp[0] is not self._detector:
+            found = {**self._detect(*self._sharp, gray), **found}
+        return found
+
+    @staticmethod
+    def _detect(detector: Any, lock: threading.Lock, gray: npt.NDArray[Any]) -> dict[int, Tag]:
         found: dict[int, tuple[float, Tag]] = {}
-        with self._lock:
-            detections = self._detector.detect(np.ascontiguousarray(gray))
+        with lock:
+            detections = detector.detect(np.ascontiguousarray(gray))
         for d in detections:
             corners = np.asarray(d.corners, np.float64) - APRILTAG_PIXEL_OFFSET
             tag = Tag(int(d.tag_id), corners, np.asarray(d.center, np.float64) - APRILTAG_PIXEL_OFFSET)
