@@ -134,6 +134,16 @@ class Sample:
     labels: list[tuple[float, float, float, float]]
     """Boxes x0, y0, x1, y1 in the image's pixels."""
     jpeg_quality: int
+    roi: tuple[int, int, int, int]
+    """The work area (workarea.work_area_roi), in the image's pixels."""
+
+    def as_written(self) -> npt.NDArray[np.uint8]:
+        """The image as it reads back from its JPEG."""
+        import cv2
+
+        ok, jpeg = cv2.imencode(".jpg", self.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        assert ok
+        return np.asarray(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), np.uint8)
 
     def write(self, image_path: Path, label_path: Path) -> None:
         import cv2
@@ -150,16 +160,18 @@ class Sample:
 class Generator:
     """Random labelled crops of sim frames for one split."""
 
-    def __init__(self, layout: PadLayout, split: Split, rng: np.random.Generator) -> None:
+    def __init__(self, layout: PadLayout, split: Split, rng: np.random.Generator, crop: bool = True) -> None:
         self.layout = layout
         self.split = split
         self.rng = rng
+        self.crop = crop
+        """Crop each frame to its work area (the dataset), or keep whole frames (benches)."""
         self._left = 0
         self._pose: _Pose | None = None
 
     def sample(self) -> Sample:
         if self._pose is None or self._left == 0:
-            self._pose = _Pose(self.layout, self.split, self.rng)
+            self._pose = _Pose(self.layout, self.split, self.rng, self.crop)
             self._left = IMAGES_PER_POSE
         self._left -= 1
         return self._pose.sample(self.rng)
@@ -199,7 +211,7 @@ def random_camera(layout: PadLayout, rng: np.random.Generator) -> SimCamera:
 class _Pose:
     """One camera, light and ground; a few images of different scenes under them."""
 
-    def __init__(self, layout: PadLayout, split: Split, rng: np.random.Generator) -> None:
+    def __init__(self, layout: PadLayout, split: Split, rng: np.random.Generator, crop: bool = True) -> None:
         import cv2
 
         from llmdrone.actors.vision.workarea import work_area_roi
@@ -207,6 +219,7 @@ class _Pose:
 
         self.layout = layout
         self.split = split
+        self.crop = crop
         self.camera = random_camera(layout, rng)
         ambient, diffuse = _uniform(rng, split.ambient), _uniform(rng, split.diffuse)
         light = (rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0)
@@ -215,6 +228,7 @@ class _Pose:
         self.plain = cv2.cvtColor(self.renderer.render([]), cv2.COLOR_RGB2BGR)
         size = (self.camera.width_px, self.camera.height_px)
         self.roi = work_area_roi(layout, self.camera.project, size, margin_px=0)
+        self.detect_roi = work_area_roi(layout, self.camera.project, size)
         # The printed pad's outline: everything else is ground, which gets a random look.
         lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
         outline = self.camera.project([(lo, lo, 0), (hi, lo, 0), (hi, hi, 0), (lo, hi, 0)])
@@ -234,7 +248,7 @@ class _Pose:
         # Crop: the work area with a random margin on each side.
         x0, y0, x1, y1 = self.roi
         w, h = self.camera.width_px, self.camera.height_px
-        m = rng.integers(4, 60, 4)
+        m = rng.integers(4, 60, 4) if self.crop else np.array([w, h, w, h])
         cx0, cy0 = max(0, x0 - int(m[0])), max(0, y0 - int(m[1]))
         cx1, cy1 = min(w, x1 + int(m[2])), min(h, y1 + int(m[3]))
         crop = frame[cy0:cy1, cx0:cx1]
@@ -243,7 +257,9 @@ class _Pose:
         image = np.where(painted[:, :, None], crop, self.background[cy0:cy1, cx0:cx1])
         image = _degrade(rng, np.ascontiguousarray(image))
         labels = self._labels(blocks, occluders, hanging, (cx0, cy0, cx1, cy1))
-        return Sample(image, labels, int(rng.integers(40, 96)))
+        rx0, ry0, rx1, ry1 = self.detect_roi
+        roi = (max(0, rx0 - cx0), max(0, ry0 - cy0), min(cx1, rx1) - cx0, min(cy1, ry1) - cy0)
+        return Sample(image, labels, int(rng.integers(40, 96)), roi)
 
     # --- the scene --------------------------------------------------------------------------------
 

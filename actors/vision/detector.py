@@ -24,6 +24,9 @@ MODEL_PATH = Path(__file__).resolve().parent / "models" / "blocks.onnx"
 SCORE_THRESHOLD = 0.25
 IOU_THRESHOLD = 0.5
 LETTERBOX_GREY = 114
+BLOB_FILL = 0.85
+"""A block's blob covers about this share of block_px squared."""
+MAX_BLOCKS_A_BLOB = 6
 """Ultralytics pads letterboxed images with this grey."""
 Image = npt.NDArray[np.uint8]
 
@@ -215,25 +218,46 @@ class ColourDetector:
         s, v = hsv[:, :, 1], hsv[:, :, 2]
         coloured = ((s >= self.min_saturation) & (v >= self.min_value)).astype(np.uint8)
         mask = cv2.morphologyEx(coloured, cv2.MORPH_OPEN, self._kernel)
-        count, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=4)
-        area_one = self.block_px**2
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=4)
+        one = self.block_px**2 * BLOB_FILL
+        """A lone block's blob: its top and the sides the camera sees, in pixels."""
         found = []
         for i in range(1, count):
             x, y, w, h, area = (int(a) for a in stats[i])
-            if not 0.15 * area_one <= area <= 3.0 * area_one:
+            if not 0.2 * one <= area <= MAX_BLOCKS_A_BLOB * one or area / (w * h) < 0.3:
                 continue
-            if not 0.35 <= w / h <= 2.8 or max(w, h) > 2.5 * self.block_px:
+            k = max(1, round(area / one))
+            if k == 1:
+                found += self._blob(x, y, w, h, area, ox, oy)
                 continue
-            fill = area / (w * h)
-            if fill < 0.45:
-                continue
-            size = min(1.0, area / (0.6 * area_one))
-            found.append(Detection(x + ox, y + oy, x + w + ox, y + h + oy, round(fill * size, 4)))
+            # Blocks that touch in the image (neighbours, a stack): split the blob into k parts.
+            ys, xs = np.nonzero(labels[y : y + h, x : x + w] == i)
+            points = np.column_stack([xs, ys]).astype(np.float32)
+            criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+            _, part, _ = cv2.kmeans(points, k, np.empty(0), criteria, 2, cv2.KMEANS_PP_CENTERS)
+            for j in range(k):
+                p = points[part.ravel() == j]
+                if len(p):
+                    px0, py0 = p.min(axis=0)
+                    px1, py1 = p.max(axis=0) + 1
+                    found += self._blob(
+                        x + int(px0), y + int(py0), int(px1 - px0), int(py1 - py0), len(p), ox, oy
+                    )
         if not found:
             return []
         boxes = np.array([d.box for d in found], np.float32)
         scores = np.array([d.score for d in found], np.float32)
         return [found[i] for i in nms(boxes, scores, self.iou_threshold)]
+
+    def _blob(self, x: int, y: int, w: int, h: int, area: int, ox: int, oy: int) -> list[Detection]:
+        """A detection for a region that looks like one block, or none."""
+        if not 0.4 <= w / h <= 2.5 or max(w, h) > 1.8 * self.block_px or min(w, h) < 0.35 * self.block_px:
+            return []
+        fill = area / (w * h)
+        if fill < 0.45:
+            return []
+        size = min(1.0, area / (0.6 * self.block_px**2 * BLOB_FILL))
+        return [Detection(x + ox, y + oy, x + w + ox, y + h + oy, round(fill * size, 4))]
 
 
 DETECTORS = ("yolo", "classical")

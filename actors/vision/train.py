@@ -22,7 +22,7 @@ from pathlib import Path
 TRAIN_MODULES = ("torch", "torchvision", "ultralytics", "onnx")
 OPSET = 17
 INSTALL_HINT = "pip install -e '.[train]'"
-DEFAULT_IMGSZ = 384
+DEFAULT_IMGSZ = 320
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,14 +77,6 @@ def offline_ultralytics(config_dir: Path) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    missing = missing_modules()
-    if missing:
-        print(
-            f"vision train: needs {', '.join(missing)}, from the train extra: {INSTALL_HINT} "
-            "(torch comes from the package registry; see README.md, 'Block detector')",
-            file=sys.stderr,
-        )
-        return 2
     data: Path = args.data / "data.yaml" if args.data.is_dir() else args.data
     if not data.is_file():
         print(
@@ -94,6 +86,14 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.imgsz % 32:
         print(f"vision train: --imgsz must be a multiple of 32, not {args.imgsz}", file=sys.stderr)
+        return 2
+    missing = missing_modules()
+    if missing:
+        print(
+            f"vision train: needs {', '.join(missing)}, from the train extra: {INSTALL_HINT} "
+            "(torch comes from the package registry; see README.md, 'Block detector')",
+            file=sys.stderr,
+        )
         return 2
     runs: Path = (args.runs or data.parent / "runs").resolve()
     offline_ultralytics(runs / "ultralytics-config")
@@ -135,8 +135,9 @@ def main(args: argparse.Namespace) -> int:
         plots=False,
         seed=args.seed,
         deterministic=False,
-        warmup_epochs=min(3.0, max(0.5, args.epochs / 10)),
-        close_mosaic=max(1, args.epochs // 6),
+        # A short run (a few epochs on a CPU) spends little of itself warming up.
+        warmup_epochs=0.5 if args.minutes else min(3.0, max(0.5, args.epochs / 10)),
+        close_mosaic=1 if args.minutes else max(1, args.epochs // 6),
         mosaic=1.0,
         scale=0.3,
         degrees=5.0,
