@@ -32,6 +32,7 @@ import numpy as np
 from llmdrone.actors.vision.pad import PadFinder, decode_jpeg
 from llmdrone.actors.vision.pad import PadPose as PadView
 from llmdrone.actors.vision.state import (
+    HEIGHT_AT,
     MIN_BLOCK_FRACTION,
     STACK_AREA_FRACTION,
     STACK_DISTANCE_CELLS,
@@ -62,9 +63,6 @@ WIDE_SHARE, WIDE_M = 0.15, (0.005, 0.008)
 """A share of drop-offs land this far off, near a cell's border."""
 NOTHING_SHARE = 0.1
 KINDS = {"lone": 0.6, "behind": 0.2, "stacked": 0.2}
-HEIGHT_AT = 0.75
-"""Where, as a share of a block's height, the centroid of its image lies: its top face shows
-most. Chosen on these trials (0.5 to 1.0 tried)."""
 
 
 @dataclass
@@ -212,6 +210,7 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             cells[name] = layout.cell_at(*point)
             lifted = height_corrected(point, camera.centre_m, HEIGHT_AT * layout.block_m)
             cells[f"{name}+height"] = layout.cell_at(*lifted)
+        assert points["homography"] is not None
         near = height_corrected(points["homography"], camera.centre_m, HEIGHT_AT * layout.block_m)
         model = classify(
             region, camera, layout, heights, near, lone_px, limits.stack_area, limits.stack_inside

@@ -1,10 +1,18 @@
-"""The vision actor: finds the pad, syncs its pose to the world, and reports the cell each
-dropped block landed in.
+"""The vision actor: the pad's pose, every pickup, every drop-off, and the pad's whole state.
 
-Every SYNC_PERIOD_S it decodes the latest frame and updates the pad's pose (sync.py). For every
-drop-off it takes the first frame after the drone has picked a block (the pad as it
-was) and the first frame after the drone is clear again (the pad as it is), rectifies both with
-the pad's AprilTags, and maps the centroid of the changed region to a cell.
+- Every SYNC_PERIOD_S it decodes the latest frame and updates the pad's pose in the world
+  (sync.py), which it publishes for coordsync; a camera that moved is re-synced.
+- While the drone is away from the supply, the pickup watch follows the supply's blocks
+  (pickup.py) on every frame. When the drone has picked and flown on, it says whether the block
+  left its slot.
+- For every drop-off it compares a frame from when the drone has picked its block (the pad as
+  it was) with one from when the drone is clear again (the pad as it is): the block detector's
+  count on the pad, and the changed region, which the current-state detector (state.py) turns
+  into a cell and a level.
+- Asked for the whole pad, it answers with every occupied cell and its height.
+
+Bad frames (not an image, another size than the camera's, no tags) are logged and skipped; the
+actor keeps running.
 """
 
 from __future__ import annotations
@@ -12,42 +20,110 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor, Bus
-from llmdrone.actors.vision.pad import PadFinder, PadPose, changed_cell, decode_jpeg, occupied_cells, rectify
+from llmdrone.actors.vision.detector import (
+    BlockDetector,
+    DetectorError,
+    add_detector_arguments,
+    load_detector,
+)
+from llmdrone.actors.vision.pad import PadFinder, PadPose, decode_jpeg, occupied_cells, rectify
+from llmdrone.actors.vision.pickup import PickupWatch
+from llmdrone.actors.vision.state import (
+    HEIGHT_AT,
+    MIN_BLOCK_FRACTION,
+    PadCamera,
+    block_area_px,
+    by_homography,
+    changed_region,
+    classify,
+    height_corrected,
+    pad_roi,
+)
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments
+from llmdrone.actors.vision.tags import compose, from_pose, inverse
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import CameraInfo, DroneEvent, Frame, Observation, SceneRequest, SceneState
+from llmdrone.schemas.messages import (
+    CameraInfo,
+    Cell,
+    CellState,
+    DroneEvent,
+    Frame,
+    Observation,
+    PickupObservation,
+    SceneRequest,
+    SceneState,
+    Vec3,
+)
 from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 SYNC_PERIOD_S = 1.0
+WARN_EVERY_S = 10.0
+"""A bad frame is logged at most this often, with how many came since."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A decoded frame, with the pad found in it."""
+
+    image: np.ndarray
+    view: PadPose
+    stamp_ns: int
+    blocks_on_pad: int
 
 
 class Vision:
-    def __init__(self, actor: Bus, layout: PadLayout, sync: PadSync) -> None:
+    def __init__(self, actor: Bus, layout: PadLayout, sync: PadSync, detector: BlockDetector) -> None:
         self.actor = actor
         self.layout = layout
         self.sync = sync
+        self.detector = detector
         self.finder = PadFinder(layout)
+        self.pickups = PickupWatch(detector)
+        self.heights: dict[Cell, int] = {}
+        """What vision believes is on the pad: blocks per cell."""
         self._info: CameraInfo | None = None
         self._latest: Frame | None = None
         self._new_frame = threading.Condition()
-        self._before: dict[tuple[str, int], tuple[np.ndarray, PadPose]] = {}
+        self._before: dict[tuple[str, int], Snapshot] = {}
         self._pose: PadPose | None = None
+        self._bad_frames = 0
+        self._warned_at: dict[str, float] = {}
 
     def start(self) -> None:
+        self.actor.subscribe(keys.CAMERA_INFO, self.on_camera_info)
         self.actor.subscribe(keys.CAMERA_FRAME, self.on_frame, queue_size=2)
         self.actor.subscribe(keys.DRONE_EVENT, self.on_drone_event)
         self.actor.serve(keys.VISION_SCENE, self.scene)
-        self.actor.subscribe(keys.CAMERA_INFO, self.on_camera_info)
+
+    # --- frames ------------------------------------------------------------------------------------
 
     def on_camera_info(self, info: CameraInfo) -> None:
         self._info = info
+
+    def on_frame(self, frame: Frame) -> None:
+        info = self._info
+        if info is not None and (frame.width_px, frame.height_px) != (info.width_px, info.height_px):
+            self._warn(
+                "size",
+                f"frame {frame.seq} from {frame.camera} is {frame.width_px}x{frame.height_px}, but the "
+                f"camera's calibration is for {info.width_px}x{info.height_px}: skipped",
+            )
+            return
+        with self._new_frame:
+            self._latest = frame
+            self._new_frame.notify_all()
+        if self.pickups.armed:
+            gray = self._decode(frame, cv2.IMREAD_GRAYSCALE)
+            if gray is not None:
+                self.pickups.step(gray)
 
     def sync_once(self) -> None:
         """Update the pad's pose from the latest frame, and publish it."""
@@ -55,84 +131,248 @@ class Vision:
             frame = self._latest
         if frame is None:
             return
-        image = decode_jpeg(frame.data)
-        if image is None:
+        gray = self._decode(frame, cv2.IMREAD_GRAYSCALE)
+        if gray is None:
             return
-        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         pose = self.sync.update(gray, self._info, frame.stamp_ns, frame.camera)
         if pose is not None:
             self.actor.publish(keys.VISION_PAD, pose)
 
-    def scene(self, request: SceneRequest) -> SceneState:
-        """The whole pad as it is: every cell a block covers, from a frame taken after the request."""
-        view = self._view_after(request.stamp_ns)
-        if view is None:
-            return SceneState(stamp_ns=time.time_ns(), pad_found=False)
-        return SceneState(stamp_ns=time.time_ns(), pad_found=True, cells=occupied_cells(view[0], self.layout))
+    # --- the whole pad -----------------------------------------------------------------------------
 
-    def on_frame(self, frame: Frame) -> None:
-        with self._new_frame:
-            self._latest = frame
-            self._new_frame.notify_all()
+    def scene(self, request: SceneRequest) -> SceneState:
+        """The whole pad as it is, from a frame taken after the request: every cell a block
+        covers, with its height as vision believes it."""
+        shot = self._snapshot_after(request.stamp_ns, count=False)
+        if shot is None:
+            return SceneState(stamp_ns=time.time_ns(), pad_found=False, reason="no frame with the pad's tags")
+        seen = occupied_cells(rectify(shot.image, shot.view, self.layout), self.layout)
+        self.heights = {c: self.heights.get(c, 1) for c in seen}
+        occupancy = [
+            CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)
+            for c, h in sorted(self.heights.items())
+        ]
+        return SceneState(stamp_ns=time.time_ns(), pad_found=True, cells=seen, occupancy=occupancy)
+
+    # --- pickups and drop-offs ---------------------------------------------------------------------
 
     def on_drone_event(self, event: DroneEvent) -> None:
-        if event.phase == "released":
-            return
-        view = self._view_after(event.stamp_ns)
         action = (event.build_id, event.action_id)
         if event.phase == "picked":
-            if view is not None:
-                self._before[action] = view
+            shot = self._snapshot_after(event.stamp_ns)
+            if shot is not None:
+                self._before[action] = shot
+        elif event.phase == "released":
+            self._judge_pickup(event)
+        else:
+            self._judge_drop_off(event, self._before.pop(action, None))
+            self._arm_pickups(event.stamp_ns)
+
+    def _arm_pickups(self, stamp_ns: int) -> None:
+        """Start following the supply's blocks, from a frame with the drone clear of it."""
+        with self._new_frame:
+            frame = self._latest
+        image = self._decode(frame, cv2.IMREAD_COLOR) if frame is not None else None
+        camera = self._world_camera()
+        if image is None or camera is None:
             return
-        before = self._before.pop(action, None)
-        cell, changed_px = None, 0
-        if before is not None and view is not None:
-            cell, changed_px = changed_cell(before[0], view[0], self.layout)
+        slots = [self.layout.supply_slot_m(i) for i in range(self.layout.supply_slots)]
+        pixels = camera.project([(x, y, z) for x, y, z in slots] + [(x, y, z + 0.05) for x, y, z in slots])
+        n = len(slots)
+        box = pixels[:n].min(axis=0), pixels[:n].max(axis=0)
+        reach = 2 * float(np.linalg.norm(pixels[n] - pixels[0])) + 20
+        h, w = image.shape[:2]
+        roi = (
+            max(int(box[0][0] - reach), 0),
+            max(int(box[0][1] - reach), 0),
+            min(int(box[1][0] + reach), w),
+            min(int(box[1][1] + reach), h),
+        )
+        up = pixels[n:].mean(axis=0) - pixels[:n].mean(axis=0)
+        self.pickups.arm(image, roi, (float(up[0] / np.linalg.norm(up)), float(up[1] / np.linalg.norm(up))))
+
+    def _judge_pickup(self, event: DroneEvent) -> None:
+        camera = self._world_camera()
+        with self._new_frame:
+            frame = self._latest
+        gray = self._decode(frame, cv2.IMREAD_GRAYSCALE) if frame is not None else None
+        picked, lift, reason = None, 0.0, "vision was not following the supply"
+        if self.pickups.armed and camera is not None and gray is not None:
+            x, y, _ = self.layout.supply_slot_m(self._slot_under(event.position_m))
+            near = camera.project([(x, y, 0.0)])[0]
+            verdict = self.pickups.verdict(gray, (float(near[0]), float(near[1])))
+            picked, lift, reason = verdict.picked, verdict.lift_px, verdict.reason
+        self.pickups.disarm()
+        self.actor.publish(
+            keys.VISION_PICKUP,
+            PickupObservation(
+                build_id=event.build_id,
+                action_id=event.action_id,
+                stamp_ns=time.time_ns(),
+                picked=picked,
+                lift_px=lift,
+                reason=reason,
+            ),
+        )
+        if picked is False:
+            self.actor.log("warning", f"action {event.action_id}: no block left the supply: {reason}")
+
+    def _slot_under(self, position_m: Vec3) -> int:
+        """The supply slot nearest where the drone picked (an event's position is in the world)."""
+        slots = range(self.layout.supply_slots)
+        return min(
+            slots,
+            key=lambda i: float(np.hypot(*np.subtract(self.layout.supply_slot_m(i)[:2], position_m[:2]))),
+        )
+
+    def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None) -> None:
+        after = self._snapshot_after(event.stamp_ns)
+        reason, cell, level, area = "", None, 0, 0
+        if before is None or after is None:
+            reason = "no frame with the pad's tags from before and after the drop-off"
+        elif self.sync.moved_since(before.stamp_ns):
+            reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
+        else:
+            cell, level, area, reason = self._locate(before, after)
+        if cell is not None:
+            self.heights[cell] = level + 1
         observation = Observation(
             build_id=event.build_id,
             action_id=event.action_id,
             stamp_ns=time.time_ns(),
-            pad_found=before is not None and view is not None,
+            pad_found=before is not None and after is not None,
             cell=cell,
-            changed_px=changed_px,
-            tags_seen=view[1].tags_seen if view else [],
+            changed_px=area,
+            tags_seen=after.view.tags_seen if after else [],
+            level=level,
+            blocks_before=before.blocks_on_pad if before else -1,
+            blocks_after=after.blocks_on_pad if after else -1,
+            reason=reason,
         )
         self.actor.publish(keys.VISION_OBSERVATION, observation)
-        self.actor.log("info", f"action {event.action_id}: block seen in cell {cell}", changed_px=changed_px)
+        where = (
+            f"cell {cell}" + (f", stacked {level} high" if level else "") if cell else f"nowhere: {reason}"
+        )
+        self.actor.log("info", f"action {event.action_id}: block seen in {where}", changed_px=area)
 
-    def _view_after(self, stamp_ns: int) -> tuple[np.ndarray, PadPose] | None:
-        """The rectified pad from the first decodable frame taken after a moment."""
+    def _locate(self, before: Snapshot, after: Snapshot) -> tuple[Cell | None, int, int, str]:
+        """The new block's cell, level and changed area, or why none was found."""
+        camera = self._pad_camera()
+        shape = after.image.shape
+        roi = pad_roi(camera, self.layout, shape) if camera is not None else None
+        region = changed_region(before.image, after.image, roi)
+        more = after.blocks_on_pad > before.blocks_on_pad
+        if region is None:
+            why = "the detector counts one more block, but nothing changed" if more else "nothing changed"
+            return None, 0, 0, why
+        mid = (self.layout.cells // 2, self.layout.cells // 2)
+        lone_px = block_area_px(camera, self.layout, mid, shape) if camera is not None else 0
+        if camera is None:
+            lone_px = int(
+                (self.layout.block_m / self.layout.cell_m) ** 2 * _cell_px(after.view, self.layout) ** 2
+            )
+        if region.area_px < MIN_BLOCK_FRACTION * lone_px and not more:
+            return None, 0, region.area_px, "the change is too small for a block"
+        point = by_homography(after.view.image_to_pad, region.centroid_px)
+        if camera is None:
+            return self.layout.cell_at(*point), 0, region.area_px, ""
+        near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
+        placement = classify(region, camera, self.layout, self.heights, near, lone_px)
+        return placement.cell, placement.level, region.area_px, "" if placement.cell else "off the grid"
+
+    # --- helpers -----------------------------------------------------------------------------------
+
+    def _pad_camera(self) -> PadCamera | None:
+        """The camera in the pad frame, from the last AprilTag sync and the calibration."""
+        pose, info = self.sync.pose, self._info
+        if pose is None or pose.pad_to_camera is None or info is None:
+            return None
+        return PadCamera.from_pose(info, pose.pad_to_camera)
+
+    def _world_camera(self) -> PadCamera | None:
+        """The camera in the world frame, where the supply is."""
+        pose, info = self.sync.pose, self._info
+        if pose is None or pose.pad_to_camera is None or info is None:
+            return None
+        camera_world = compose(from_pose(pose.pad_to_camera), inverse(from_pose(pose.pad_to_world)))
+        return PadCamera(
+            PadCamera.from_pose(info, pose.pad_to_camera).k,
+            np.asarray(info.distortion, np.float64),
+            camera_world[:3, :3],
+            camera_world[:3, 3],
+        )
+
+    def _snapshot_after(self, stamp_ns: int, count: bool = True) -> Snapshot | None:
+        """The first decodable frame taken after a moment, with the pad found in it."""
         deadline = time.monotonic() + FRAME_WAIT_S
         with self._new_frame:
             while self._latest is None or self._latest.stamp_ns <= stamp_ns:
                 left = deadline - time.monotonic()
                 if left <= 0 or not self._new_frame.wait(left):
-                    self.actor.log("warning", "no camera frame arrived after a drone event")
+                    self._warn("no-frame", "no camera frame arrived after a drone event")
                     return None
             frame = self._latest
-        image = decode_jpeg(frame.data)
+        image = self._decode(frame, cv2.IMREAD_COLOR)
         if image is None:
-            self.actor.log("warning", f"frame {frame.seq} from {frame.camera} is not a valid image")
             return None
-        pose = self.finder.find(image) or self._pose
-        if pose is None:
-            self.actor.log("warning", "cannot see all four pad tags")
+        view = self.finder.find(image)
+        if view is None:
+            self._warn(
+                "tags", "cannot see all four pad tags: the drone may hide one; using the last pad seen"
+            )
+            view = self._pose
+        if view is None:
             return None
-        self._pose = pose
-        return rectify(image, pose, self.layout), pose
+        self._pose = view
+        blocks = len(self.detector.detect(image, _tag_box(view, image.shape))) if count else -1
+        return Snapshot(image, view, frame.stamp_ns, blocks)
+
+    def _decode(self, frame: Frame, flags: int) -> np.ndarray | None:
+        image = decode_jpeg(frame.data, flags)
+        if image is None:
+            self._bad_frames += 1
+            self._warn("bad", f"frame {frame.seq} from {frame.camera} is not a valid image: skipped")
+        return image
+
+    def _warn(self, kind: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._warned_at.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
+            self._warned_at[kind] = now
+            self.actor.log("warning", text, bad_frames=self._bad_frames)
+
+
+def _tag_box(view: PadPose, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """The box around the four corner tags: the pad region the detector counts blocks in."""
+    points = np.array(list(view.tag_px.values()))
+    x0, y0 = points.min(axis=0)
+    x1, y1 = points.max(axis=0)
+    return (max(int(x0), 0), max(int(y0), 0), min(int(x1) + 1, shape[1]), min(int(y1) + 1, shape[0]))
+
+
+def _cell_px(view: PadPose, layout: PadLayout) -> float:
+    """About how many pixels a cell spans, from the tags' spread."""
+    points = np.array(list(view.tag_px.values()))
+    span = np.linalg.norm(points.max(axis=0) - points.min(axis=0)) / np.sqrt(2)
+    centres = layout.tag_centres_m()
+    return float(span / ((centres[2][0] - centres[0][0]) / layout.cell_m))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
     add_sync_arguments(parser)
+    add_detector_arguments(parser)
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
     layout = pad_layout(args)
-    vision = Vision(actor, layout, PadSync(layout, args, actor.log))
+    try:
+        detector = load_detector(args)
+    except DetectorError as exc:
+        raise SystemExit(f"vision: {exc}") from None
+    vision = Vision(actor, layout, PadSync(layout, args, actor.log), detector)
     vision.start()
     actor.stop_on_signals()
-    actor.log("info", "vision ready")
+    actor.log("info", f"vision ready: {detector.name} block detector, {args.sync} coordinate sync")
     while actor.sleep(SYNC_PERIOD_S):
         vision.sync_once()
     actor.log("info", "stopping")

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-import pupil_apriltags
 
+from llmdrone.actors.vision.tags import TagDetector, tag_corners
 from llmdrone.schemas.messages import Cell
 from llmdrone.schemas.pad import PadLayout
 
@@ -32,22 +32,26 @@ class PadPose:
 class PadFinder:
     def __init__(self, layout: PadLayout) -> None:
         self.layout = layout
-        self._detector = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0)
+        self._detector = TagDetector()
+        self._corners = {i: tag_corners(c, layout.tag_m)[:, :2] for i, c in layout.tag_centres_m().items()}
 
     def find(self, bgr: np.ndarray) -> PadPose | None:
-        """The pad's pose in an image, or None unless all four corner tags are visible."""
-        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        centres = self.layout.tag_centres_m()
-        found = {d.tag_id: d.center for d in self._detector.detect(gray) if d.tag_id in centres}
+        """The pad's pose in an image, or None unless all four corner tags are visible. The
+        homography fits all sixteen tag corners."""
+        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+        found = {
+            i: t for i, t in self._detector.detect(gray, set(self._corners)).items() if i in self._corners
+        }
         if len(found) < 4:
             return None
         ids = sorted(found)
-        image_pts = np.array([found[i] for i in ids], np.float64)
-        pad_pts = np.array([centres[i] for i in ids], np.float64)
+        image_pts = np.concatenate([found[i].corners_px for i in ids])
+        pad_pts = np.concatenate([self._corners[i] for i in ids])
         homography, _ = cv2.findHomography(image_pts, pad_pts)
         if homography is None:
             return None
-        return PadPose(homography, ids, {i: (float(found[i][0]), float(found[i][1])) for i in ids})
+        centres = {i: (float(found[i].centre_px[0]), float(found[i].centre_px[1])) for i in ids}
+        return PadPose(homography, ids, centres)
 
 
 def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
@@ -76,12 +80,12 @@ def changed_cell(before: np.ndarray, after: np.ndarray, layout: PadLayout) -> tu
     return (cell if layout.contains(cell) else None), area
 
 
-def decode_jpeg(data: bytes | memoryview) -> np.ndarray | None:
-    """A BGR image, or None if the bytes are not an image."""
+def decode_jpeg(data: bytes | memoryview, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
+    """A BGR image (or grey, with cv2.IMREAD_GRAYSCALE), or None if the bytes are not an image."""
     if not data:
         return None
     try:
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     except cv2.error:
         return None
     return image if image is not None and image.size else None

@@ -34,6 +34,9 @@ from llmdrone.schemas.pad import PadLayout
 Mask = npt.NDArray[np.bool_]
 Floats = npt.NDArray[np.float64]
 
+HEIGHT_AT = 0.75
+"""Where, as a share of a block's height, the centroid of its image lies: its top face shows
+most. Chosen on bench/vision.py's placements (0.5 to 1.0 tried)."""
 DIFF_THRESHOLD = 40
 """Grey-level change (largest over the three channels) that counts as changed."""
 MIN_BLOCK_FRACTION = 0.1
@@ -87,7 +90,7 @@ class PadCamera:
         points = np.asarray(points_m, np.float64).reshape(-1, 3)
         rvec, _ = cv2.Rodrigues(self.rotation)
         pixels, _ = cv2.projectPoints(points, rvec, self.translation, self.k, self.distortion)
-        return pixels.reshape(-1, 2)
+        return np.asarray(pixels, np.float64).reshape(-1, 2)
 
     def undistort(self, pixel: tuple[float, float]) -> tuple[float, float]:
         """The pixel a distortion-free camera with the same K would have seen."""
@@ -122,9 +125,9 @@ def changed_region(before: np.ndarray, after: np.ndarray, roi: Mask | None = Non
     mask = (diff > DIFF_THRESHOLD).astype(np.uint8)
     if roi is not None:
         mask &= roi.astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    count, labels, stats, centroids = cv2.connectedComponentsWithStats(mask)
+    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    closed = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(closed)
     if count <= 1:
         return None
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

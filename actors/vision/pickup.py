@@ -1,0 +1,158 @@
+"""The pickup detector: did the block leave its supply slot?
+
+The paper's method: the block detector finds every block in the supply and the tracker gives each
+an ID; Lucas-Kanade follows corner features inside each block's box from frame to frame; a block
+counts as picked up when the summed upward displacement of its features between frame t and
+frame t + 3 passes a threshold (LIFT_THRESHOLD_PX). "Upward" is the direction in which a point
+rising from the floor at that slot moves in this camera's image.
+
+A camera above the pad sees the drone's body, not the block under it, while the block rises: its
+features are hidden and the lift is often not seen. So the watch also compares each block's box
+with how it looked when the watch was armed, once the drone has flown on: a slot whose block is
+gone was picked, whatever the features saw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from llmdrone.actors.vision.detector import BlockDetector
+from llmdrone.actors.vision.tracker import Tracker
+
+Gray = npt.NDArray[np.uint8]
+Point = tuple[float, float]
+
+LIFT_THRESHOLD_PX = 40.0
+"""T: summed upward feature displacement over three frames that counts as a lift. Chosen on
+bench/vision.py's pickups."""
+LIFT_FRAMES = 3
+GONE_DIFFERENCE = 40.0
+"""Mean grey-level change of a block's box, against when the watch was armed, that means its
+block is gone. Chosen on bench/vision.py's pickups."""
+FEATURES_PER_BLOCK = 12
+_LK_STOP = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+
+
+@dataclass
+class Watched:
+    """One block in the supply, as the watch saw it when armed, and its features since."""
+
+    track_id: int
+    box: tuple[int, int, int, int]
+    up: Point
+    """Unit image direction of a point rising from the floor here."""
+    patch: Gray
+    points: npt.NDArray[np.float32]
+    history: list[npt.NDArray[np.float32]] = field(default_factory=list)
+    alive: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    best_lift_px: float = 0.0
+
+
+@dataclass(frozen=True)
+class Verdict:
+    picked: bool | None
+    lift_px: float
+    reason: str
+
+
+class PickupWatch:
+    """Arm it while the drone is away from the supply; feed it every frame; ask for a verdict
+    on a slot once the drone has picked there and flown on."""
+
+    def __init__(
+        self,
+        detector: BlockDetector,
+        lift_threshold_px: float = LIFT_THRESHOLD_PX,
+        gone_difference: float = GONE_DIFFERENCE,
+    ) -> None:
+        self.detector = detector
+        self.lift_threshold_px = lift_threshold_px
+        self.gone_difference = gone_difference
+        self.blocks: list[Watched] = []
+        self._previous: Gray | None = None
+        self.detector_calls = 0
+
+    @property
+    def armed(self) -> bool:
+        return self._previous is not None
+
+    def arm(self, bgr: np.ndarray, roi: tuple[int, int, int, int], up: Point) -> int:
+        """Find the supply's blocks in roi and start following them; returns how many."""
+        self.detector_calls += 1
+        tracks = Tracker().update(self.detector.detect(bgr, roi))
+        gray: Gray = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), np.uint8)
+        self.blocks = []
+        for track in tracks:
+            x0, y0, x1, y1 = (round(v) for v in track.box)
+            x0, y0 = max(x0, 0), max(y0, 0)
+            x1, y1 = min(x1, gray.shape[1]), min(y1, gray.shape[0])
+            if x1 - x0 < 4 or y1 - y0 < 4:
+                continue
+            mask = np.zeros_like(gray)
+            mask[y0:y1, x0:x1] = 255
+            corners = cv2.goodFeaturesToTrack(gray, FEATURES_PER_BLOCK, 0.01, 2, mask=mask)
+            points = np.asarray(corners if corners is not None else np.zeros((0, 2)), np.float32).reshape(
+                -1, 2
+            )
+            block = Watched(track.id, (x0, y0, x1, y1), up, gray[y0:y1, x0:x1].copy(), points)
+            block.history = [points.copy()]
+            block.alive = np.ones(len(points), bool)
+            self.blocks.append(block)
+        self._previous = gray
+        return len(self.blocks)
+
+    def disarm(self) -> None:
+        self._previous = None
+
+    def step(self, gray: Gray) -> None:
+        """Follow every block's features into a new frame."""
+        if self._previous is None:
+            return
+        for block in self.blocks:
+            if not block.alive.any():
+                continue
+            last = block.history[-1]
+            moved, status, _ = cv2.calcOpticalFlowPyrLK(
+                self._previous,
+                gray,
+                last.reshape(-1, 1, 2),
+                None,
+                winSize=(15, 15),
+                maxLevel=2,
+                criteria=_LK_STOP,
+            )
+            block.alive &= status.reshape(-1).astype(bool)
+            now = np.asarray(moved, np.float32).reshape(-1, 2)
+            block.history = [*block.history, now][-(LIFT_FRAMES + 1) :]
+            if len(block.history) > LIFT_FRAMES:
+                rise = (block.history[-1] - block.history[0]) @ np.asarray(block.up, np.float32)
+                block.best_lift_px = max(block.best_lift_px, float(rise[block.alive].sum()))
+        self._previous = gray
+
+    def verdict(self, gray: Gray, near_px: Point) -> Verdict:
+        """Whether the block nearest near_px was picked: its features rose past the threshold,
+        or its box no longer shows it."""
+        if not self.blocks:
+            return Verdict(None, 0.0, "no blocks were found in the supply when the drone set out")
+        block = min(self.blocks, key=lambda b: np.hypot(*np.subtract(_centre(b.box), near_px)))
+        x0, y0, x1, y1 = block.box
+        change = float(np.abs(gray[y0:y1, x0:x1].astype(np.int16) - block.patch).mean())
+        lifted = block.best_lift_px >= self.lift_threshold_px
+        gone = change >= self.gone_difference
+        if lifted or gone:
+            how = "its features rose" if lifted else "its slot no longer shows it"
+            return Verdict(True, block.best_lift_px, f"block {block.track_id}: {how}")
+        return Verdict(
+            False,
+            block.best_lift_px,
+            f"block {block.track_id} is still in its slot: its features rose {block.best_lift_px:.0f} px "
+            f"(threshold {self.lift_threshold_px:.0f}) and its box changed by {change:.0f} grey levels",
+        )
+
+
+def _centre(box: tuple[int, int, int, int]) -> Point:
+    return ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)

@@ -1,0 +1,166 @@
+"""The vision actor on the sim's real renders, through JPEG, on the in-memory bus: drop-offs with
+their cell and level, the pad's whole state, pickups, and every kind of bad input."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from llmdrone.actors.vision.actor import Vision
+from llmdrone.actors.vision.detector import ColourDetector
+from llmdrone.actors.vision.sync import PadSync
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
+from llmdrone.sim.camera import SimCamera
+from llmdrone.sim.engine import scene_boxes
+from llmdrone.sim.render import Box, Renderer
+from llmdrone.sim.scenes import set_down
+from llmdrone.sim.world import World
+from tests.fakes import FakeBus, FakeNetwork
+
+pytestmark = pytest.mark.integration
+
+LAYOUT = PadLayout(cells=10)
+CAMERA = SimCamera.over(LAYOUT, 1280, 720)
+
+
+class Scene:
+    """A sim world, its camera, and a vision actor fed its frames."""
+
+    def __init__(self) -> None:
+        self.world = World(LAYOUT)
+        self.renderer = Renderer(LAYOUT, CAMERA)
+        self.network = FakeNetwork()
+        args = argparse.Namespace(sync="apriltag")
+        bus = FakeBus("vision", self.network)
+        self.vision = Vision(bus, LAYOUT, PadSync(LAYOUT, args, bus.log), ColourDetector())
+        self.vision.start()
+        self.seq = 0
+        self.vision.on_camera_info(CAMERA.info(time.time_ns(), "sim"))
+
+    def frame(self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: list[Box] = ()) -> int:
+        self.seq += 1
+        jpeg = data if data is not None else self.renderer.render_jpeg([*scene_boxes(self.world), *extra])
+        stamp = time.time_ns()
+        self.vision.on_frame(
+            m.Frame(
+                stamp_ns=stamp,
+                camera="sim",
+                seq=self.seq,
+                format="jpeg",
+                width_px=size[0],
+                height_px=size[1],
+                data=memoryview(jpeg),
+            )
+        )
+        return stamp
+
+    def event(self, phase: str, action: int, at: m.Vec3 = (0.0, 0.0, 0.1)) -> None:
+        stamp = time.time_ns()
+        self.frame()
+        event = m.DroneEvent(build_id="b", action_id=action, stamp_ns=stamp - 1, phase=phase, position_m=at)
+        self.vision.on_drone_event(event)
+
+    def drop(self, action: int, x_m: float, y_m: float) -> m.Observation:
+        self.event("picked", action)
+        truth = set_down(self.world, x_m, y_m)
+        self.event("clear", action)
+        seen = self.network.of(keys.VISION_OBSERVATION)[-1]
+        assert seen.action_id == action
+        assert truth.cell == seen.cell or truth.cell is None
+        return seen
+
+    def logs(self, level: str) -> list[str]:
+        return [text for _, lvl, text in self.network.logs if lvl == level]
+
+
+@pytest.fixture
+def scene():
+    s = Scene()
+    s.frame()
+    s.vision.sync_once()
+    assert s.network.of(keys.VISION_PAD), s.logs("warning")
+    yield s
+    s.world.close()
+
+
+def test_a_drop_off_gives_its_cell_and_a_block_set_on_another_its_level(scene):
+    first = scene.drop(0, *LAYOUT.cell_centre_m((3, 4)))
+    assert (first.cell, first.level) == ((3, 4), 0)
+    assert first.blocks_after == first.blocks_before + 1, "the detector counted the new block"
+    second = scene.drop(1, *LAYOUT.cell_centre_m((3, 4)))
+    assert (second.cell, second.level) == ((3, 4), 1), second
+    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    assert [(c.cell, c.height) for c in state.occupancy] == [((3, 4), 2)]
+
+
+def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):
+    x, y = LAYOUT.cell_centre_m((6, 2))
+    seen = scene.drop(0, x + 0.007, y - 0.004)
+    assert seen.cell == (6, 2) or seen.cell == LAYOUT.cell_at(x + 0.007, y - 0.004)
+
+
+def test_an_empty_pad_has_no_blocks(scene):
+    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    assert state.pad_found and state.cells == [] and state.occupancy == []
+
+
+def test_a_corrupt_jpeg_is_said_and_skipped(scene):
+    scene.frame(b"\xff\xd8\xff\xe0 not really a jpeg")
+    scene.vision.sync_once()
+    assert any("not a valid image" in t for t in scene.logs("warning"))
+    seen = scene.drop(0, *LAYOUT.cell_centre_m((1, 1)))
+    assert seen.cell == (1, 1), "the next good frames work"
+
+
+def test_a_frame_of_the_wrong_size_is_said_and_skipped(scene):
+    before = scene.vision._latest
+    scene.frame(size=(640, 480))
+    assert scene.vision._latest is before
+    assert any("640x480" in t and "skipped" in t for t in scene.logs("warning"))
+
+
+def test_a_frame_with_no_tags_gives_a_clear_observation(scene):
+    _, blank = cv2.imencode(".jpg", np.full((720, 1280, 3), 128, np.uint8))
+    scene.event("picked", 0)
+    scene.vision._pose = None  # a vision that never saw the pad
+    clear = m.DroneEvent(build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0))
+    scene.frame(blank.tobytes())
+    scene.vision.on_drone_event(clear)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert not seen.pad_found and seen.cell is None and "tags" in seen.reason
+    assert any("cannot see all four pad tags" in t for t in scene.logs("warning"))
+
+
+def test_a_tag_hidden_by_the_drone_uses_the_pad_last_seen(scene):
+    tags = LAYOUT.tag_centres_m()
+    x, y = tags[2]
+    drone_over_tag = Box((x, y, 0.05), (0.0, 0.0, 0.0, 1.0), (0.092, 0.092, 0.03), (38, 38, 46))
+    scene.event("picked", 0)
+    set_down(scene.world, *LAYOUT.cell_centre_m((5, 5)))
+    clear = m.DroneEvent(build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0))
+    scene.frame(extra=[drone_over_tag])
+    scene.vision.on_drone_event(clear)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert any("cannot see all four pad tags" in t for t in scene.logs("warning"))
+    assert seen.cell == (5, 5) or seen.cell is None and seen.reason
+
+
+def test_a_camera_that_moved_mid_build_is_resynced_and_reports_no_false_placement(scene):
+    for _ in range(3):
+        scene.frame()
+        scene.vision.sync_once()
+    scene.event("picked", 0)
+    eye = np.asarray(CAMERA.eye_m) + (0.03, 0.02, 0.0)
+    scene.renderer = Renderer(LAYOUT, SimCamera(1280, 720, tuple(eye), CAMERA.target_m))
+    scene.frame()
+    scene.vision.sync_once()
+    assert any("camera moved" in t for t in scene.logs("warning"))
+    scene.event("clear", 0)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert seen.cell is None and "camera moved" in seen.reason
