@@ -25,6 +25,9 @@ from llmdrone.schemas.messages import Cell, DroneTarget, PadPose, PlaceRequest, 
 from llmdrone.schemas.pad import PadLayout
 
 PLACE_TIMEOUT_S = 120.0
+FLOOR_TOLERANCE_M = 0.005
+"""A pad that vision finds this little below the world's floor (z = 0, the flight volume's floor)
+lies on it: its pose is that noisy in z, and the drone refuses points under the floor."""
 NO_POSE = (
     "no pad pose from vision yet: coordsync runs with --sync apriltag, so it waits for vision "
     "(--sync apriltag) to see the origin tag and the pad's four tags with a calibrated camera"
@@ -106,7 +109,10 @@ class CoordSync:
             return cell_to_world(self.layout, cell, self.pad_origin_m, self.pad_yaw_deg)
         with self._lock:
             pose = self.pose
-        return None if pose is None else cell_to_world_by_pose(self.layout, cell, pose.pad_to_world)
+        if pose is None:
+            return None
+        x, y, z = cell_to_world_by_pose(self.layout, cell, pose.pad_to_world)
+        return (x, y, 0.0 if -FLOOR_TOLERANCE_M < z < 0 else z)
 
     def place(self, request: PlaceRequest) -> PlaceResult:
         if not self.layout.contains(request.cell):

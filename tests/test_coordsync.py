@@ -87,6 +87,11 @@ def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_l
     assert targets[-1].drop_m == pytest.approx(tuple(T.apply(first, [x, y, 0.0])))
     assert targets[-1].drop_m[2] == pytest.approx(0.004 + 0.0, abs=1e-12), "the pad's height"
 
+    below = T.se3(T.rot_z(3), (0.0, 0.0, -0.0004))
+    vision.publish(keys.VISION_PAD, pad_pose(below))
+    assert sync.place(m.PlaceRequest(build_id="b", action_id=4, cell=(1, 2))).ok
+    assert targets[-1].drop_m[2] == 0.0, "a pad found a hair under the floor lies on it"
+
     second = T.se3(T.rot_z(-10), (0.0, 0.02, 0.0))
     vision.publish(keys.VISION_PAD, pad_pose(second))
     assert sync.place(m.PlaceRequest(build_id="b", action_id=3, cell=(1, 2))).ok

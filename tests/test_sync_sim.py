@@ -56,7 +56,7 @@ def start_sim_and_vision(p: Processes, pad: str, port: int) -> None:
         "--speed",
         "2",
     )
-    p.start("vision", *common, "--sync", "apriltag")
+    p.start("vision", *common, "--sync", "apriltag", "--detector", "classical")
 
 
 def wait_for_poses(router: str, site: str, count: int, timeout_s: float = 60) -> list[m.PadPose]:
