@@ -11,6 +11,7 @@ import msgspec
 import pytest
 
 from llmdrone.actors.coordsync import CoordSync, cell_to_world
+from llmdrone.actors.planner import loop
 from llmdrone.actors.planner.backends import OfflineBackend
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.loop import Build, Observations
@@ -31,8 +32,15 @@ def exact(action: int, cell: m.Cell) -> m.Cell | None:
     return cell
 
 
-def world(network: FakeNetwork, lands: Lands, ok: bool = True) -> list[m.PlaceRequest]:
-    """Coordsync, drone and vision in one: every place request lands where `lands` says."""
+def world(
+    network: FakeNetwork,
+    lands: Lands,
+    ok: bool = True,
+    stacks: Callable[[int], int] = lambda action: 0,
+    picks: Callable[[int], bool] = lambda action: True,
+) -> list[m.PlaceRequest]:
+    """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
+    level `stacks` says; vision sees its block leave the supply unless `picks` says not."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -41,6 +49,16 @@ def world(network: FakeNetwork, lands: Lands, ok: bool = True) -> list[m.PlaceRe
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
         if ok:
+            picked = picks(request.action_id)
+            vision.publish(
+                keys.VISION_PICKUP,
+                m.PickupObservation(
+                    build_id=request.build_id,
+                    action_id=request.action_id,
+                    stamp_ns=time.time_ns(),
+                    picked=picked,
+                ),
+            )
             cell = lands(request.action_id, request.cell)
             observed = m.Observation(
                 build_id=request.build_id,
@@ -49,6 +67,7 @@ def world(network: FakeNetwork, lands: Lands, ok: bool = True) -> list[m.PlaceRe
                 pad_found=True,
                 cell=cell,
                 changed_px=400 if cell else 0,
+                level=stacks(request.action_id),
             )
             vision.publish(keys.VISION_OBSERVATION, observed)
         error = "" if ok else "the drone is out of blocks"
@@ -58,12 +77,12 @@ def world(network: FakeNetwork, lands: Lands, ok: bool = True) -> list[m.PlaceRe
     return asked
 
 
-def build(request: str, grid: int, lands: Lands = exact, ok: bool = True, existing=()):
+def build(request: str, grid: int, lands: Lands = exact, ok: bool = True, existing=(), **world_options):
     network = FakeNetwork()
     planner = FakeBus("planner", network)
     observations = Observations()
-    planner.subscribe(keys.VISION_OBSERVATION, observations.add)
-    asked = world(network, lands, ok)
+    planner.subscribe([keys.VISION_OBSERVATION, keys.VISION_PICKUP], observations.add)
+    asked = world(network, lands, ok, **world_options)
     design = m.DesignRequest(build_id="b1", text=request, grid=grid)
     result = Build(planner, design, OfflineBackend(), PlannerConfig(), observations, tuple(existing)).run()
     return result, network, asked
@@ -95,6 +114,35 @@ def test_a_misplaced_block_is_replanned_around():
     assert result.ok and result.misplaced == 1 and result.replans == 1
     assert result.final_cells == result.final_target and result.iou_final == 1.0
     assert [r.cell for r in asked] == [(0, 1), (1, 2), (2, 2)]
+
+
+def test_a_block_that_comes_to_rest_on_another_is_a_misplacement_to_replan_from():
+    result, network, _ = build("a 2 by 1 rectangle", 6, stacks=lambda action: 1 if action == 0 else 0)
+    assert result.replans == 1 and result.misplaced == 1
+    plans = network.of(keys.PLANNER_PLAN)
+    assert "on top of the block in" in plans[1].cause
+    assert result.ok and set(result.final_target) <= set(result.final_cells)
+
+
+def test_a_pickup_vision_saw_fail_is_flown_again_then_ends_the_build_clearly(monkeypatch):
+    monkeypatch.setattr(loop, "PICKUP_WAIT_S", 0.2)
+    missed_first = {
+        "lands": lambda action, cell: None if action == 0 else cell,
+        "picks": lambda action: action != 0,
+    }
+    result, network, asked = build("a 2 by 1 rectangle", 6, **missed_first)
+    assert result.ok and len(asked) == 3, "the first cell was flown twice"
+    assert asked[0].cell == asked[1].cell
+    assert any("no block leave the supply" in text for _, _, text in network.logs)
+    failed, _, asked = build(
+        "a 2 by 1 rectangle", 6, lands=lambda action, cell: None, picks=lambda action: False
+    )
+    assert not failed.ok and "no block leave the supply in 3 tries" in failed.error and len(asked) == 3
+
+
+def test_a_block_that_landed_counts_whatever_the_pickup_watch_said():
+    result, _, asked = build("a 2 by 1 rectangle", 6, picks=lambda action: False)
+    assert result.ok and len(asked) == 2, "a block vision saw land is not flown again"
 
 
 def test_a_block_vision_never_sees_fails_the_build_clearly(monkeypatch):

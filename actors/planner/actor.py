@@ -50,7 +50,9 @@ class PlannerActor:
         """Blocks placed by earlier builds: the pad is not cleared between builds."""
 
     def start(self) -> None:
-        self.actor.subscribe(keys.VISION_OBSERVATION, self.observations.add, history=True)
+        self.actor.subscribe(
+            [keys.VISION_OBSERVATION, keys.VISION_PICKUP], self.observations.add, history=True
+        )
         self.actor.serve(keys.PLANNER_BUILD, self.accept)
         self.actor.serve(keys.PLANNER_STATUS, self.status)
         for unfinished in self.journal.unfinished() if self.journal else []:

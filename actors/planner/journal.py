@@ -89,6 +89,12 @@ class Journal:
         )
         self._do("INSERT OR IGNORE INTO pad VALUES (?, ?)", *cell)
 
+    def failed(self, build_id: str, action_id: int) -> None:
+        """An action that placed nothing: a restart does not take it for one in flight."""
+        self._do(
+            "UPDATE actions SET state = 'failed' WHERE build_id = ? AND action_id = ?", build_id, action_id
+        )
+
     def finish(self, result: BuildResult) -> None:
         state = "done" if result.ok else "failed"
         self._do(

@@ -24,6 +24,7 @@ from llmdrone.schemas.messages import (
     DesignRequest,
     LlmExchange,
     Observation,
+    PickupObservation,
     PlaceRequest,
     Plan,
     SceneRequest,
@@ -37,6 +38,11 @@ RECORDED_OBSERVATION_WAIT_S = 3.0
 """For an action the drone had flown before: its observation can only come from history."""
 MAX_REPLANS = 10
 PLACE_ATTEMPTS = 5
+PICKUP_TRIES = 3
+"""Actions flown for one cell in a row whose block vision saw stay in the supply."""
+PICKUP_WAIT_S = 2.0
+"""Vision judges a pickup when the drone flies on from the supply, long before the drop-off
+ends: its verdict is there when the placement returns, or soon after."""
 PAUSE_LIMIT_S = 600.0
 
 
@@ -54,26 +60,35 @@ class BuildFailed(LlmDroneError):
 
 
 class Observations:
-    """Vision's observations, kept until the build loop asks for the one it waits on."""
+    """Vision's observations of drop-offs and pickups, kept until the build loop asks for the
+    one it waits on."""
 
     def __init__(self) -> None:
-        self._seen: dict[tuple[str, int], Observation] = {}
+        self._seen: dict[tuple[type, str, int], Observation | PickupObservation] = {}
         self._arrived = threading.Condition()
 
-    def add(self, observation: Observation) -> None:
+    def add(self, observation: Observation | PickupObservation) -> None:
         with self._arrived:
-            self._seen[(observation.build_id, observation.action_id)] = observation
+            self._seen[(type(observation), observation.build_id, observation.action_id)] = observation
             self._arrived.notify_all()
 
     def wait(self, build_id: str, action_id: int, timeout_s: float) -> Observation | None:
+        seen = self._wait((Observation, build_id, action_id), timeout_s)
+        return seen if isinstance(seen, Observation) else None
+
+    def pickup(self, build_id: str, action_id: int, timeout_s: float) -> PickupObservation | None:
+        seen = self._wait((PickupObservation, build_id, action_id), timeout_s)
+        return seen if isinstance(seen, PickupObservation) else None
+
+    def _wait(self, key: tuple[type, str, int], timeout_s: float) -> Observation | PickupObservation | None:
         deadline = time.monotonic() + timeout_s
         with self._arrived:
-            while (build_id, action_id) not in self._seen:
+            while key not in self._seen:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
                 self._arrived.wait(left)
-            return self._seen.pop((build_id, action_id))
+            return self._seen.pop(key)
 
 
 class Build:
@@ -157,7 +172,7 @@ class Build:
             self.next_action += 1
             self._finish_action(action, cell)
 
-    def _finish_action(self, action: int, cell: Cell) -> None:
+    def _finish_action(self, action: int, cell: Cell, pickup_try: int = 1) -> None:
         """Place one block (again, for an action resumed after a restart: the drone flies each
         action once), see where it landed, and replan if it is not where it was meant to go."""
         self._wait_reachable()
@@ -166,20 +181,29 @@ class Build:
         self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
         flown_before = self._place(action, cell)
         self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
-        landed = self._landed(action, flown_before)
+        pickup = (
+            None if flown_before else self.observations.pickup(self.request.build_id, action, PICKUP_WAIT_S)
+        )
+        landed, level = self._landed(action, flown_before)
+        if landed is None and pickup is not None and pickup.picked is False:
+            self._pickup_failed(action, cell, pickup, pickup_try)
+            return
         if landed is None:
             raise BuildFailed(f"vision did not see block {len(self.placed) + 1} land")
         self.placed.append(landed)
         if self.journal is not None:
             self.journal.landed(self.request.build_id, action, landed)
-        if landed == cell:
+        if landed == cell and level == 0:
             self._continue_plan(cell)
             return
         self.misplaced += 1
         if len(self.plans) > MAX_REPLANS:
             raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
         self._reconcile()
-        cause = f"block meant for {cell} landed in {landed}"
+        if level:
+            cause = f"block meant for {cell} came to rest on top of the block in {landed}"
+        else:
+            cause = f"block meant for {cell} landed in {landed}"
         self._plan(
             PlanningContext(
                 self.request.text,
@@ -191,14 +215,34 @@ class Build:
             cause=cause,
         )
 
-    def _landed(self, action: int, flown_before: bool) -> Cell | None:
-        """Where an action's block landed: vision's observation of it, or, when there is none
-        (vision or the planner restarted, or the drone answered from its record), the one new
-        block in vision's view of the whole pad."""
+    def _pickup_failed(self, action: int, cell: Cell, pickup: PickupObservation, pickup_try: int) -> None:
+        """Vision saw the block stay in the supply, and none landed: fly the cell again, a
+        bounded number of times."""
+        if self.journal is not None:
+            self.journal.failed(self.request.build_id, action)
+        if pickup_try >= PICKUP_TRIES:
+            raise BuildFailed(
+                f"vision saw no block leave the supply in {PICKUP_TRIES} tries for {cell} ({pickup.reason}): "
+                "check that the supply's slots hold blocks and the drone's magnet, then "
+                "`llmdrone drone refill` and send the build again"
+            )
+        self.actor.log(
+            "warning",
+            f"action {action}: vision saw no block leave the supply ({pickup.reason}); "
+            f"trying again ({pickup_try + 1} of {PICKUP_TRIES})",
+        )
+        retry = self.next_action
+        self.next_action += 1
+        self._finish_action(retry, cell, pickup_try + 1)
+
+    def _landed(self, action: int, flown_before: bool) -> tuple[Cell | None, int]:
+        """Where an action's block landed, and its level (0 on the pad, 1 on another block):
+        vision's observation of it, or, when there is none (vision or the planner restarted, or
+        the drone answered from its record), the one new block in vision's view of the pad."""
         wait = RECORDED_OBSERVATION_WAIT_S if flown_before else OBSERVATION_TIMEOUT_S
         observation = self.observations.wait(self.request.build_id, action, wait)
         if observation is not None and observation.cell is not None:
-            return observation.cell
+            return observation.cell, observation.level
         for _ in range(SCENE_ATTEMPTS):
             self._wait_reachable()
             new = self._unknown_blocks()
@@ -209,9 +253,9 @@ class Build:
                     "warning",
                     f"action {action}: no observation; vision's view of the pad shows it at {new[0]}",
                 )
-                return new[0]
-            return None
-        return None
+                return new[0], 0
+            return None, 0
+        return None, 0
 
     def _unknown_blocks(self) -> list[Cell] | None:
         """Blocks vision sees on the build area that the build does not know of; None when vision
