@@ -82,7 +82,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     origin = OriginTag.of(layout)
     detector = T.TagDetector(threads=1)
-    syncs = {plane: TagSync(layout, origin, detector, plane) for plane in ("pad", "own")}  # type: ignore[arg-type]
+    syncs = {plane: TagSync(layout, origin, detector, plane) for plane in ("pad", "own")}
     errors: dict[tuple[str, str], list[tuple[float, float]]] = {}
     failures: dict[str, list[str]] = {}
     detect_ms: list[float] = []
