@@ -8,7 +8,8 @@ from llmdrone.actors.coordsync import cell_to_world
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES
 from llmdrone.actors.drone.record import FlightRecord
-from llmdrone.actors.vision.pad import PadFinder, changed_cell, decode_jpeg, rectify
+from llmdrone.actors.vision.pad import PadFinder, decode_jpeg, rectify
+from llmdrone.actors.vision.state import PadCamera, by_homography, changed_region, pad_roi
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
@@ -19,11 +20,12 @@ from llmdrone.sim.world import World
 from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
+CAMERA = SimCamera.over(PadLayout(cells=6), 640, 480)
 
 
 @pytest.fixture(scope="module")
 def layout() -> PadLayout:
-    return PadLayout(cells=6)
+    return PadLayout(cells=6)  # CAMERA's
 
 
 @pytest.fixture
@@ -48,7 +50,7 @@ def drop_block(pilot: Drone, layout: PadLayout, cell, action: int = 0) -> None:
 
 def snapshot(world: World, layout: PadLayout) -> np.ndarray:
     """A frame as the sim publishes it: its own renderer, through JPEG."""
-    renderer = Renderer(layout, SimCamera.over(layout, 640, 480))
+    renderer = Renderer(layout, CAMERA)
     image = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
     assert image is not None
     return image
@@ -77,16 +79,19 @@ def test_vision_sees_the_cell_a_block_landed_in(world, layout, pilot, cell):
     assert world.block_cells() == [cell]
     pose = finder.find(after)
     assert pose is not None
-    seen, area = changed_cell(rectify(before, pose, layout), rectify(after, pose, layout), layout)
-    assert seen == cell, f"vision saw {seen} ({area} px) for a block in {cell}"
+    rotation, translation = CAMERA.extrinsics()
+    camera = PadCamera(CAMERA.intrinsics(), np.zeros(0), rotation, translation)
+    region = changed_region(before, after, pad_roi(camera, layout, after.shape))
+    assert region is not None
+    seen = layout.cell_at(*by_homography(pose.image_to_pad, region.centroid_px))
+    assert seen == cell, f"vision saw {seen} ({region.area_px} px) for a block in {cell}"
 
 
 def test_no_change_means_no_cell(world, layout):
     image = snapshot(world, layout)
     pose = PadFinder(layout).find(image)
     assert pose is not None
-    view = rectify(image, pose, layout)
-    assert changed_cell(view, view.copy(), layout) == (None, 0)
+    assert changed_region(image, image.copy()) is None
 
 
 def test_corrupt_frames_are_not_images():

@@ -1,5 +1,5 @@
-"""Image geometry of the pad: find it by its AprilTags, rectify it to a top-down view, and find
-which cell changed between two views."""
+"""Image geometry of the pad: find it by its AprilTags, rectify it to a top-down view, and see
+which cells hold a block."""
 
 from __future__ import annotations
 
@@ -14,10 +14,6 @@ from llmdrone.schemas.pad import PadLayout
 
 PX_PER_CELL = 40
 """Resolution of the rectified pad image."""
-DIFF_THRESHOLD = 45
-"""Grey-level change that counts as changed."""
-MIN_BLOCK_FRACTION = 0.25
-"""A changed region smaller than this share of a block's top is noise."""
 
 
 @dataclass(frozen=True)
@@ -60,24 +56,6 @@ def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
     side = layout.cells * PX_PER_CELL
     pad_to_rect = np.array([[scale, 0, 0], [0, -scale, side], [0, 0, 1]], np.float64)
     return cv2.warpPerspective(bgr, pad_to_rect @ pose.image_to_pad, (side, side))
-
-
-def changed_cell(before: np.ndarray, after: np.ndarray, layout: PadLayout) -> tuple[Cell | None, int]:
-    """The cell under the largest changed region of two rectified views, and its area in pixels."""
-    diff = cv2.absdiff(before, after).max(axis=2)
-    _, mask = cv2.threshold(diff, DIFF_THRESHOLD, 255, cv2.THRESH_BINARY)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    count, _, stats, centroids = cv2.connectedComponentsWithStats(mask)
-    if count <= 1:
-        return None, 0
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    area = int(stats[largest, cv2.CC_STAT_AREA])
-    block_px = (layout.block_m / layout.cell_m * PX_PER_CELL) ** 2
-    if area < MIN_BLOCK_FRACTION * block_px:
-        return None, area
-    u, v = centroids[largest]
-    cell = (int(u // PX_PER_CELL), layout.cells - 1 - int(v // PX_PER_CELL))
-    return (cell if layout.contains(cell) else None), area
 
 
 def decode_jpeg(data: bytes | memoryview, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
