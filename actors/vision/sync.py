@@ -76,16 +76,14 @@ class OriginTag:
     @classmethod
     def of(cls, layout: PadLayout, args: argparse.Namespace | None = None) -> OriginTag:
         """The layout's origin tag, with any --origin-tag-* option over it."""
-
-        def option(name: str, default: object) -> object:
-            value = getattr(args, name, None) if args is not None else None
-            return default if value is None else value
-
+        given = vars(args) if args is not None else {}
+        tag_id, size = given.get("origin_tag_id"), given.get("origin_tag_size")
+        at, yaw = given.get("origin_tag_at"), given.get("origin_tag_yaw")
         return cls(
-            int(option("origin_tag_id", layout.origin_tag_id)),  # type: ignore[call-overload]
-            float(option("origin_tag_size", layout.origin_tag_size_m)),  # type: ignore[arg-type]
-            option("origin_tag_at", layout.origin_tag_centre_m()),  # type: ignore[arg-type]
-            float(option("origin_tag_yaw", layout.origin_tag_yaw_deg)),  # type: ignore[arg-type]
+            layout.origin_tag_id if tag_id is None else int(tag_id),
+            layout.origin_tag_size_m if size is None else float(size),
+            layout.origin_tag_centre_m() if at is None else at,
+            layout.origin_tag_yaw_deg if yaw is None else float(yaw),
         )
 
 
