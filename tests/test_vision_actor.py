@@ -8,6 +8,7 @@ import time
 
 import cv2
 import numpy as np
+import pybullet as p
 import pytest
 
 from llmdrone.actors.vision.actor import Vision
@@ -43,7 +44,9 @@ class Scene:
         self.seq = 0
         self.vision.on_camera_info(CAMERA.info(time.time_ns(), "sim"))
 
-    def frame(self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: list[Box] = ()) -> int:
+    def frame(
+        self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: list[Box] = ()
+    ) -> int:
         self.seq += 1
         jpeg = data if data is not None else self.renderer.render_jpeg([*scene_boxes(self.world), *extra])
         stamp = time.time_ns()
@@ -129,7 +132,9 @@ def test_a_frame_with_no_tags_gives_a_clear_observation(scene):
     _, blank = cv2.imencode(".jpg", np.full((720, 1280, 3), 128, np.uint8))
     scene.event("picked", 0)
     scene.vision._pose = None  # a vision that never saw the pad
-    clear = m.DroneEvent(build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0))
+    clear = m.DroneEvent(
+        build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0)
+    )
     scene.frame(blank.tobytes())
     scene.vision.on_drone_event(clear)
     seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
@@ -143,12 +148,14 @@ def test_a_tag_hidden_by_the_drone_uses_the_pad_last_seen(scene):
     drone_over_tag = Box((x, y, 0.05), (0.0, 0.0, 0.0, 1.0), (0.092, 0.092, 0.03), (38, 38, 46))
     scene.event("picked", 0)
     set_down(scene.world, *LAYOUT.cell_centre_m((5, 5)))
-    clear = m.DroneEvent(build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0))
+    clear = m.DroneEvent(
+        build_id="b", action_id=0, stamp_ns=time.time_ns(), phase="clear", position_m=(0, 0, 0)
+    )
     scene.frame(extra=[drone_over_tag])
     scene.vision.on_drone_event(clear)
     seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
     assert any("cannot see all four pad tags" in t for t in scene.logs("warning"))
-    assert seen.cell == (5, 5) or seen.cell is None and seen.reason
+    assert seen.cell == (5, 5), seen
 
 
 def test_a_camera_that_moved_mid_build_is_resynced_and_reports_no_false_placement(scene):
@@ -156,11 +163,31 @@ def test_a_camera_that_moved_mid_build_is_resynced_and_reports_no_false_placemen
         scene.frame()
         scene.vision.sync_once()
     scene.event("picked", 0)
-    eye = np.asarray(CAMERA.eye_m) + (0.03, 0.02, 0.0)
-    scene.renderer = Renderer(LAYOUT, SimCamera(1280, 720, tuple(eye), CAMERA.target_m))
+    x, y, z = CAMERA.eye_m
+    scene.renderer = Renderer(LAYOUT, SimCamera(1280, 720, (x + 0.03, y + 0.02, z), CAMERA.target_m))
     scene.frame()
     scene.vision.sync_once()
     assert any("camera moved" in t for t in scene.logs("warning"))
     scene.event("clear", 0)
     seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
     assert seen.cell is None and "camera moved" in seen.reason
+
+
+def test_a_block_that_left_its_slot_is_a_pickup_and_one_that_stayed_is_not(scene):
+    scene.event("clear", 0)  # the drone is away: the watch follows the supply
+    assert scene.vision.pickups.armed and scene.vision.pickups.blocks, "it found the supply's blocks"
+    slot_m = LAYOUT.supply_slot_m(0)
+    scene.event("picked", 1, at=(slot_m[0], slot_m[1], 0.12))
+    block = next(b for b in scene.world.blocks if b.slot == 0)
+    p.resetBasePositionAndOrientation(
+        block.body, [0.5, 0.5, 0.008], [0, 0, 0, 1], physicsClientId=scene.world.client
+    )
+    scene.event("released", 1)
+    picked = scene.network.of(keys.VISION_PICKUP)[-1]
+    assert picked.action_id == 1 and picked.picked is True, picked.reason
+    scene.event("clear", 1)
+    slot_m = LAYOUT.supply_slot_m(1)
+    scene.event("picked", 2, at=(slot_m[0], slot_m[1], 0.12))
+    scene.event("released", 2)
+    missed = scene.network.of(keys.VISION_PICKUP)[-1]
+    assert missed.action_id == 2 and missed.picked is False and "still in its slot" in missed.reason

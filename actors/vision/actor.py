@@ -34,14 +34,15 @@ from llmdrone.actors.vision.detector import (
     load_detector,
 )
 from llmdrone.actors.vision.pad import PadFinder, PadPose, decode_jpeg, occupied_cells, rectify
-from llmdrone.actors.vision.pickup import PickupWatch
+from llmdrone.actors.vision.pickup import PickupWatch, slot_box, supply_view
 from llmdrone.actors.vision.state import (
     HEIGHT_AT,
+    MAX_BLOCK_FRACTION,
     MIN_BLOCK_FRACTION,
     PadCamera,
     block_area_px,
     by_homography,
-    changed_region,
+    changed_regions,
     classify,
     height_corrected,
     pad_roi,
@@ -65,6 +66,8 @@ from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 SYNC_PERIOD_S = 1.0
+CANDIDATE_REGIONS = 3
+"""Changed regions tried, largest first, for the one on the grid."""
 WARN_EVERY_S = 10.0
 """A bad frame is logged at most this often, with how many came since."""
 
@@ -93,6 +96,7 @@ class Vision:
         self._latest: Frame | None = None
         self._new_frame = threading.Condition()
         self._before: dict[tuple[str, int], Snapshot] = {}
+        self._picked_at: dict[tuple[str, int], Vec3] = {}
         self._pose: PadPose | None = None
         self._bad_frames = 0
         self._warned_at: dict[str, float] = {}
@@ -159,11 +163,12 @@ class Vision:
     def on_drone_event(self, event: DroneEvent) -> None:
         action = (event.build_id, event.action_id)
         if event.phase == "picked":
+            self._picked_at[action] = event.position_m
             shot = self._snapshot_after(event.stamp_ns)
             if shot is not None:
                 self._before[action] = shot
         elif event.phase == "released":
-            self._judge_pickup(event)
+            self._judge_pickup(event, self._picked_at.pop(action, None))
         else:
             self._judge_drop_off(event, self._before.pop(action, None))
             self._arm_pickups(event.stamp_ns)
@@ -176,31 +181,19 @@ class Vision:
         camera = self._world_camera()
         if image is None or camera is None:
             return
-        slots = [self.layout.supply_slot_m(i) for i in range(self.layout.supply_slots)]
-        pixels = camera.project([(x, y, z) for x, y, z in slots] + [(x, y, z + 0.05) for x, y, z in slots])
-        n = len(slots)
-        box = pixels[:n].min(axis=0), pixels[:n].max(axis=0)
-        reach = 2 * float(np.linalg.norm(pixels[n] - pixels[0])) + 20
-        h, w = image.shape[:2]
-        roi = (
-            max(int(box[0][0] - reach), 0),
-            max(int(box[0][1] - reach), 0),
-            min(int(box[1][0] + reach), w),
-            min(int(box[1][1] + reach), h),
-        )
-        up = pixels[n:].mean(axis=0) - pixels[:n].mean(axis=0)
-        self.pickups.arm(image, roi, (float(up[0] / np.linalg.norm(up)), float(up[1] / np.linalg.norm(up))))
+        roi, up = supply_view(camera.project, self.layout, image.shape)
+        self.pickups.arm(image, roi, up)
 
-    def _judge_pickup(self, event: DroneEvent) -> None:
+    def _judge_pickup(self, event: DroneEvent, picked_at: Vec3 | None) -> None:
+        """Once the drone has flown on from the supply to the pad: did the block leave its slot?"""
         camera = self._world_camera()
         with self._new_frame:
             frame = self._latest
         gray = self._decode(frame, cv2.IMREAD_GRAYSCALE) if frame is not None else None
         picked, lift, reason = None, 0.0, "vision was not following the supply"
-        if self.pickups.armed and camera is not None and gray is not None:
-            x, y, _ = self.layout.supply_slot_m(self._slot_under(event.position_m))
-            near = camera.project([(x, y, 0.0)])[0]
-            verdict = self.pickups.verdict(gray, (float(near[0]), float(near[1])))
+        if self.pickups.armed and camera is not None and gray is not None and picked_at is not None:
+            slot = self._slot_under(picked_at)
+            verdict = self.pickups.verdict(gray, slot_box(camera.project, self.layout, slot))
             picked, lift, reason = verdict.picked, verdict.lift_px, verdict.reason
         self.pickups.disarm()
         self.actor.publish(
@@ -260,25 +253,33 @@ class Vision:
         camera = self._pad_camera()
         shape = after.image.shape
         roi = pad_roi(camera, self.layout, shape) if camera is not None else None
-        region = changed_region(before.image, after.image, roi)
-        more = after.blocks_on_pad > before.blocks_on_pad
-        if region is None:
-            why = "the detector counts one more block, but nothing changed" if more else "nothing changed"
-            return None, 0, 0, why
         mid = (self.layout.cells // 2, self.layout.cells // 2)
-        lone_px = block_area_px(camera, self.layout, mid, shape) if camera is not None else 0
-        if camera is None:
+        if camera is not None:
+            lone_px = block_area_px(camera, self.layout, mid, shape)
+        else:
             lone_px = int(
                 (self.layout.block_m / self.layout.cell_m) ** 2 * _cell_px(after.view, self.layout) ** 2
             )
-        if region.area_px < MIN_BLOCK_FRACTION * lone_px and not more:
-            return None, 0, region.area_px, "the change is too small for a block"
-        point = by_homography(after.view.image_to_pad, region.centroid_px)
-        if camera is None:
-            return self.layout.cell_at(*point), 0, region.area_px, ""
-        near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
-        placement = classify(region, camera, self.layout, self.heights, near, lone_px)
-        return placement.cell, placement.level, region.area_px, "" if placement.cell else "off the grid"
+        regions = changed_regions(before.image, after.image, roi, int(MAX_BLOCK_FRACTION * lone_px))
+        more = after.blocks_on_pad > before.blocks_on_pad
+        if not regions:
+            why = "the detector counts one more block, but nothing changed" if more else "nothing changed"
+            return None, 0, 0, why
+        if regions[0].area_px < MIN_BLOCK_FRACTION * lone_px and not more:
+            return None, 0, regions[0].area_px, "the change is too small for a block"
+        # The largest change on the grid is the block; one off it (the drone's edge, a hand) is not.
+        for region in regions[:CANDIDATE_REGIONS]:
+            point = by_homography(after.view.image_to_pad, region.centroid_px)
+            if camera is None:
+                cell = self.layout.cell_at(*point)
+                if cell is not None:
+                    return cell, 0, region.area_px, ""
+                continue
+            near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
+            placement = classify(region, camera, self.layout, self.heights, near, lone_px)
+            if placement.cell is not None:
+                return placement.cell, placement.level, region.area_px, ""
+        return None, 0, regions[0].area_px, "the change is off the grid"
 
     # --- helpers -----------------------------------------------------------------------------------
 

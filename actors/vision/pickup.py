@@ -6,14 +6,16 @@ counts as picked up when the summed upward displacement of its features between 
 frame t + 3 passes a threshold (LIFT_THRESHOLD_PX). "Upward" is the direction in which a point
 rising from the floor at that slot moves in this camera's image.
 
-A camera above the pad sees the drone's body, not the block under it, while the block rises: its
-features are hidden and the lift is often not seen. So the watch also compares each block's box
-with how it looked when the watch was armed, once the drone has flown on: a slot whose block is
-gone was picked, whatever the features saw.
+A camera above the pad sees the drone's body, not the block under it, while the block rises: the
+features slide onto the drone, which climbs whether it caught the block or not, so the lift fires
+for misses too (bench/vision_pickup.py measures it). So the watch's verdict compares each block's
+box with how it looked when the watch was armed, once the drone has flown on: a slot whose block
+is gone was picked. The lift is kept and reported beside it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -22,15 +24,18 @@ import numpy.typing as npt
 
 from llmdrone.actors.vision.detector import BlockDetector
 from llmdrone.actors.vision.tracker import Tracker
+from llmdrone.schemas.pad import PadLayout
 
 Gray = npt.NDArray[np.uint8]
 Point = tuple[float, float]
 
 LIFT_THRESHOLD_PX = 40.0
 """T: summed upward feature displacement over three frames that counts as a lift. Chosen on
-bench/vision.py's pickups."""
+bench/vision_pickup.py's pickups."""
 LIFT_FRAMES = 3
-GONE_DIFFERENCE = 40.0
+RISE_M = 0.05
+"""How high above the supply the watch looks for a rising block."""
+GONE_DIFFERENCE = 12.0
 """Mean grey-level change of a block's box, against when the watch was armed, that means its
 block is gone. Chosen on bench/vision.py's pickups."""
 FEATURES_PER_BLOCK = 12
@@ -56,6 +61,8 @@ class Watched:
 class Verdict:
     picked: bool | None
     lift_px: float
+    change: float
+    """Mean grey-level change of the block's box since the watch was armed."""
     reason: str
 
 
@@ -74,6 +81,8 @@ class PickupWatch:
         self.gone_difference = gone_difference
         self.blocks: list[Watched] = []
         self._previous: Gray | None = None
+        self._armed: Gray | None = None
+        """The frame the watch was armed on."""
         self.detector_calls = 0
 
     @property
@@ -103,10 +112,11 @@ class PickupWatch:
             block.alive = np.ones(len(points), bool)
             self.blocks.append(block)
         self._previous = gray
+        self._armed = gray
         return len(self.blocks)
 
     def disarm(self) -> None:
-        self._previous = None
+        self._previous = self._armed = None
 
     def step(self, gray: Gray) -> None:
         """Follow every block's features into a new frame."""
@@ -133,25 +143,57 @@ class PickupWatch:
                 block.best_lift_px = max(block.best_lift_px, float(rise[block.alive].sum()))
         self._previous = gray
 
-    def verdict(self, gray: Gray, near_px: Point) -> Verdict:
-        """Whether the block nearest near_px was picked: its features rose past the threshold,
-        or its box no longer shows it."""
-        if not self.blocks:
-            return Verdict(None, 0.0, "no blocks were found in the supply when the drone set out")
-        block = min(self.blocks, key=lambda b: np.hypot(*np.subtract(_centre(b.box), near_px)))
-        x0, y0, x1, y1 = block.box
-        change = float(np.abs(gray[y0:y1, x0:x1].astype(np.int16) - block.patch).mean())
-        lifted = block.best_lift_px >= self.lift_threshold_px
-        gone = change >= self.gone_difference
-        if lifted or gone:
-            how = "its features rose" if lifted else "its slot no longer shows it"
-            return Verdict(True, block.best_lift_px, f"block {block.track_id}: {how}")
+    def verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
+        """Whether the block of the slot in slot_box (its top face in the image) was picked: the
+        slot no longer shows it. The lift of the features of the block nearest the slot, the
+        paper's rule, is reported beside it; seen from above it also fires for a drone that
+        climbs away without its block, whose body the features slide onto."""
+        if self._armed is None:
+            return Verdict(None, 0.0, 0.0, "the watch was not armed while the drone was away from the supply")
+        x0, y0, x1, y1 = slot_box
+        change = float(np.abs(gray[y0:y1, x0:x1].astype(np.int16) - self._armed[y0:y1, x0:x1]).mean())
+        lift = 0.0
+        if self.blocks:
+            near = ((x0 + x1) / 2, (y0 + y1) / 2)
+            lift = min(self.blocks, key=lambda b: np.hypot(*np.subtract(_centre(b.box), near))).best_lift_px
+        said = f"its features {'rose' if lift >= self.lift_threshold_px else 'did not rise'} ({lift:.0f} px)"
+        if change >= self.gone_difference:
+            return Verdict(True, lift, change, f"the block left its slot; {said}")
         return Verdict(
-            False,
-            block.best_lift_px,
-            f"block {block.track_id} is still in its slot: its features rose {block.best_lift_px:.0f} px "
-            f"(threshold {self.lift_threshold_px:.0f}) and its box changed by {change:.0f} grey levels",
+            False, lift, change, f"the block is still in its slot ({change:.0f} grey levels); {said}"
         )
+
+
+def supply_view(
+    project: Callable[[npt.ArrayLike], npt.NDArray[np.float64]], layout: PadLayout, shape: tuple[int, ...]
+) -> tuple[tuple[int, int, int, int], Point]:
+    """Where the supply is in the image (a box with room for a block rising from it), and the
+    image direction in which a point rising from it moves. project maps world points to pixels."""
+    slots = [layout.supply_slot_m(i) for i in range(layout.supply_slots)]
+    floor = project(slots)
+    raised = project([(x, y, z + RISE_M) for x, y, z in slots])
+    reach = float(np.linalg.norm(raised - floor, axis=1).max()) + 20
+    h, w = shape[:2]
+    roi = (
+        max(int(floor[:, 0].min() - reach), 0),
+        max(int(floor[:, 1].min() - reach), 0),
+        min(int(floor[:, 0].max() + reach), w),
+        min(int(floor[:, 1].max() + reach), h),
+    )
+    up = (raised - floor).mean(axis=0)
+    up /= np.linalg.norm(up)
+    return roi, (float(up[0]), float(up[1]))
+
+
+def slot_box(
+    project: Callable[[npt.ArrayLike], npt.NDArray[np.float64]], layout: PadLayout, slot: int
+) -> tuple[int, int, int, int]:
+    """The middle of a supply block's top face in the image: what the verdict compares."""
+    x, y, z = layout.supply_slot_m(slot)
+    half, top = layout.block_m / 4, z + layout.block_m
+    corners = project([(x + dx, y + dy, top) for dx in (-half, half) for dy in (-half, half)])
+    (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+    return (int(x0), int(y0), int(np.ceil(x1)) + 1, int(np.ceil(y1)) + 1)
 
 
 def _centre(box: tuple[int, int, int, int]) -> Point:

@@ -39,6 +39,8 @@ HEIGHT_AT = 0.75
 most. Chosen on bench/vision.py's placements (0.5 to 1.0 tried)."""
 DIFF_THRESHOLD = 40
 """Grey-level change (largest over the three channels) that counts as changed."""
+MAX_BLOCK_FRACTION = 4.0
+"""A changed region larger than this many blocks' images is something else: the drone, a hand."""
 MIN_BLOCK_FRACTION = 0.1
 """A changed region smaller than this share of a block's image is noise."""
 STACK_DISTANCE_CELLS = 1.0
@@ -117,8 +119,12 @@ class Placement:
     """How well the prediction fits: the overlap (IoU) for the model-based classifier."""
 
 
-def changed_region(before: np.ndarray, after: np.ndarray, roi: Mask | None = None) -> Region | None:
-    """The largest region that differs between two frames of the same size, within roi."""
+def changed_regions(
+    before: np.ndarray, after: np.ndarray, roi: Mask | None = None, max_area_px: int = 0
+) -> list[Region]:
+    """The regions that differ between two frames of the same size, within roi, largest first;
+    with max_area_px, none larger than that (something far larger than a block, like the drone's
+    body, is not the block)."""
     diff = cv2.absdiff(before, after)
     if diff.ndim == 3:
         diff = diff.max(axis=2)
@@ -128,11 +134,21 @@ def changed_region(before: np.ndarray, after: np.ndarray, roi: Mask | None = Non
     opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     closed = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(closed)
-    if count <= 1:
-        return None
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    u, v = centroids[largest]
-    return Region(labels == largest, (float(u), float(v)), int(stats[largest, cv2.CC_STAT_AREA]))
+    regions = []
+    for i in sorted(range(1, count), key=lambda i: -int(stats[i, cv2.CC_STAT_AREA])):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        if not max_area_px or area <= max_area_px:
+            u, v = centroids[i]
+            regions.append(Region(labels == i, (float(u), float(v)), area))
+    return regions
+
+
+def changed_region(
+    before: np.ndarray, after: np.ndarray, roi: Mask | None = None, max_area_px: int = 0
+) -> Region | None:
+    """The largest of changed_regions, or None."""
+    regions = changed_regions(before, after, roi, max_area_px)
+    return regions[0] if regions else None
 
 
 def pad_roi(camera: PadCamera, layout: PadLayout, shape: tuple[int, ...], levels: int = 3) -> Mask:

@@ -10,6 +10,7 @@ The SE(3) part is numpy only; OpenCV and pupil_apriltags load when a detector or
 
 from __future__ import annotations
 
+import atexit
 import math
 import threading
 from dataclasses import dataclass
@@ -175,6 +176,8 @@ def _new_detector(threads: int, quad_sigma: float) -> tuple[Any, threading.Lock]
     detector = pupil_apriltags.Detector(
         families=TAG_FAMILY, nthreads=threads, quad_decimate=1.0, quad_sigma=quad_sigma, refine_edges=True
     )
+    # Freed at exit, it would corrupt the heap as the process ends (and abort it): forget it then.
+    atexit.register(setattr, detector, "tag_detector_ptr", None)
     return detector, threading.Lock()
 
 
