@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Sequence
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -63,7 +65,9 @@ class Scene:
         )
         return stamp
 
-    def event(self, phase: str, action: int, at: m.Vec3 = (0.0, 0.0, 0.1)) -> None:
+    def event(
+        self, phase: Literal["picked", "released", "clear"], action: int, at: m.Vec3 = (0.0, 0.0, 0.1)
+    ) -> None:
         stamp = time.time_ns()
         self.frame()
         event = m.DroneEvent(build_id="b", action_id=action, stamp_ns=stamp - 1, phase=phase, position_m=at)
