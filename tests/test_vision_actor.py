@@ -47,7 +47,7 @@ class Scene:
         self.vision.on_camera_info(CAMERA.info(time.time_ns(), "sim"))
 
     def frame(
-        self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: list[Box] = ()
+        self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: Sequence[Box] = ()
     ) -> int:
         self.seq += 1
         jpeg = data if data is not None else self.renderer.render_jpeg([*scene_boxes(self.world), *extra])
