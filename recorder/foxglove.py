@@ -33,6 +33,7 @@ _CUBE = {
     "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
     "required": ["pose", "size", "color"],
 }
+_POINT2 = {"type": "object", "properties": {k: {"type": "number"} for k in "xy"}, "required": list("xy")}
 _ENTITY_ARRAYS = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
 
 
@@ -41,6 +42,41 @@ def _object(title: str, properties: dict[str, Any]) -> dict[str, Any]:
 
 
 SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.ImageAnnotations": _object(
+        "foxglove.ImageAnnotations",
+        {
+            "circles": {"type": "array", "items": {"type": "object"}},
+            "points": {
+                "type": "array",
+                "items": _object(
+                    "foxglove.PointsAnnotation",
+                    {
+                        "timestamp": _TIME,
+                        "type": {"type": "integer", "enum": [0, 1, 2, 3, 4]},
+                        "points": {"type": "array", "items": _POINT2},
+                        "outline_color": _COLOR,
+                        "outline_colors": {"type": "array", "items": _COLOR},
+                        "fill_color": _COLOR,
+                        "thickness": {"type": "number"},
+                    },
+                ),
+            },
+            "texts": {
+                "type": "array",
+                "items": _object(
+                    "foxglove.TextAnnotation",
+                    {
+                        "timestamp": _TIME,
+                        "position": _POINT2,
+                        "text": {"type": "string"},
+                        "font_size": {"type": "number"},
+                        "text_color": _COLOR,
+                        "background_color": _COLOR,
+                    },
+                ),
+            },
+        },
+    ),
     "foxglove.Log": _object(
         "foxglove.Log",
         {
@@ -156,6 +192,50 @@ def _pose_transform(
     }
 
 
+OVERLAY_RGBA = {
+    "pad": {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0},
+    "supply": {"r": 1.0, "g": 0.8, "b": 0.0, "a": 1.0},
+    "features": {"r": 0.0, "g": 0.9, "b": 1.0, "a": 1.0},
+    "drop-off": {"r": 1.0, "g": 0.2, "b": 0.8, "a": 1.0},
+}
+_CLEAR = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
+_LINE_LOOP, _POINTS = 2, 1
+
+
+def _annotations(msg: m.VisionOverlay) -> dict[str, Any]:
+    """Vision's findings over the frame they came from: outlines as line loops with their
+    labels, features as points."""
+    stamp, rgba = _time(msg.stamp_ns), OVERLAY_RGBA[msg.kind]
+
+    def points(kind: int, pixels: list[tuple[float, float]], thickness: float) -> dict[str, Any]:
+        return {
+            "timestamp": stamp,
+            "type": kind,
+            "points": [{"x": x, "y": y} for x, y in pixels],
+            "outline_color": dict(rgba),
+            "outline_colors": [],
+            "fill_color": dict(_CLEAR),
+            "thickness": thickness,
+        }
+
+    shapes = [points(_LINE_LOOP, o.points_px, 2.0) for o in msg.outlines]
+    if msg.points_px:
+        shapes.append(points(_POINTS, msg.points_px, 4.0))
+    texts = [
+        {
+            "timestamp": stamp,
+            "position": {"x": o.points_px[0][0], "y": o.points_px[0][1] - 4},
+            "text": o.label,
+            "font_size": 14.0,
+            "text_color": dict(rgba),
+            "background_color": {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.5},
+        }
+        for o in msg.outlines
+        if o.label and o.points_px
+    ]
+    return {"circles": [], "points": shapes, "texts": texts}
+
+
 @dataclass
 class View:
     """One derived message: its channel's topic, its schema's name, and the message."""
@@ -230,6 +310,12 @@ class FoxgloveViews:
                         ),
                     )
                 )
+        elif isinstance(msg, m.VisionOverlay):
+            out.append(
+                View(
+                    f"/{site}/camera/{msg.camera}/{msg.kind}", "foxglove.ImageAnnotations", _annotations(msg)
+                )
+            )
         elif isinstance(msg, m.Plan):
             out.append(
                 self._cubes(site, "scene/plan", f"plan-{msg.build_id}", msg.target, PLANNED_RGBA, log_time_ns)

@@ -59,6 +59,7 @@ DRONE_EVENT = Topic("drone", "event", m.DroneEvent, keep=KEEP)
 VISION_OBSERVATION = Topic("vision", "observation", m.Observation, keep=KEEP)
 VISION_PAD = Topic("vision", "pad", m.PadPose, keep=1)
 VISION_PICKUP = Topic("vision", "pickup", m.PickupObservation, keep=KEEP)
+VISION_OVERLAY = Topic("vision", "overlay", m.VisionOverlay)
 VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
 DRONE_STATE = Topic("drone", "state", m.DroneState)
 DRONE_REFILL = Topic("drone", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
@@ -85,6 +86,7 @@ TOPICS: tuple[Topic, ...] = (
     VISION_OBSERVATION,
     VISION_PAD,
     VISION_PICKUP,
+    VISION_OVERLAY,
     VISION_SCENE,
     DRONE_STATE,
     DRONE_REFILL,

@@ -308,6 +308,25 @@ class Observation(Message, frozen=True):
     """Why no cell was found, when none was."""
 
 
+class Outline(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A closed polygon in image pixels, with a label drawn at its first point."""
+
+    points_px: list[tuple[float, float]]
+    label: str = ""
+
+
+class VisionOverlay(Message, frozen=True):
+    """What vision found in one camera frame, to draw over it: the pad's tags, the detector's
+    boxes, the tracked features, the change a drop-off made."""
+
+    stamp_ns: int
+    """The frame's stamp, so that a viewer draws it over that frame."""
+    camera: str
+    kind: Literal["pad", "supply", "features", "drop-off"]
+    outlines: list[Outline] = msgspec.field(default_factory=list)
+    points_px: list[tuple[float, float]] = msgspec.field(default_factory=list)
+
+
 class SceneRequest(Message, frozen=True):
     """Planner to vision: what is on the whole pad now? Answered by SceneState."""
 

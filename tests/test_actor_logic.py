@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import jsonschema
 import msgspec
 import pytest
 
@@ -17,7 +18,7 @@ from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.loop import Build, Observations
 from llmdrone.deployment import ActorSpec
 from llmdrone.recorder.actor import KeyFilter
-from llmdrone.recorder.foxglove import FoxgloveViews
+from llmdrone.recorder.foxglove import SCHEMAS, FoxgloveViews
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
@@ -244,6 +245,20 @@ def test_foxglove_views_of_each_message():
     assert pose.message["translation"] == {"x": 0.1, "y": 0.2, "z": 0.3}
     truth = m.SimTruth(stamp_ns=11, blocks_on_pad=[], drone_m=(0.0, 0.1, 0.0), carrying=False)
     assert views.views("lab", truth, 11)[0].message["child_frame_id"] == "drone_truth"
+    overlay = m.VisionOverlay(
+        stamp_ns=12_000_000_001,
+        camera="sim",
+        kind="drop-off",
+        outlines=[m.Outline(points_px=[(1.0, 2.0), (5.0, 2.0), (5.0, 6.0)], label="cell (1, 2), level 0")],
+        points_px=[(3.0, 3.0)],
+    )
+    (drawn,) = views.views("lab", overlay, 12)
+    assert drawn.topic == "/lab/camera/sim/drop-off" and drawn.schema == "foxglove.ImageAnnotations"
+    loop, features = drawn.message["points"]
+    assert loop["type"] == 2 and loop["points"][1] == {"x": 5.0, "y": 2.0} and features["type"] == 1
+    assert drawn.message["texts"][0]["text"] == "cell (1, 2), level 0"
+    assert loop["timestamp"] == {"sec": 12, "nsec": 1}, "drawn over the frame it came from"
+    jsonschema.validate(drawn.message, SCHEMAS["foxglove.ImageAnnotations"])
 
 
 def test_key_filters_include_and_exclude():

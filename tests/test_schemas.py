@@ -115,6 +115,13 @@ SAMPLES: list[m.Message] = [
         tags_seen=[0, 1, 2, 3, 4],
     ),
     m.PickupObservation(build_id="b", action_id=1, stamp_ns=4, picked=True, lift_px=42.0),
+    m.VisionOverlay(
+        stamp_ns=5,
+        camera="sim",
+        kind="pad",
+        outlines=[m.Outline(points_px=[(1.0, 2.0), (3.0, 2.0), (3.0, 4.0)], label="tag 0")],
+        points_px=[(5.0, 6.0)],
+    ),
     m.QueryRecord(stamp_ns=3, key="llmdrone/lab/coordsync/place", request="{}", reply="{}", duration_s=0.5),
 ]
 

@@ -104,6 +104,9 @@ def test_a_drop_off_gives_its_cell_and_a_block_set_on_another_its_level(scene):
     assert (second.cell, second.level) == ((3, 4), 1), second
     state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
     assert [(c.cell, c.height) for c in state.occupancy] == [((3, 4), 2)]
+    drawn = {o.kind: o for o in scene.network.of(keys.VISION_OVERLAY)}
+    assert len(drawn["pad"].outlines) == 5, "the grid's edge and its four tags"
+    assert any(o.label == "cell (3, 4), level 1" for o in drawn["drop-off"].outlines)
 
 
 def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):
@@ -180,6 +183,8 @@ def test_a_camera_that_moved_mid_build_is_resynced_and_reports_no_false_placemen
 def test_a_block_that_left_its_slot_is_a_pickup_and_one_that_stayed_is_not(scene):
     scene.event("clear", 0)  # the drone is away: the watch follows the supply
     assert scene.vision.pickups.armed and scene.vision.pickups.blocks, "it found the supply's blocks"
+    supply = [o for o in scene.network.of(keys.VISION_OVERLAY) if o.kind == "supply"][-1]
+    assert supply.outlines and supply.points_px, "the blocks' boxes and their features are drawn"
     slot_m = LAYOUT.supply_slot_m(0)
     scene.event("picked", 1, at=(slot_m[0], slot_m[1], 0.12))
     block = next(b for b in scene.world.blocks if b.slot == 0)

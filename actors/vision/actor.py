@@ -21,6 +21,7 @@ import argparse
 import threading
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -40,6 +41,7 @@ from llmdrone.actors.vision.state import (
     MAX_BLOCK_FRACTION,
     MIN_BLOCK_FRACTION,
     PadCamera,
+    Region,
     block_area_px,
     by_homography,
     changed_regions,
@@ -47,7 +49,7 @@ from llmdrone.actors.vision.state import (
     height_corrected,
     pad_roi,
 )
-from llmdrone.actors.vision.sync import PadSync, add_sync_arguments
+from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
 from llmdrone.actors.vision.tags import compose, from_pose, inverse
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
@@ -57,15 +59,19 @@ from llmdrone.schemas.messages import (
     DroneEvent,
     Frame,
     Observation,
+    Outline,
     PickupObservation,
     SceneRequest,
     SceneState,
     Vec3,
+    VisionOverlay,
 )
 from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 SYNC_PERIOD_S = 1.0
+FEATURES_EVERY = 3
+"""While it watches the supply, vision draws the tracked features over every third frame."""
 CANDIDATE_REGIONS = 3
 """Changed regions tried, largest first, for the one on the grid."""
 WARN_EVERY_S = 10.0
@@ -78,8 +84,14 @@ class Snapshot:
 
     image: np.ndarray
     view: PadPose
-    stamp_ns: int
+    frame: Frame
     blocks_on_pad: int
+    boxes: list[tuple[float, float, float, float]]
+    """The detector's blocks on the pad."""
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.frame.stamp_ns
 
 
 class Vision:
@@ -128,6 +140,8 @@ class Vision:
             gray = self._decode(frame, cv2.IMREAD_GRAYSCALE)
             if gray is not None:
                 self.pickups.step(gray)
+                if frame.seq % FEATURES_EVERY == 0:
+                    self._overlay(frame, "features", points=self.pickups.features())
 
     def sync_once(self) -> None:
         """Update the pad's pose from the latest frame, and publish it."""
@@ -141,6 +155,9 @@ class Vision:
         pose = self.sync.update(gray, self._info, frame.stamp_ns, frame.camera)
         if pose is not None:
             self.actor.publish(keys.VISION_PAD, pose)
+            camera = self._pad_camera()
+            if camera is not None:
+                self._overlay(frame, "pad", _pad_outlines(camera, self.layout))
 
     # --- the whole pad -----------------------------------------------------------------------------
 
@@ -183,6 +200,9 @@ class Vision:
             return
         roi, up = supply_view(camera.project, self.layout, image.shape)
         self.pickups.arm(image, roi, up)
+        if frame is not None:
+            boxes = [_box_outline(b.box, f"block {b.track_id}") for b in self.pickups.blocks]
+            self._overlay(frame, "supply", boxes, self.pickups.features())
 
     def _judge_pickup(self, event: DroneEvent, picked_at: Vec3 | None) -> None:
         """Once the drone has flown on from the supply to the pad: did the block leave its slot?"""
@@ -220,13 +240,13 @@ class Vision:
 
     def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None) -> None:
         after = self._snapshot_after(event.stamp_ns)
-        reason, cell, level, area = "", None, 0, 0
+        reason, cell, level, area, region = "", None, 0, 0, None
         if before is None or after is None:
             reason = "no frame with the pad's tags from before and after the drop-off"
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
-            cell, level, area, reason = self._locate(before, after)
+            cell, level, area, reason, region = self._locate(before, after)
         if cell is not None:
             self.heights[cell] = level + 1
         observation = Observation(
@@ -243,12 +263,17 @@ class Vision:
             reason=reason,
         )
         self.actor.publish(keys.VISION_OBSERVATION, observation)
+        if after is not None:
+            outlines = [_box_outline(box, "block") for box in after.boxes]
+            if region is not None:
+                outlines += _region_outlines(region, f"cell {cell}, level {level}" if cell else reason)
+            self._overlay(after.frame, "drop-off", outlines)
         where = (
             f"cell {cell}" + (f", stacked {level} high" if level else "") if cell else f"nowhere: {reason}"
         )
         self.actor.log("info", f"action {event.action_id}: block seen in {where}", changed_px=area)
 
-    def _locate(self, before: Snapshot, after: Snapshot) -> tuple[Cell | None, int, int, str]:
+    def _locate(self, before: Snapshot, after: Snapshot) -> tuple[Cell | None, int, int, str, Region | None]:
         """The new block's cell, level and changed area, or why none was found."""
         camera = self._pad_camera()
         shape = after.image.shape
@@ -264,22 +289,22 @@ class Vision:
         more = after.blocks_on_pad > before.blocks_on_pad
         if not regions:
             why = "the detector counts one more block, but nothing changed" if more else "nothing changed"
-            return None, 0, 0, why
+            return None, 0, 0, why, None
         if regions[0].area_px < MIN_BLOCK_FRACTION * lone_px and not more:
-            return None, 0, regions[0].area_px, "the change is too small for a block"
+            return None, 0, regions[0].area_px, "the change is too small for a block", regions[0]
         # The largest change on the grid is the block; one off it (the drone's edge, a hand) is not.
         for region in regions[:CANDIDATE_REGIONS]:
             point = by_homography(after.view.image_to_pad, region.centroid_px)
             if camera is None:
                 cell = self.layout.cell_at(*point)
                 if cell is not None:
-                    return cell, 0, region.area_px, ""
+                    return cell, 0, region.area_px, "", region
                 continue
             near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
             placement = classify(region, camera, self.layout, self.heights, near, lone_px)
             if placement.cell is not None:
-                return placement.cell, placement.level, region.area_px, ""
-        return None, 0, regions[0].area_px, "the change is off the grid"
+                return placement.cell, placement.level, region.area_px, "", region
+        return None, 0, regions[0].area_px, "the change is off the grid", regions[0]
 
     # --- helpers -----------------------------------------------------------------------------------
 
@@ -325,8 +350,26 @@ class Vision:
         if view is None:
             return None
         self._pose = view
-        blocks = len(self.detector.detect(image, _tag_box(view, image.shape))) if count else -1
-        return Snapshot(image, view, frame.stamp_ns, blocks)
+        found = self.detector.detect(image, _tag_box(view, image.shape)) if count else []
+        return Snapshot(image, view, frame, len(found) if count else -1, [d.box for d in found])
+
+    def _overlay(
+        self,
+        frame: Frame,
+        kind: Literal["pad", "supply", "features", "drop-off"],
+        outlines: list[Outline] | None = None,
+        points: list[tuple[float, float]] | None = None,
+    ) -> None:
+        self.actor.publish(
+            keys.VISION_OVERLAY,
+            VisionOverlay(
+                stamp_ns=frame.stamp_ns,
+                camera=frame.camera,
+                kind=kind,
+                outlines=outlines or [],
+                points_px=points or [],
+            ),
+        )
 
     def _decode(self, frame: Frame, flags: int) -> np.ndarray | None:
         image = decode_jpeg(frame.data, flags)
@@ -340,6 +383,30 @@ class Vision:
         if now - self._warned_at.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
             self._warned_at[kind] = now
             self.actor.log("warning", text, bad_frames=self._bad_frames)
+
+
+def _box_outline(box: tuple[float, float, float, float], label: str) -> Outline:
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return Outline(points_px=[(x0, y0), (x1, y0), (x1, y1), (x0, y1)], label=label)
+
+
+def _region_outlines(region: Region, label: str) -> list[Outline]:
+    contours, _ = cv2.findContours(region.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return [
+        Outline(points_px=[(float(x), float(y)) for x, y in c.reshape(-1, 2)], label=label if i == 0 else "")
+        for i, c in enumerate(contours)
+    ]
+
+
+def _pad_outlines(camera: PadCamera, layout: PadLayout) -> list[Outline]:
+    """The grid's edge and the four corner tags, where the pad's pose puts them in the image."""
+    s = layout.size_m
+    shapes = {"": np.array([(0, 0, 0), (s, 0, 0), (s, s, 0), (0, s, 0)], np.float64)}
+    shapes |= {f"tag {i}": corners for i, corners in pad_object_points(layout).items()}
+    return [
+        Outline(points_px=[(float(x), float(y)) for x, y in camera.project(points)], label=label)
+        for label, points in shapes.items()
+    ]
 
 
 def _tag_box(view: PadPose, shape: tuple[int, ...]) -> tuple[int, int, int, int]:

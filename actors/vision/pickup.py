@@ -29,13 +29,13 @@ from llmdrone.schemas.pad import PadLayout
 Gray = npt.NDArray[np.uint8]
 Point = tuple[float, float]
 
-LIFT_THRESHOLD_PX = 40.0
+LIFT_THRESHOLD_PX = 183.0
 """T: summed upward feature displacement over three frames that counts as a lift. Chosen on
 bench/vision_pickup.py's pickups."""
 LIFT_FRAMES = 3
 RISE_M = 0.05
 """How high above the supply the watch looks for a rising block."""
-GONE_DIFFERENCE = 12.0
+GONE_DIFFERENCE = 16.8
 """Mean grey-level change of a block's box, against when the watch was armed, that means its
 block is gone. Chosen on bench/vision.py's pickups."""
 FEATURES_PER_BLOCK = 12
@@ -114,6 +114,15 @@ class PickupWatch:
         self._previous = gray
         self._armed = gray
         return len(self.blocks)
+
+    def features(self) -> list[tuple[float, float]]:
+        """Where every block's live features are now."""
+        return [
+            (float(x), float(y))
+            for b in self.blocks
+            for (x, y), live in zip(b.history[-1], b.alive, strict=True)
+            if live
+        ]
 
     def disarm(self) -> None:
         self._previous = self._armed = None
