@@ -31,13 +31,15 @@ Point = tuple[float, float]
 
 LIFT_THRESHOLD_PX = 183.0
 """T: summed upward feature displacement over three frames that counts as a lift. Chosen on
-bench/vision_pickup.py's pickups."""
+bench/vision_pickup.py's pickups; there a drone that climbed away without its block moved the
+features as far (up to 1900 px), so the lift is reported and the slot decides."""
 LIFT_FRAMES = 3
 RISE_M = 0.05
 """How high above the supply the watch looks for a rising block."""
 GONE_DIFFERENCE = 16.8
-"""Mean grey-level change of a block's box, against when the watch was armed, that means its
-block is gone. Chosen on bench/vision.py's pickups."""
+"""Mean grey-level change of the middle of a slot block's top face, against the frame the watch
+was armed on, that means its block is gone. Chosen on bench/vision_pickup.py's pickups, where a
+block that stayed changed it by 1.2 at most and one that left by 32 at least."""
 FEATURES_PER_BLOCK = 12
 _LK_STOP = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
 
