@@ -34,8 +34,9 @@ from llmdrone.actors.vision.pad import PadPose as PadView
 from llmdrone.actors.vision.state import (
     HEIGHT_AT,
     MIN_BLOCK_FRACTION,
+    PAPER_AREA_FRACTION,
+    PAPER_DISTANCE_CELLS,
     STACK_AREA_FRACTION,
-    STACK_DISTANCE_CELLS,
     STACK_INSIDE_SHARE,
     PadCamera,
     Region,
@@ -133,8 +134,8 @@ class Thresholds:
     min_block: float = MIN_BLOCK_FRACTION
     stack_area: float = STACK_AREA_FRACTION
     stack_inside: float = STACK_INSIDE_SHARE
-    paper_distance: float = STACK_DISTANCE_CELLS
-    paper_area: float = STACK_AREA_FRACTION
+    paper_distance: float = PAPER_DISTANCE_CELLS
+    paper_area: float = PAPER_AREA_FRACTION
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
     finder = PadFinder(layout)
     world = World(layout)
     scenes: list[Scene] = []
+    lost = 0
     started = time.monotonic()
     shape = (sim_camera.height_px, sim_camera.width_px)
     setup = Setup(
@@ -178,7 +180,9 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
         after = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
         assert before is not None and after is not None
         pose = finder.find(after)
-        assert pose is not None, "the tags are always in view in these scenes"
+        if pose is None:  # a block that tipped off the grid onto a tag: a scene vision cannot judge
+            lost += 1
+            continue
         region = changed_region(before, after, roi)
         scenes.append(
             Scene(kind, truth.cell if truth else None, truth.level if truth else 0, heights, region, pose)
@@ -186,6 +190,8 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
         if len(scenes) % 50 == 0:
             print(f"  {len(scenes)}/{placements} scenes, {time.monotonic() - started:.0f} s", flush=True)
     world.close()
+    if lost:
+        print(f"  {lost} scenes left out: a block hid one of the pad's tags")
     return setup, scenes
 
 

@@ -41,14 +41,19 @@ DIFF_THRESHOLD = 40
 """Grey-level change (largest over the three channels) that counts as changed."""
 MAX_BLOCK_FRACTION = 4.0
 """A changed region larger than this many blocks' images is something else: the drone, a hand."""
-MIN_BLOCK_FRACTION = 0.1
-"""A changed region smaller than this share of a block's image is noise."""
-STACK_DISTANCE_CELLS = 1.0
-"""The paper's rule: a change whose centre maps this close to an occupied cell's centre is that
-cell's block, stacked or behind. Chosen on bench/vision.py's placements."""
-STACK_AREA_FRACTION = 0.9
-"""The paper's rule: a change near an occupied cell larger than this share of a lone block's
-image is a stacked block; smaller, one behind (partly hidden). Chosen on bench/vision.py."""
+MIN_BLOCK_FRACTION = 0.05
+"""A changed region smaller than this share of a block's image is noise. A block set squarely on
+another changes little more than this. Chosen on bench/vision.py's placements (seed 1)."""
+PAPER_DISTANCE_CELLS = 1.0
+"""The paper's rule: a change whose centre maps this close to an occupied cell's centre may be a
+block stacked on it. Chosen on bench/vision.py's placements (seed 1)."""
+PAPER_AREA_FRACTION = 0.8
+"""The paper's rule: such a change smaller than this share of a lone block's image is a block
+stacked there (a top on a top changes little); a larger one is a block in the cell under it.
+Chosen on bench/vision.py's placements (seed 1)."""
+STACK_AREA_FRACTION = 1.1
+"""The model-based classifier: a change smaller than this share of a lone block's image may be a
+block stacked on the occupied cell it lies on. Chosen on bench/vision.py's placements (seed 1)."""
 STACK_SEARCH_CELLS = 1.5
 """The model-based classifier tries stacking on occupied cells this close to the centroid."""
 STACK_INSIDE_SHARE = 0.85
@@ -214,8 +219,8 @@ def paper_level(
     lone_block_px: int,
     heights: Mapping[Cell, int],
     layout: PadLayout,
-    distance_cells: float = STACK_DISTANCE_CELLS,
-    area_fraction: float = STACK_AREA_FRACTION,
+    distance_cells: float = PAPER_DISTANCE_CELLS,
+    area_fraction: float = PAPER_AREA_FRACTION,
 ) -> Placement:
     """The paper's rule: a change close to an occupied cell and smaller than a lone block's (a
     block's top on another's top changes nothing) is a block stacked there; any other is a block
