@@ -12,11 +12,9 @@ hanging under the drone now and then), drone (occluding what it covers), ground 
 (flat colours, noise, stripes, tiles), blur, sensor noise and JPEG quality.
 
 train and val share one distribution. test is held out: its block colours and its lighting are
-never seen in training.
-
-  block hue (HSV, degrees)   train/val: 0-150 and 230-360, and the sim's red;  test: 160-220
-  ambient light              train/val: 0.45-0.80;                              test: 0.28-0.42 or 0.83-0.95
-  diffuse light              train/val: 0.15-0.45;                              test: 0.45-0.60
+never seen in training. Block hues (HSV): train and val 0-150 and 230-360 degrees, and the sim's
+red; test 160-220 degrees. Ambient light: train and val 0.45-0.80, test 0.28-0.42 or 0.83-0.95.
+Diffuse light: train and val 0.15-0.45, test 0.45-0.60.
 
 A block's label is the tight box of its eight projected corners; where the drone, its tether or
 the block it carries hides part of it, the box of the part still visible. Blocks hidden more than
