@@ -204,7 +204,7 @@ class Logs(list):
         self.append((level, text))
 
 
-def test_pad_sync_warns_once_without_camera_info_or_tags_and_publishes_when_it_can():
+def test_pad_sync_warns_once_a_while_without_camera_info_or_tags_and_publishes_when_it_can():
     logs = Logs()
     world_cam = looking_at((0.1, -0.2, 0.5), (0.1, 0.1, 0.0))
     detector = ProjectingDetector(np.eye(4), world_cam, ORIGIN, hide=(0,))

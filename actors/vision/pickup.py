@@ -15,6 +15,7 @@ is gone was picked. The lift is kept and reported beside it.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -70,7 +71,8 @@ class Verdict:
 
 class PickupWatch:
     """Arm it while the drone is away from the supply; feed it every frame; ask for a verdict
-    on a slot once the drone has picked there and flown on."""
+    on a slot once the drone has picked there and flown on. Thread-safe: frames and drone events
+    arrive on threads of their own."""
 
     def __init__(
         self,
@@ -86,6 +88,7 @@ class PickupWatch:
         self._armed: Gray | None = None
         """The frame the watch was armed on."""
         self.detector_calls = 0
+        self._lock = threading.Lock()
 
     @property
     def armed(self) -> bool:
@@ -93,6 +96,10 @@ class PickupWatch:
 
     def arm(self, bgr: np.ndarray, roi: tuple[int, int, int, int], up: Point) -> int:
         """Find the supply's blocks in roi and start following them; returns how many."""
+        with self._lock:
+            return self._arm(bgr, roi, up)
+
+    def _arm(self, bgr: np.ndarray, roi: tuple[int, int, int, int], up: Point) -> int:
         self.detector_calls += 1
         tracks = Tracker().update(self.detector.detect(bgr, roi))
         gray: Gray = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), np.uint8)
@@ -119,6 +126,10 @@ class PickupWatch:
 
     def features(self) -> list[tuple[float, float]]:
         """Where every block's live features are now."""
+        with self._lock:
+            return self._features()
+
+    def _features(self) -> list[tuple[float, float]]:
         return [
             (float(x), float(y))
             for b in self.blocks
@@ -127,10 +138,15 @@ class PickupWatch:
         ]
 
     def disarm(self) -> None:
-        self._previous = self._armed = None
+        with self._lock:
+            self._previous = self._armed = None
 
     def step(self, gray: Gray) -> None:
         """Follow every block's features into a new frame."""
+        with self._lock:
+            self._step(gray)
+
+    def _step(self, gray: Gray) -> None:
         if self._previous is None:
             return
         for block in self.blocks:
@@ -155,6 +171,10 @@ class PickupWatch:
         self._previous = gray
 
     def verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
+        with self._lock:
+            return self._verdict(gray, slot_box)
+
+    def _verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
         """Whether the block of the slot in slot_box (its top face in the image) was picked: the
         slot no longer shows it. The lift of the features of the block nearest the slot, the
         paper's rule, is reported beside it; seen from above it also fires for a drone that

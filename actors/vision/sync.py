@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -53,6 +54,7 @@ MOVED_M = 0.004
 """A jump of the pad's position in the camera frame beyond this between syncs is a camera move."""
 MOVED_DEG = 1.0
 MEAN_OF = 20
+WARN_EVERY_S = 30.0
 """The published pose is the mean of up to this many syncs since the camera last moved."""
 PAD_TAGS = (0, 1, 2, 3)
 
@@ -161,7 +163,7 @@ class PadSync:
         self._tags: TagSync | None = None
         self._history: list[Estimate] = []
         self._moves: list[int] = []
-        self._warned: set[str] = set()
+        self._warned_at: dict[str, float] = {}
         self.pose: PadPose | None = None
         """The latest pose published."""
 
@@ -176,15 +178,14 @@ class PadSync:
             )
             return self.pose
         if info is None:
-            self._warn_once("no CameraInfo from the camera yet: cannot sync the pad's pose by its AprilTags")
+            self._warn("no CameraInfo from the camera yet: cannot sync the pad's pose by its AprilTags")
             return None
         if self._tags is None:
             self._tags = TagSync(self.layout, self.origin_tag, self._detector, self.origin_plane)
         estimate = self._tags.estimate(gray, info)
         if isinstance(estimate, str):
-            self._warn_once(f"{estimate}: cannot sync the pad's pose by its AprilTags")
+            self._warn(f"{estimate}: cannot sync the pad's pose by its AprilTags")
             return None
-        self._warned.clear()
         self._track(estimate, stamp_ns)
         world_pad = mean_pose([e.world_pad for e in self._history])
         self.pose = PadPose(
@@ -220,9 +221,12 @@ class PadSync:
                 )
         self._history = [*self._history, estimate][-MEAN_OF:]
 
-    def _warn_once(self, text: str) -> None:
-        if text not in self._warned:
-            self._warned.add(text)
+    def _warn(self, text: str) -> None:
+        """At most one warning of a kind (which tags are missing aside) every WARN_EVERY_S: the
+        drone hides a tag on every pass over it."""
+        kind, now = text.split("[")[0], time.monotonic()
+        if now - self._warned_at.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
+            self._warned_at[kind] = now
             self.log("warning", text)
 
 
