@@ -52,6 +52,10 @@ bench: $(INSTALLED)
 	$(BIN)/python bench/recorder.py
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/render.py
+	$(BIN)/python bench/vision.py
+	$(BIN)/python bench/vision_pickup.py
+	$(BIN)/python bench/vision_sync.py
+	$(BIN)/python bench/vision_detector.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache .typecheck
