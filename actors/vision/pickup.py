@@ -87,6 +87,8 @@ class PickupWatch:
         self._previous: Gray | None = None
         self._armed: Gray | None = None
         """The frame the watch was armed on."""
+        self._roi = (0, 0, 0, 0)
+        """The supply's part of the frame, which the features are followed in."""
         self.detector_calls = 0
         self._lock = threading.Lock()
 
@@ -120,7 +122,10 @@ class PickupWatch:
             block.history = [points.copy()]
             block.alive = np.ones(len(points), bool)
             self.blocks.append(block)
-        self._previous = gray
+        h, w = gray.shape
+        self._roi = (max(roi[0], 0), max(roi[1], 0), min(roi[2], w), min(roi[3], h))
+        x0, y0, x1, y1 = self._roi
+        self._previous = gray[y0:y1, x0:x1].copy()
         self._armed = gray
         return len(self.blocks)
 
@@ -149,26 +154,35 @@ class PickupWatch:
     def _step(self, gray: Gray) -> None:
         if self._previous is None:
             return
-        for block in self.blocks:
-            if not block.alive.any():
-                continue
-            last = block.history[-1]
+        x0, y0, x1, y1 = self._roi
+        crop = gray[y0:y1, x0:x1]
+        live = [b for b in self.blocks if b.alive.any()]
+        if live:
+            # One optical flow over the supply's crop for every block's features: the image
+            # pyramids are built once, and only of the part of the frame the supply is in.
+            offset = np.array([x0, y0], np.float32)
+            points = np.concatenate([b.history[-1] for b in live]) - offset
             moved, status, _ = cv2.calcOpticalFlowPyrLK(
                 self._previous,
-                gray,
-                last.reshape(-1, 1, 2),
+                crop,
+                points.reshape(-1, 1, 2),
                 None,
                 winSize=(15, 15),
                 maxLevel=2,
                 criteria=_LK_STOP,
             )
-            block.alive &= status.reshape(-1).astype(bool)
-            now = np.asarray(moved, np.float32).reshape(-1, 2)
-            block.history = [*block.history, now][-(LIFT_FRAMES + 1) :]
-            if len(block.history) > LIFT_FRAMES:
-                rise = (block.history[-1] - block.history[0]) @ np.asarray(block.up, np.float32)
-                block.best_lift_px = max(block.best_lift_px, float(rise[block.alive].sum()))
-        self._previous = gray
+            found = np.asarray(moved, np.float32).reshape(-1, 2) + offset
+            ok = status.reshape(-1).astype(bool)
+            start = 0
+            for block in live:
+                n = len(block.history[-1])
+                block.alive &= ok[start : start + n]
+                block.history = [*block.history, found[start : start + n]][-(LIFT_FRAMES + 1) :]
+                start += n
+                if len(block.history) > LIFT_FRAMES:
+                    rise = (block.history[-1] - block.history[0]) @ np.asarray(block.up, np.float32)
+                    block.best_lift_px = max(block.best_lift_px, float(rise[block.alive].sum()))
+        self._previous = crop.copy()
 
     def verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
         with self._lock:
