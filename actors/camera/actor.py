@@ -48,15 +48,6 @@ def _positive(what: str) -> Callable[[str], float]:
     return parse
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        return size_type(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a size: write WIDTHxHEIGHT, e.g. 1280x720"
-        ) from None
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--source",
@@ -74,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--size",
-        type=_size,
+        type=size_type,
         default=None,
         metavar="WxH",
         help="image size to ask a device for (default: the calibration's size, else the device's own)",

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from llmdrone.actors.camera.source import size_type
 from llmdrone.errors import LlmDroneError
 
 if TYPE_CHECKING:
@@ -57,17 +58,6 @@ def _positive(text: str) -> float:
     return value
 
 
-def _size(text: str) -> tuple[int, int]:
-    from llmdrone.actors.camera.source import size_type
-
-    try:
-        return size_type(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a size: write WIDTHxHEIGHT, e.g. 1280x720"
-        ) from None
-
-
 def _count(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number above 0")
@@ -91,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     views.add_argument(
         "--size",
-        type=_size,
+        type=size_type,
         default=None,
         metavar="WxH",
         help="image size to ask a live device for: the size the camera will run at",

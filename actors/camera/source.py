@@ -3,6 +3,7 @@ through cv2.VideoCapture, and opened again when it goes away, at a bounded rate,
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import time
@@ -41,7 +42,7 @@ def size_type(text: str) -> tuple[int, int]:
     """An argparse type: WIDTHxHEIGHT in pixels."""
     found = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not found or min(int(found[1]), int(found[2])) < 1:
-        raise ValueError(text)
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size: write WIDTHxHEIGHT, e.g. 1280x720")
     return int(found[1]), int(found[2])
 
 
