@@ -2,10 +2,11 @@
 
 YOLOv8n from its yaml (no pretrained weights: nothing is downloaded) is trained with ultralytics on
 a dataset from `llmdrone vision dataset`, on the CPU unless --device says otherwise, then exported
-to ONNX (opset 17, a fixed square input of --imgsz) and written to --out. Ultralytics is kept off
-the network: YOLO_OFFLINE, no auto-install of missing packages, its settings (and the font its
-dataset check looks for) in a folder of this run, sync and every logger integration off, no
-plots, no AMP check. Needs the train extra: pip install -e '.[train]'.
+to ONNX (opset 17, a fixed square input of --imgsz, no onnxslim) and written to --out. Ultralytics
+is kept off the network: YOLO_OFFLINE, no auto-install of missing packages, its settings (so no
+API key for its Platform callbacks) and the font its dataset check would download in a folder of
+this run, sync and every logger integration off, no plots, no AMP check. Needs the train extra:
+pip install -e '.[train]'.
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ def offline_ultralytics(config_dir: Path) -> None:
     os.environ["YOLO_AUTOINSTALL"] = "False"
     os.environ["YOLO_CONFIG_DIR"] = str(config_dir)
     os.environ.setdefault("YOLO_VERBOSE", "True")
+    # Its Platform callbacks stream a run to Ultralytics' servers whenever an API key is found.
+    os.environ.pop("ULTRALYTICS_API_KEY", None)
     # Its dataset check wants Arial.ttf for plots and downloads it when missing: any font will do.
     font = config_dir / "Arial.ttf"
     if not font.exists():
