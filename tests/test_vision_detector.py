@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+import cv2
 import numpy as np
 import pytest
 
@@ -20,7 +21,7 @@ from llmdrone.actors.vision.detector import (
     load_detector,
 )
 from llmdrone.actors.vision.tracker import Tracker, iou_matrix
-from llmdrone.actors.vision.workarea import work_area_roi
+from llmdrone.actors.vision.workarea import homography_projector, work_area_roi
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.render import Box, Renderer, RenderOptions
@@ -150,6 +151,19 @@ def test_detections_are_in_frame_pixels_whatever_the_roi(yolo, layout, camera, r
         hits, _, labelled = scores(yolo.detect(bgr, r), labels)
         assert hits >= 0.9 * labelled
     assert yolo.detect(bgr, (10, 10, 10, 50)) == []
+
+
+def test_the_work_area_from_the_pads_homography_serves_as_well(yolo, layout, camera, renderer):
+    """At run time vision knows the pad by its tags' homography, not by a camera model."""
+    grid = np.array([(0, 0), (layout.size_m, 0), (layout.size_m, layout.size_m), (0, layout.size_m)], float)
+    image_to_pad, _ = cv2.findHomography(camera.project(np.column_stack([grid, np.zeros(4)])), grid)
+    roi = work_area_roi(layout, homography_projector(image_to_pad), (camera.width_px, camera.height_px))
+    totals = np.zeros(3)
+    for bgr, labels in frames(layout, camera, renderer, 8):
+        totals += scores(yolo.detect(bgr, roi), labels)
+    hits, found, labelled = totals
+    assert hits / labelled >= MIN_RECALL_YOLO  # measured 0.945
+    assert hits / found >= MIN_PRECISION_YOLO  # measured 0.975
 
 
 def test_letterbox_fits_and_centres_like_ultralytics():
