@@ -31,6 +31,7 @@ from llmdrone.actors.vision.detector import MODEL_PATH, ColourDetector, OnnxDete
 from llmdrone.actors.vision.pad import decode_jpeg
 from llmdrone.actors.vision.pickup import PickupWatch, slot_box, supply_view
 from llmdrone.actors.vision.tags import TagDetector
+from llmdrone.actors.vision.workarea import work_area_roi
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.engine import BLOCK_RGB, DRONE_RGB, TETHER_RGB
@@ -88,7 +89,8 @@ def run(count: int, seed: int, detector_name: str) -> dict[str, object]:
     renderer = Renderer(layout, camera, RenderOptions(noise_sigma=2.0, seed=seed))
     detector = OnnxDetector(MODEL_PATH) if detector_name == "yolo" else ColourDetector()
     tags = TagDetector()
-    roi, up = supply_view(camera.project, layout, (camera.height_px, camera.width_px))
+    supply, up = supply_view(camera.project, layout, (camera.height_px, camera.width_px))
+    work_area = work_area_roi(layout, camera.project, (camera.width_px, camera.height_px))
     results: list[tuple[bool, float, bool]] = []
     changes: list[tuple[bool, float]] = []
     frame_s: list[float] = []
@@ -101,7 +103,7 @@ def run(count: int, seed: int, detector_name: str) -> dict[str, object]:
         watch = PickupWatch(detector)
         home = decode_jpeg(renderer.render_jpeg(boxes(layout, slots, positions[0], None)))
         assert home is not None
-        watch.arm(home, roi, up)
+        watch.arm(home, work_area, supply, up)
         gray = None
         for k, at in enumerate(positions[1:], start=1):
             jpeg = renderer.render_jpeg(boxes(layout, slots, at, slot if caught and k >= bottom else None))

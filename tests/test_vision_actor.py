@@ -14,7 +14,7 @@ import pybullet as p
 import pytest
 
 from llmdrone.actors.vision.actor import Vision
-from llmdrone.actors.vision.detector import ColourDetector
+from llmdrone.actors.vision.detector import MODEL_PATH, BlockDetector, ColourDetector, OnnxDetector
 from llmdrone.actors.vision.sync import PadSync
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
@@ -35,13 +35,13 @@ CAMERA = SimCamera.over(LAYOUT, 1280, 720)
 class Scene:
     """A sim world, its camera, and a vision actor fed its frames."""
 
-    def __init__(self) -> None:
+    def __init__(self, detector: BlockDetector) -> None:
         self.world = World(LAYOUT)
         self.renderer = Renderer(LAYOUT, CAMERA)
         self.network = FakeNetwork()
         args = argparse.Namespace(sync="apriltag")
         bus = FakeBus("vision", self.network)
-        self.vision = Vision(bus, LAYOUT, PadSync(LAYOUT, args, bus.log), ColourDetector())
+        self.vision = Vision(bus, LAYOUT, PadSync(LAYOUT, args, bus.log), detector)
         self.vision.start()
         self.seq = 0
         self.vision.on_camera_info(CAMERA.info(time.time_ns(), "sim"))
@@ -86,9 +86,9 @@ class Scene:
         return [text for _, lvl, text in self.network.logs if lvl == level]
 
 
-@pytest.fixture
-def scene():
-    s = Scene()
+@pytest.fixture(params=["yolo", "classical"])
+def scene(request):
+    s = Scene(OnnxDetector(MODEL_PATH) if request.param == "yolo" else ColourDetector())
     s.frame()
     s.vision.sync_once()
     assert s.network.of(keys.VISION_PAD), s.logs("warning")

@@ -29,6 +29,8 @@ from llmdrone.schemas.pad import PadLayout
 
 Gray = npt.NDArray[np.uint8]
 Point = tuple[float, float]
+Roi = tuple[int, int, int, int]
+"""x0, y0, x1, y1 in image pixels."""
 
 LIFT_THRESHOLD_PX = 183.0
 """T: summed upward feature displacement over three frames that counts as a lift. Chosen on
@@ -96,14 +98,16 @@ class PickupWatch:
     def armed(self) -> bool:
         return self._previous is not None
 
-    def arm(self, bgr: np.ndarray, roi: tuple[int, int, int, int], up: Point) -> int:
-        """Find the supply's blocks in roi and start following them; returns how many."""
+    def arm(self, bgr: np.ndarray, work_area: Roi, supply: Roi, up: Point) -> int:
+        """Find the blocks in the supply's part of the frame and start following them; returns
+        how many. The detector looks at the whole work area, the view it was trained on."""
         with self._lock:
-            return self._arm(bgr, roi, up)
+            return self._arm(bgr, work_area, supply, up)
 
-    def _arm(self, bgr: np.ndarray, roi: tuple[int, int, int, int], up: Point) -> int:
+    def _arm(self, bgr: np.ndarray, work_area: Roi, roi: Roi, up: Point) -> int:
         self.detector_calls += 1
-        tracks = Tracker().update(self.detector.detect(bgr, roi))
+        found = [d for d in self.detector.detect(bgr, work_area) if inside(d.centre, roi)]
+        tracks = Tracker().update(found)
         gray: Gray = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), np.uint8)
         self.blocks = []
         for track in tracks:
@@ -239,6 +243,11 @@ def slot_box(
     corners = project([(x + dx, y + dy, top) for dx in (-half, half) for dy in (-half, half)])
     (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
     return (int(x0), int(y0), int(np.ceil(x1)) + 1, int(np.ceil(y1)) + 1)
+
+
+def inside(point: Point, box: Roi) -> bool:
+    """Whether a pixel lies in a box."""
+    return box[0] <= point[0] < box[2] and box[1] <= point[1] < box[3]
 
 
 def _centre(box: tuple[int, int, int, int]) -> Point:
