@@ -15,7 +15,8 @@ Scored, for every trial with a block:
   each with and without the height correction, and by the model-based classifier;
 - stacked against placed behind, among the trials next to an occupied cell: the paper's rule
   (distance and area thresholds) against the model-based classifier;
-- the drop-off detector's precision and recall.
+- the drop-off detector's precision and recall: the block detector's count on the pad going up,
+  the frame difference, and either.
 
 Run: `python bench/vision.py [--placements 500] [--seed 1]`.
 """
@@ -29,7 +30,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from llmdrone.actors.vision.pad import PadFinder, decode_jpeg
+from llmdrone.actors.vision.detector import MODEL_PATH, OnnxDetector
+from llmdrone.actors.vision.pad import PadFinder, blocks_on_pad, decode_jpeg
 from llmdrone.actors.vision.pad import PadPose as PadView
 from llmdrone.actors.vision.state import (
     HEIGHT_AT,
@@ -73,6 +75,10 @@ class Trial:
     truth_level: int
     found: bool
     cells: dict[str, Cell | None]
+    changed: bool = False
+    """The frame difference found a change the size of a block."""
+    counted: bool = False
+    """The block detector counted one more block on the pad."""
     level_model: int = 0
     level_paper: int = 0
     cell_paper: Cell | None = None
@@ -127,6 +133,8 @@ class Scene:
     heights: dict[Cell, int]
     region: Region | None
     pose: PadView
+    counts: tuple[int, int]
+    """The block detector's count on the pad, before and after."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +160,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
     renderer = Renderer(layout, sim_camera, RenderOptions(noise_sigma=2.0, seed=seed))
     camera = camera_of(sim_camera)
     finder = PadFinder(layout)
+    detector = OnnxDetector(MODEL_PATH)
     world = World(layout)
     scenes: list[Scene] = []
     lost = 0
@@ -167,6 +176,8 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
             world = World(layout)
         heights = heights_of(world)
         before = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
+        assert before is not None
+        view_before = finder.find(before)
         nothing = rng.random() < NOTHING_SHARE
         kind, cell = ("nothing", (0, 0)) if nothing else pick_target(rng, heights, layout, camera.centre_m)
         truth = None
@@ -184,8 +195,20 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
             lost += 1
             continue
         region = changed_region(before, after, roi)
+        counts = (
+            len(blocks_on_pad(detector, before, view_before or pose, layout)),
+            len(blocks_on_pad(detector, after, pose, layout)),
+        )
         scenes.append(
-            Scene(kind, truth.cell if truth else None, truth.level if truth else 0, heights, region, pose)
+            Scene(
+                kind,
+                truth.cell if truth else None,
+                truth.level if truth else 0,
+                heights,
+                region,
+                pose,
+                counts,
+            )
         )
         if len(scenes) % 50 == 0:
             print(f"  {len(scenes)}/{placements} scenes, {time.monotonic() - started:.0f} s", flush=True)
@@ -200,11 +223,14 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
     trials = []
     for scene in scenes:
         region, pose, heights = scene.region, scene.pose, scene.heights
-        found = region is not None and region.area_px >= limits.min_block * lone_px
+        changed = region is not None and region.area_px >= limits.min_block * lone_px
+        counted = scene.counts[1] > scene.counts[0]
         cells: dict[str, Cell | None] = {}
-        trial = Trial(scene.kind, scene.truth_cell, scene.truth_level, found, cells)
+        trial = Trial(
+            scene.kind, scene.truth_cell, scene.truth_level, changed or counted, cells, changed, counted
+        )
         trials.append(trial)
-        if not found or region is None:
+        if not changed or region is None:
             continue
         points = {
             "homography": by_homography(pose.image_to_pad, region.centroid_px),
@@ -241,7 +267,7 @@ def sweep(setup: Setup, scenes: list[Scene]) -> dict[str, float]:
         "paper_area": [0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
     }
     objective = {
-        "min_block": lambda r: r["dropoff"]["recall"] + r["dropoff"]["precision"],
+        "min_block": lambda r: sum(r["dropoff"]["difference_alone"].values()),
         "stack_area": lambda r: r["stacked_vs_behind"]["model"] + r["cell_accuracy"]["model"],
         "stack_inside": lambda r: r["stacked_vs_behind"]["model"] + r["cell_accuracy"]["model"],
         "paper_distance": lambda r: r["stacked_vs_behind"]["paper_rule"],
@@ -270,8 +296,11 @@ def score(trials: list[Trial]) -> dict[str, object]:
     def right(t: Trial, cell: Cell | None, level: int) -> bool:
         return cell == t.truth_cell and level == t.truth_level
 
-    detected = sum(t.found for t in placed)
-    false_alarms = sum(t.found for t in nothing)
+    def precision_recall(said: str) -> dict[str, float]:
+        hits = sum(getattr(t, said) for t in placed)
+        false = sum(getattr(t, said) for t in nothing)
+        return {"precision": round(hits / max(hits + false, 1), 4), "recall": round(hits / len(placed), 4)}
+
     return {
         "trials": len(trials),
         "placed_on_grid": len(placed),
@@ -287,9 +316,10 @@ def score(trials: list[Trial]) -> dict[str, object]:
             ),
         },
         "dropoff": {
-            "recall": round(detected / len(placed), 4),
-            "precision": round(detected / max(detected + false_alarms, 1), 4),
             "empty_trials": len(nothing),
+            "count_or_difference": precision_recall("found"),
+            "count_alone": precision_recall("counted"),
+            "difference_alone": precision_recall("changed"),
         },
     }
 

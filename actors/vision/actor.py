@@ -34,8 +34,16 @@ from llmdrone.actors.vision.detector import (
     add_detector_arguments,
     load_detector,
 )
-from llmdrone.actors.vision.pad import PadFinder, PadPose, decode_jpeg, occupied_cells, rectify
-from llmdrone.actors.vision.pickup import PickupWatch, inside, slot_box, supply_view
+from llmdrone.actors.vision.pad import (
+    PadFinder,
+    PadPose,
+    blocks_on_pad,
+    decode_jpeg,
+    occupied_cells,
+    rectify,
+    work_area,
+)
+from llmdrone.actors.vision.pickup import PickupWatch, slot_box, supply_view
 from llmdrone.actors.vision.state import (
     HEIGHT_AT,
     MAX_BLOCK_FRACTION,
@@ -51,7 +59,6 @@ from llmdrone.actors.vision.state import (
 )
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
 from llmdrone.actors.vision.tags import compose, from_pose, inverse
-from llmdrone.actors.vision.workarea import homography_projector, work_area_roi
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     CameraInfo,
@@ -203,7 +210,7 @@ class Vision:
         view = self._pose
         if view is None:
             return
-        self.pickups.arm(image, self._work_area(view, image.shape), supply, up)
+        self.pickups.arm(image, work_area(view, self.layout, image.shape), supply, up)
         if frame is not None:
             boxes = [_box_outline(b.box, f"block {b.track_id}") for b in self.pickups.blocks]
             self._overlay(frame, "supply", boxes, self.pickups.features())
@@ -354,17 +361,8 @@ class Vision:
         if view is None:
             return None
         self._pose = view
-        pad = _tag_box(view, image.shape)
-        found = [
-            d
-            for d in self.detector.detect(image, self._work_area(view, image.shape))
-            if inside(d.centre, pad)
-        ]
+        found = blocks_on_pad(self.detector, image, view, self.layout) if count else []
         return Snapshot(image, view, frame, len(found) if count else -1, [d.box for d in found])
-
-    def _work_area(self, view: PadPose, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
-        """The pad and the supply in the frame: the view the block detector was trained on."""
-        return work_area_roi(self.layout, homography_projector(view.image_to_pad), (shape[1], shape[0]))
 
     def _overlay(
         self,
@@ -420,14 +418,6 @@ def _pad_outlines(camera: PadCamera, layout: PadLayout) -> list[Outline]:
         Outline(points_px=[(float(x), float(y)) for x, y in camera.project(points)], label=label)
         for label, points in shapes.items()
     ]
-
-
-def _tag_box(view: PadPose, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
-    """The box around the four corner tags: the pad region in which the detector's blocks count."""
-    points = np.array(list(view.tag_px.values()))
-    x0, y0 = points.min(axis=0)
-    x1, y1 = points.max(axis=0)
-    return (max(int(x0), 0), max(int(y0), 0), min(int(x1) + 1, shape[1]), min(int(y1) + 1, shape[0]))
 
 
 def _cell_px(view: PadPose, layout: PadLayout) -> float:

@@ -8,7 +8,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from llmdrone.actors.vision.detector import BlockDetector, Detection
 from llmdrone.actors.vision.tags import TagDetector, tag_corners
+from llmdrone.actors.vision.workarea import Roi, homography_projector, work_area_roi
 from llmdrone.schemas.messages import Cell
 from llmdrone.schemas.pad import PadLayout
 
@@ -48,6 +50,21 @@ class PadFinder:
             return None
         centres = {i: (float(found[i].centre_px[0]), float(found[i].centre_px[1])) for i in ids}
         return PadPose(homography, ids, centres)
+
+
+def work_area(view: PadPose, layout: PadLayout, shape: tuple[int, ...]) -> Roi:
+    """The pad and the supply in a frame: the view the block detector was trained on."""
+    return work_area_roi(layout, homography_projector(view.image_to_pad), (shape[1], shape[0]))
+
+
+def blocks_on_pad(
+    detector: BlockDetector, bgr: np.ndarray, view: PadPose, layout: PadLayout
+) -> list[Detection]:
+    """The detector's blocks between the pad's corner tags."""
+    points = np.array(list(view.tag_px.values()))
+    (x0, y0), (x1, y1) = points.min(axis=0), points.max(axis=0)
+    found = detector.detect(bgr, work_area(view, layout, bgr.shape))
+    return [d for d in found if x0 <= d.centre[0] <= x1 and y0 <= d.centre[1] <= y1]
 
 
 def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
