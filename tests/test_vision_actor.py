@@ -35,16 +35,17 @@ CAMERA = SimCamera.over(LAYOUT, 1280, 720)
 class Scene:
     """A sim world, its camera, and a vision actor fed its frames."""
 
-    def __init__(self, detector: BlockDetector) -> None:
-        self.world = World(LAYOUT)
-        self.renderer = Renderer(LAYOUT, CAMERA)
+    def __init__(self, detector: BlockDetector, layout: PadLayout = LAYOUT) -> None:
+        camera = SimCamera.over(layout, 1280, 720)
+        self.world = World(layout)
+        self.renderer = Renderer(layout, camera)
         self.network = FakeNetwork()
         args = argparse.Namespace(sync="apriltag")
         bus = FakeBus("vision", self.network)
-        self.vision = Vision(bus, LAYOUT, PadSync(LAYOUT, args, bus.log), detector)
+        self.vision = Vision(bus, layout, PadSync(layout, args, bus.log), detector)
         self.vision.start()
         self.seq = 0
-        self.vision.on_camera_info(CAMERA.info(time.time_ns(), "sim"))
+        self.vision.on_camera_info(camera.info(time.time_ns(), "sim"))
 
     def frame(
         self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: Sequence[Box] = ()
@@ -113,6 +114,28 @@ def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):
     x, y = LAYOUT.cell_centre_m((6, 2))
     seen = scene.drop(0, x + 0.007, y - 0.004)
     assert seen.cell == (6, 2) or seen.cell == LAYOUT.cell_at(x + 0.007, y - 0.004)
+
+
+def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
+    """A block's top, seen through the pad plane's homography, lies beyond its cell, away from
+    the camera: on a small pad, with the camera close, far enough to land in the next cell (the
+    windy preset's build on a 4x4 pad counted a block that was not there)."""
+    small = PadLayout(cells=4)
+    scene = Scene(ColourDetector(), small)
+    scene.frame()
+    scene.vision.sync_once()
+    eye = np.asarray(SimCamera.over(small).eye_m[:2])
+    for cell in [(0, 3), (3, 3), (0, 0), (3, 0)]:
+        centre = np.asarray(small.cell_centre_m(cell))
+        away = (centre - eye) / np.linalg.norm(centre - eye)
+        set_down(scene.world, *(centre + 0.006 * away))
+    x, y = small.cell_centre_m((1, 1))
+    set_down(scene.world, x + 0.008, y)  # the windy build's block: 1.5 mm from its cell's border
+    scene.frame()
+    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    truth = scene.world.block_cells()
+    scene.world.close()
+    assert state.cells == truth
 
 
 def test_an_empty_pad_has_no_blocks(scene):

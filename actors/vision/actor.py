@@ -175,7 +175,13 @@ class Vision:
         shot = self._snapshot_after(request.stamp_ns, count=False)
         if shot is None:
             return SceneState(stamp_ns=time.time_ns(), pad_found=False, reason="no frame with the pad's tags")
-        seen = occupied_cells(rectify(shot.image, shot.view, self.layout), self.layout)
+        view = shot.view
+        camera = self._pad_camera()
+        if camera is not None:
+            # Blocks are looked for at the height of their tops: a block's top seen through the
+            # pad plane's homography lies beyond its cell, away from the camera.
+            view = PadPose(camera.plane_to_pad(self.layout.block_m), view.tags_seen, view.tag_px)
+        seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout)
         self.heights = {c: self.heights.get(c, 1) for c in seen}
         occupancy = [
             CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)

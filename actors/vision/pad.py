@@ -16,6 +16,9 @@ from llmdrone.schemas.pad import PadLayout
 
 PX_PER_CELL = 40
 """Resolution of the rectified pad image."""
+MIN_BLOB_BLOCKS = 0.3
+"""A blob of block pixels smaller than this share of a block is noise, or a block's edge seen
+past its neighbour."""
 
 
 @dataclass(frozen=True)
@@ -86,23 +89,41 @@ def decode_jpeg(data: bytes | memoryview, flags: int = cv2.IMREAD_COLOR) -> np.n
     return image if image is not None and image.size else None
 
 
-OCCUPIED_BELOW = 190
-"""A cell whose centre is darker than this (0 to 255) holds a block: the pad is printed white,
-the blocks are grey."""
+DARK_BELOW = 120
+"""Grey level under which a pixel of the pad's view is a block: the pad is printed white, its
+grid lines light grey (150)."""
+SATURATED_ABOVE = 80
+"""Saturation over which a pixel is a block: coloured blocks on a white and grey pad."""
 
 
 def occupied_cells(rectified: np.ndarray, layout: PadLayout) -> list[Cell]:
-    """Every cell of a rectified pad view whose centre is covered by a block."""
-    gray = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
+    """Every cell of a rectified pad view that a block rests in. Each blob of block pixels the
+    size of one block is the block whose centre is the blob's; a larger blob (blocks that touch)
+    holds a block in each cell it covers the middle of."""
+    hsv = cv2.cvtColor(rectified, cv2.COLOR_BGR2HSV)
+    grey = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
+    mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
+    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(opened)
+    block_px = (layout.block_m / layout.cell_m * PX_PER_CELL) ** 2
     inset = PX_PER_CELL // 4
-    cells = []
-    for x in range(layout.cells):
-        for y in range(layout.cells):
-            row = (layout.cells - 1 - y) * PX_PER_CELL
-            patch = gray[
-                row + inset : row + PX_PER_CELL - inset,
-                x * PX_PER_CELL + inset : (x + 1) * PX_PER_CELL - inset,
-            ]
-            if patch.size and float(np.median(patch)) < OCCUPIED_BELOW:
-                cells.append((x, y))
-    return cells
+    cells: set[Cell] = set()
+    for i in range(1, count):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        if area < MIN_BLOB_BLOCKS * block_px:
+            continue
+        if area < 1.5 * block_px:
+            u, v = centroids[i]
+            cells.add((int(u // PX_PER_CELL), layout.cells - 1 - int(v // PX_PER_CELL)))
+            continue
+        blob = labels == i
+        for x in range(layout.cells):
+            for y in range(layout.cells):
+                row = (layout.cells - 1 - y) * PX_PER_CELL
+                middle = blob[
+                    row + inset : row + PX_PER_CELL - inset,
+                    x * PX_PER_CELL + inset : (x + 1) * PX_PER_CELL - inset,
+                ]
+                if middle.size and middle.mean() >= 0.5:
+                    cells.add((x, y))
+    return sorted(c for c in cells if layout.contains(c))

@@ -99,6 +99,13 @@ class PadCamera:
         pixels, _ = cv2.projectPoints(points, rvec, self.translation, self.k, self.distortion)
         return np.asarray(pixels, np.float64).reshape(-1, 2)
 
+    def plane_to_pad(self, height_m: float) -> Floats:
+        """The homography from image pixels to pad (x, y) on the plane height_m above the pad
+        (distortion aside): the pad's own homography, raised."""
+        r = self.rotation
+        pad_to_image = self.k @ np.column_stack([r[:, 0], r[:, 1], height_m * r[:, 2] + self.translation])
+        return np.asarray(np.linalg.inv(pad_to_image), np.float64)
+
     def undistort(self, pixel: tuple[float, float]) -> tuple[float, float]:
         """The pixel a distortion-free camera with the same K would have seen."""
         if not self.distortion.size:
