@@ -117,7 +117,7 @@ def run(count: int, seed: int, detector_name: str) -> dict[str, object]:
                 tags.detect(gray)
                 tag_s.append(time.perf_counter() - started)
         assert gray is not None
-        verdict = watch.verdict(gray, slot_box(camera.project, layout, slot))
+        verdict = watch.verdict(gray, [slot_box(camera.project, layout, slot)])
         results.append((caught, verdict.lift_px, bool(verdict.picked)))
         changes.append((caught, verdict.change))
         if (trial + 1) % 20 == 0:

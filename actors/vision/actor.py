@@ -230,7 +230,8 @@ class Vision:
         picked, lift, reason = None, 0.0, "vision was not following the supply"
         if self.pickups.armed and camera is not None and gray is not None and picked_at is not None:
             slot = self._slot_under(picked_at)
-            verdict = self.pickups.verdict(gray, slot_box(camera.project, self.layout, slot))
+            near = [s for s in (slot - 1, slot, slot + 1) if 0 <= s < self.layout.supply_slots]
+            verdict = self.pickups.verdict(gray, [slot_box(camera.project, self.layout, s) for s in near])
             picked, lift, reason = verdict.picked, verdict.lift_px, verdict.reason
         self.pickups.disarm()
         self.actor.publish(

@@ -188,11 +188,14 @@ class PickupWatch:
                     block.best_lift_px = max(block.best_lift_px, float(rise[block.alive].sum()))
         self._previous = crop.copy()
 
-    def verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
+    def verdict(self, gray: Gray, slot_boxes: list[Roi]) -> Verdict:
+        """Whether the block of one of the slots in slot_boxes was picked (the drone's position
+        says which slot it came down on only to within its positioning error)."""
         with self._lock:
-            return self._verdict(gray, slot_box)
+            verdicts = [self._verdict(gray, box) for box in slot_boxes]
+        return max(verdicts, key=lambda v: v.change)
 
-    def _verdict(self, gray: Gray, slot_box: tuple[int, int, int, int]) -> Verdict:
+    def _verdict(self, gray: Gray, slot_box: Roi) -> Verdict:
         """Whether the block of the slot in slot_box (its top face in the image) was picked: the
         slot no longer shows it. The lift of the features of the block nearest the slot, the
         paper's rule, is reported beside it; seen from above it also fires for a drone that
