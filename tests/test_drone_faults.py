@@ -124,9 +124,11 @@ def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset
         truth = last_truth(endpoint, site)
     if preset != "ideal" and not result.ok:
         # With the lab's and the draught's errors the hanging magnet can miss its block three
-        # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy): the build
-        # must then stop, clearly.
-        assert "caught no block at supply slot" in result.error, result.error
+        # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), or a block
+        # lowered between two misplaced neighbours can come down on an edge, twice: the build must
+        # then stop, clearly.
+        clear_stops = ("caught no block at supply slot", "the pad's magnet did not take it")
+        assert any(stop in result.error for stop in clear_stops), result.error
     else:
         assert result.ok, result.error
     assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
