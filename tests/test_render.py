@@ -3,10 +3,10 @@ pinhole model against pybullet's matrices and pixels."""
 
 import cv2
 import numpy as np
-import pupil_apriltags
 import pybullet as p
 import pytest
 
+from llmdrone.actors.vision.tags import TagDetector
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import NEAR_M, SimCamera
 from llmdrone.sim.render import Box, Renderer, RenderOptions, pybullet_boxes
@@ -86,8 +86,10 @@ def test_blocks_cover_the_pixels_pybullet_draws(scene, layout):
 
 
 def tag_centres(rgb: np.ndarray) -> dict[int, np.ndarray]:
-    detector = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0)
-    return {d.tag_id: d.center for d in detector.detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))}
+    # The process's shared detector: freeing a pupil_apriltags detector can corrupt the heap, and
+    # a later test then dies in native code (CI saw pybullet's renderer abort).
+    found = TagDetector().detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    return {tag_id: tag.centre_px for tag_id, tag in found.items()}
 
 
 @pytest.mark.parametrize(("width", "height"), [(1280, 720), (640, 480)])
