@@ -223,3 +223,15 @@ def test_a_block_that_left_its_slot_is_a_pickup_and_one_that_stayed_is_not(scene
     scene.event("released", 2)
     missed = scene.network.of(keys.VISION_PICKUP)[-1]
     assert missed.action_id == 2 and missed.picked is False and "still in its slot" in missed.reason
+
+
+def test_a_look_at_the_whole_pad_during_a_drop_off_does_not_make_the_block_its_own_base(scene):
+    """Replay with a live vision saw it: a scene query answered from a frame with the new block
+    already down put it in vision's belief, and the drop-off then took it for one stacked on itself."""
+    scene.event("picked", 0)
+    set_down(scene.world, *LAYOUT.cell_centre_m((2, 7)))
+    scene.frame()
+    assert scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9)).cells == [(2, 7)]
+    scene.event("clear", 0)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert (seen.cell, seen.level) == ((2, 7), 0)

@@ -96,6 +96,9 @@ class Snapshot:
     blocks_on_pad: int
     boxes: list[tuple[float, float, float, float]]
     """The detector's blocks on the pad."""
+    heights: dict[Cell, int]
+    """What vision believed was on the pad when the frame came: a drop-off's block can only have
+    come to rest on what was there before it, whatever a look at the whole pad since has seen."""
 
     @property
     def stamp_ns(self) -> int:
@@ -319,7 +322,7 @@ class Vision:
                     return cell, 0, region.area_px, "", region
                 continue
             near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
-            placement = classify(region, camera, self.layout, self.heights, near, lone_px)
+            placement = classify(region, camera, self.layout, before.heights, near, lone_px)
             if placement.cell is not None:
                 return placement.cell, placement.level, region.area_px, "", region
         return None, 0, regions[0].area_px, "the change is off the grid", regions[0]
@@ -369,7 +372,9 @@ class Vision:
             return None
         self._pose = view
         found = blocks_on_pad(self.detector, image, view, self.layout) if count else []
-        return Snapshot(image, view, frame, len(found) if count else -1, [d.box for d in found])
+        return Snapshot(
+            image, view, frame, len(found) if count else -1, [d.box for d in found], dict(self.heights)
+        )
 
     def _overlay(
         self,
