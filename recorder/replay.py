@@ -40,7 +40,9 @@ ROUTES_SETTLE_S = 0.5
 """Time for a new session's publishers to learn where the subscribers are."""
 SETTLE_S = 3.0
 """How long --compare waits after the last message for the live actors to finish."""
-_VOLATILE = ("_ns", "elapsed_s", "latency_s")
+_VOLATILE = ("_ns", "elapsed_s", "latency_s", "lift_px")
+"""Fields that measure timing, or what the frames that happened to come showed: the pickup
+watch's feature lift over three frames."""
 
 
 @dataclass(frozen=True)
@@ -241,13 +243,18 @@ def _comparable(msg: m.Message) -> dict[str, Any]:
     return {k: v for k, v in msgspec.structs.asdict(msg).items() if not k.endswith(_VOLATILE)}
 
 
+def _kept(key: str) -> bool:
+    topic = keys.topic_of(key)
+    return topic is not None and topic.keep == keys.KEEP
+
+
 def compare(recorded: list[Item], live: list[Item]) -> list[str]:
-    """Lines that say, key by key, where the live outputs differ from the recorded ones."""
+    """Lines that say, key by key, where the live outputs differ from the recorded ones. Only
+    what a publisher keeps (Topic.keep: observations, pickups, plans, events) is compared:
+    streams sampled in time, like the pad's pose or vision's overlays, differ with the timing."""
     lines = []
-    topics = sorted(
-        {i.key.split("/", 2)[2] for i in [*recorded, *live]}
-        - {t.key().split("/", 2)[2] for t in (*keys.LOGS.values(), *keys.TRACES.values())}
-    )
+    kept = {i.key.split("/", 2)[2] for i in [*recorded, *live] if _kept(i.key)}
+    topics = sorted(kept - {t.key().split("/", 2)[2] for t in (*keys.LOGS.values(), *keys.TRACES.values())})
     for topic in topics:
         old = [_comparable(i.msg) for i in recorded if i.key.endswith(topic)]
         new = [_comparable(i.msg) for i in live if i.key.endswith(topic)]

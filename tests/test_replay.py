@@ -17,6 +17,8 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
+from llmdrone.schemas import codec
+from llmdrone.schemas import messages as m
 from tests.conftest import actor, free_endpoint, llmdrone, llmdrone_up, wait_until
 
 pytestmark = pytest.mark.integration
@@ -78,7 +80,15 @@ def test_replay_at_10x_is_byte_faithful(recorded, router, site):
     )
     for topic in BUILD_TOPICS:
         assert by_key(seen, topic) == by_key(wire, topic), f"{topic} differs from the wire"
-    assert set(by_key(wire, "camera/frame")) <= set(by_key(seen, "camera/frame"))
+    # Frames are samples: their publishers drop them under load rather than hold the bus back
+    # (only what is kept blocks), so the recorder, this listener and the replay may each miss a
+    # few on a busy machine. Every replayed frame must be one the file holds, byte for byte, and
+    # most of the wire's frames must be in the file and come back out of it.
+    wire_frames, replayed = set(by_key(wire, "camera/frame")), set(by_key(seen, "camera/frame"))
+    in_file = {codec.encode(msg) for _, msg, _ in read_messages(path) if isinstance(msg, m.Frame)}
+    assert replayed <= in_file, "a replayed frame differs from every frame in the file"
+    assert len(in_file & wire_frames) >= len(wire_frames) / 2, "the file lost most frames"
+    assert len(replayed) >= len(in_file) / 2, f"{len(replayed)} of {len(in_file)} frames replayed"
 
 
 @pytest.mark.timeout(180)

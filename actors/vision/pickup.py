@@ -208,12 +208,11 @@ class PickupWatch:
         if self.blocks:
             near = ((x0 + x1) / 2, (y0 + y1) / 2)
             lift = min(self.blocks, key=lambda b: np.hypot(*np.subtract(_centre(b.box), near))).best_lift_px
-        said = f"its features {'rose' if lift >= self.lift_threshold_px else 'did not rise'} ({lift:.0f} px)"
+        # The reason names only the slot's verdict: the lift and the change, which depend on
+        # which frames came, are in their own fields.
         if change >= self.gone_difference:
-            return Verdict(True, lift, change, f"the block left its slot; {said}")
-        return Verdict(
-            False, lift, change, f"the block is still in its slot ({change:.0f} grey levels); {said}"
-        )
+            return Verdict(True, lift, change, "the block left its slot")
+        return Verdict(False, lift, change, "the block is still in its slot")
 
 
 def supply_view(
