@@ -38,9 +38,8 @@ from llmdrone.actors.vision.state import (
     MIN_BLOCK_FRACTION,
     PAPER_AREA_FRACTION,
     PAPER_DISTANCE_CELLS,
-    STACK_AREA_FRACTION,
-    STACK_INSIDE_SHARE,
     STACK_SMALL_FRACTION,
+    Block,
     PadCamera,
     Region,
     block_area_px,
@@ -67,6 +66,9 @@ WIDE_SHARE, WIDE_M = 0.15, (0.005, 0.008)
 """A share of drop-offs land this far off, near a cell's border."""
 NOTHING_SHARE = 0.1
 KINDS = {"lone": 0.6, "behind": 0.2, "stacked": 0.2}
+TIPPED_DEG = 10.0
+KNOCKED_M = 0.001
+"""A block that has moved further than this since it landed was knocked by a later one."""
 
 
 @dataclass
@@ -83,11 +85,28 @@ class Trial:
     level_model: int = 0
     level_paper: int = 0
     cell_paper: Cell | None = None
+    tipped: bool = False
+    """The block came to rest tipped, leaning on another: neither stacked nor beside it."""
 
 
 def camera_of(sim: SimCamera) -> PadCamera:
     rotation, translation = sim.extrinsics()
     return PadCamera(sim.intrinsics(), np.zeros(0), rotation, translation)
+
+
+def tilt_deg(xyzw: tuple[float, ...]) -> float:
+    """The angle between the vertical and the nearest of a cube's face normals."""
+    x, y, z, w = xyzw
+    up = (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))  # the rotation's third row
+    return float(np.degrees(np.arccos(min(1.0, max(abs(c) for c in up)))))
+
+
+def blocks_of(world: World) -> list[tuple[tuple[float, float], Cell, int]]:
+    return [
+        (world.pad_pose.to_pad(t.position_m[0], t.position_m[1]), t.cell, t.level)
+        for t in world.truth()
+        if t.cell is not None
+    ]
 
 
 def heights_of(world: World) -> dict[Cell, int]:
@@ -132,6 +151,12 @@ class Scene:
     truth_cell: Cell | None
     truth_level: int
     heights: dict[Cell, int]
+    blocks: list[tuple[tuple[float, float], Cell, int]]
+    """Every block on the grid before: where it truly rests on the pad, its cell and level."""
+    truth_xy: tuple[float, float] | None
+    """Where the new block truly came to rest on the pad."""
+    truth_tilt_deg: float
+    """How far the new block is tipped from resting on a face."""
     region: Region | None
     pose: PadView
     counts: tuple[int, int]
@@ -141,8 +166,6 @@ class Scene:
 @dataclass(frozen=True)
 class Thresholds:
     min_block: float = MIN_BLOCK_FRACTION
-    stack_area: float = STACK_AREA_FRACTION
-    stack_inside: float = STACK_INSIDE_SHARE
     stack_small: float = STACK_SMALL_FRACTION
     paper_distance: float = PAPER_DISTANCE_CELLS
     paper_area: float = PAPER_AREA_FRACTION
@@ -176,7 +199,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
         if sum(1 for b in world.blocks if b.slot is None) >= BLOCKS_PER_WORLD:
             world.close()
             world = World(layout)
-        heights = heights_of(world)
+        heights, blocks = heights_of(world), blocks_of(world)
         before = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
         assert before is not None
         view_before = finder.find(before)
@@ -207,6 +230,9 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
                 truth.cell if truth else None,
                 truth.level if truth else 0,
                 heights,
+                blocks,
+                world.pad_pose.to_pad(*truth.position_m[:2]) if truth else None,
+                tilt_deg(truth.orientation_xyzw) if truth else 0.0,
                 region,
                 pose,
                 counts,
@@ -221,16 +247,28 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
 
 
 def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
+    """Each scene's trial, in the order they were rendered. Vision's belief of where each block
+    rests is its own measurement from when that block landed (a block knocked since, it places at
+    its cell's centre), with the truth's cells and levels."""
     layout, camera, lone_px = setup.layout, setup.camera, setup.lone_px
     trials = []
+    measured: list[tuple[tuple[float, float], tuple[float, float]]] = []
+    """Where each block truly landed, and where vision measured it."""
+
+    def measurement(xy: tuple[float, float], cell: Cell) -> tuple[float, float]:
+        near = [m for t, m in measured if np.hypot(t[0] - xy[0], t[1] - xy[1]) < KNOCKED_M]
+        return near[-1] if near else layout.cell_centre_m(cell)
+
     for scene in scenes:
         region, pose, heights = scene.region, scene.pose, scene.heights
+        believed = [Block(*measurement(xy, cell), level) for xy, cell, level in scene.blocks]
         changed = region is not None and region.area_px >= limits.min_block * lone_px
         counted = scene.counts[1] > scene.counts[0]
         cells: dict[str, Cell | None] = {}
         trial = Trial(
             scene.kind, scene.truth_cell, scene.truth_level, changed or counted, cells, changed, counted
         )
+        trial.tipped = scene.truth_tilt_deg > TIPPED_DEG
         trials.append(trial)
         if not changed or region is None:
             continue
@@ -250,13 +288,13 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             region,
             camera,
             layout,
-            heights,
-            near,
+            believed,
+            points["homography"],
             lone_px,
-            limits.stack_area,
-            limits.stack_inside,
             limits.stack_small,
         )
+        if scene.truth_xy is not None and model.position_m is not None:
+            measured.append((scene.truth_xy, model.position_m))
         cells["model"] = model.cell
         trial.level_model = model.level
         paper = paper_level(
@@ -271,16 +309,12 @@ def sweep(setup: Setup, scenes: list[Scene]) -> dict[str, float]:
     defaults: what the constants in actors/vision/state.py were set from."""
     grids = {
         "min_block": [0.05, 0.1, 0.15, 0.2, 0.3],
-        "stack_area": [0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
-        "stack_inside": [0.4, 0.5, 0.55, 0.6, 0.7, 0.8, 0.85, 0.9],
         "stack_small": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
         "paper_distance": [0.25, 0.5, 0.75, 1.0],
         "paper_area": [0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
     }
     objective = {
         "min_block": lambda r: sum(r["dropoff"]["difference_alone"].values()),
-        "stack_area": lambda r: r["stacked_vs_behind"]["model"] + r["cell_accuracy"]["model"],
-        "stack_inside": lambda r: r["stacked_vs_behind"]["model"] + r["cell_accuracy"]["model"],
         "stack_small": lambda r: r["stacked_vs_behind"]["model"] + r["cell_accuracy"]["model"],
         "paper_distance": lambda r: r["stacked_vs_behind"]["paper_rule"],
         "paper_area": lambda r: r["stacked_vs_behind"]["paper_rule"],
@@ -304,6 +338,7 @@ def score(trials: list[Trial]) -> dict[str, object]:
         name: sum(t.cells.get(name) == t.truth_cell for t in placed) / len(placed) for name in methods
     }
     near = [t for t in placed if t.kind in ("behind", "stacked")]
+    flat = [t for t in near if not t.tipped]
 
     def right(t: Trial, cell: Cell | None, level: int) -> bool:
         return cell == t.truth_cell and level == t.truth_level
@@ -325,6 +360,10 @@ def score(trials: list[Trial]) -> dict[str, object]:
             ),
             "model": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in near) / max(len(near), 1), 4
+            ),
+            "tipped": len(near) - len(flat),
+            "model_resting_flat": round(
+                sum(right(t, t.cells.get("model"), t.level_model) for t in flat) / max(len(flat), 1), 4
             ),
         },
         "dropoff": {

@@ -45,16 +45,16 @@ from llmdrone.actors.vision.pad import (
 )
 from llmdrone.actors.vision.pickup import PickupWatch, slot_box, supply_view
 from llmdrone.actors.vision.state import (
-    HEIGHT_AT,
     MAX_BLOCK_FRACTION,
     MIN_BLOCK_FRACTION,
+    Block,
     PadCamera,
     Region,
+    believed_blocks,
     block_area_px,
     by_homography,
     changed_regions,
     classify,
-    height_corrected,
     pad_roi,
 )
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
@@ -96,7 +96,7 @@ class Snapshot:
     blocks_on_pad: int
     boxes: list[tuple[float, float, float, float]]
     """The detector's blocks on the pad."""
-    heights: dict[Cell, int]
+    blocks: list[Block]
     """What vision believed was on the pad when the frame came: a drop-off's block can only have
     come to rest on what was there before it, whatever a look at the whole pad since has seen."""
 
@@ -115,6 +115,8 @@ class Vision:
         self.pickups = PickupWatch(detector)
         self.heights: dict[Cell, int] = {}
         """What vision believes is on the pad: blocks per cell."""
+        self.positions: dict[tuple[Cell, int], tuple[float, float]] = {}
+        """Where on the pad vision measured each block of a cell and level when it landed."""
         self._info: CameraInfo | None = None
         self._latest: Frame | None = None
         self._new_frame = threading.Condition()
@@ -186,6 +188,7 @@ class Vision:
             view = PadPose(camera.plane_to_pad(self.layout.block_m), view.tags_seen, view.tag_px)
         seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout)
         self.heights = {c: self.heights.get(c, 1) for c in seen}
+        self.positions = {k: xy for k, xy in self.positions.items() if k[1] < self.heights.get(k[0], 0)}
         occupancy = [
             CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)
             for c, h in sorted(self.heights.items())
@@ -267,7 +270,9 @@ class Vision:
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
-            cell, level, area, reason, region = self._locate(before, after)
+            cell, level, area, reason, region, position = self._locate(before, after)
+            if cell is not None and position is not None:
+                self.positions[(cell, level)] = position
         if cell is not None:
             self.heights[cell] = level + 1
         observation = Observation(
@@ -294,8 +299,10 @@ class Vision:
         )
         self.actor.log("info", f"action {event.action_id}: block seen in {where}", changed_px=area)
 
-    def _locate(self, before: Snapshot, after: Snapshot) -> tuple[Cell | None, int, int, str, Region | None]:
-        """The new block's cell, level and changed area, or why none was found."""
+    def _locate(
+        self, before: Snapshot, after: Snapshot
+    ) -> tuple[Cell | None, int, int, str, Region | None, tuple[float, float] | None]:
+        """The new block's cell, level, changed area and place on the pad, or why none was found."""
         camera = self._pad_camera()
         shape = after.image.shape
         roi = pad_roi(camera, self.layout, shape) if camera is not None else None
@@ -310,22 +317,21 @@ class Vision:
         more = after.blocks_on_pad > before.blocks_on_pad
         if not regions:
             why = "the detector counts one more block, but nothing changed" if more else "nothing changed"
-            return None, 0, 0, why, None
+            return None, 0, 0, why, None, None
         if regions[0].area_px < MIN_BLOCK_FRACTION * lone_px and not more:
-            return None, 0, regions[0].area_px, "the change is too small for a block", regions[0]
+            return None, 0, regions[0].area_px, "the change is too small for a block", regions[0], None
         # The largest change on the grid is the block; one off it (the drone's edge, a hand) is not.
         for region in regions[:CANDIDATE_REGIONS]:
             point = by_homography(after.view.image_to_pad, region.centroid_px)
             if camera is None:
                 cell = self.layout.cell_at(*point)
                 if cell is not None:
-                    return cell, 0, region.area_px, "", region
+                    return cell, 0, region.area_px, "", region, None
                 continue
-            near = height_corrected(point, camera.centre_m, HEIGHT_AT * self.layout.block_m)
-            placement = classify(region, camera, self.layout, before.heights, near, lone_px)
+            placement = classify(region, camera, self.layout, before.blocks, point, lone_px)
             if placement.cell is not None:
-                return placement.cell, placement.level, region.area_px, "", region
-        return None, 0, regions[0].area_px, "the change is off the grid", regions[0]
+                return placement.cell, placement.level, region.area_px, "", region, placement.position_m
+        return None, 0, regions[0].area_px, "the change is off the grid", regions[0], None
 
     # --- helpers -----------------------------------------------------------------------------------
 
@@ -373,7 +379,12 @@ class Vision:
         self._pose = view
         found = blocks_on_pad(self.detector, image, view, self.layout) if count else []
         return Snapshot(
-            image, view, frame, len(found) if count else -1, [d.box for d in found], dict(self.heights)
+            image,
+            view,
+            frame,
+            len(found) if count else -1,
+            [d.box for d in found],
+            believed_blocks(self.heights, self.positions, self.layout),
         )
 
     def _overlay(

@@ -14,14 +14,17 @@ bench/vision.py can measure each against the sim's truth:
 Stacked or placed behind: a block that comes to rest on an occupied cell and one that lands in
 the cell behind it both change a region next to the occupied cell. The paper tells them apart by
 the distance to the occupied cell and the area of the change (``paper_level``). The model-based
-classifier (``classify``) instead predicts, for every candidate cell and the level it would rest
-at, the region the new block would change (its projected cube, less what nearer blocks hide), and
-takes the candidate whose prediction overlaps the observed region best.
+classifier (``classify``) instead predicts, for the new block on the pad and on each block near
+it, the region it would change (its projected cube, less what nearer blocks hide), fits each one's
+position to the observed region, and keeps the best fit that physics allows: from a camera nearly
+overhead, a block one level up looks much like one a few millimetres further out on the pad, and
+only one of the two clears the blocks already there. That test needs where those blocks really
+are, so vision keeps the position it measured for each block when it landed (``Block``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -51,17 +54,19 @@ PAPER_AREA_FRACTION = 0.7
 """The paper's rule: such a change smaller than this share of a lone block's image is a block
 stacked there (a top on a top changes little); a larger one is a block in the cell under it.
 Chosen on bench/vision.py's placements (seed 1)."""
-STACK_AREA_FRACTION = 1.1
-"""The model-based classifier: a change smaller than this share of a lone block's image may be a
-block stacked on the occupied cell it lies on. Chosen on bench/vision.py's placements (seed 1)."""
 STACK_SEARCH_CELLS = 1.5
 """The model-based classifier tries stacking on occupied cells this close to the centroid."""
-STACK_INSIDE_SHARE = 0.85
-"""A change at least this much on an occupied cell's block image is a block stacked on it."""
-STACK_SMALL_FRACTION = 0.5
-"""A change smaller than this share of a lone block's image, on or next to an occupied cell's
-block, is a block resting on that one: a block in the cell behind, even half hidden, changes
-more. Chosen on bench/vision.py's placements (seed 1)."""
+STACK_SMALL_FRACTION = 0.4
+"""A change smaller than this share of a lone block's image, on or next to a block, is a block
+resting on that one: a block in the cell behind, even half hidden, changes more. Chosen on
+bench/vision.py's placements (seed 1)."""
+OVERLAP_ALLOWED_M = 0.002
+"""Two blocks at one level may seem to overlap this much: their yaw and measured positions are
+not exact. Chosen on bench/vision.py's placements (seed 1)."""
+SUPPORT_REACH_M = 0.014
+"""A block rests one level up when its centre is this close, along each pad axis, to a block
+below it: less than a block's side, since a magnet holds an overhang. Chosen on bench/vision.py's
+placements (seed 1)."""
 STACK_GROW_PX = 3
 """How far a block's image is grown for that share: a stacked block may be offset a little."""
 FIT_STEPS = 6
@@ -133,6 +138,8 @@ class Placement:
     level: int
     score: float
     """How well the prediction fits: the overlap (IoU) for the model-based classifier."""
+    position_m: tuple[float, float] | None = None
+    """Where on the pad the block's centre was found, when the classifier fits one."""
 
 
 def changed_regions(
@@ -246,50 +253,101 @@ def paper_level(
     return Placement(here, heights.get(here, 0) if here else 0, 1.0)
 
 
+@dataclass(frozen=True)
+class Block:
+    """A block vision believes is on the pad: its centre on the pad, as vision measured it when
+    the block landed (or its cell's centre when vision never saw it land), and its level."""
+
+    x_m: float
+    y_m: float
+    level: int
+
+    def centre(self, layout: PadLayout) -> Floats:
+        return np.array([self.x_m, self.y_m, (self.level + 0.5) * layout.block_m])
+
+
+def believed_blocks(
+    heights: Mapping[Cell, int], positions: Mapping[tuple[Cell, int], tuple[float, float]], layout: PadLayout
+) -> list[Block]:
+    """Every block of a belief in heights per cell, each where it was measured or else at its
+    cell's centre."""
+    return [
+        Block(*positions.get((cell, level), layout.cell_centre_m(cell)), level)
+        for cell, height in heights.items()
+        for level in range(height)
+    ]
+
+
 def classify(
     region: Region,
     camera: PadCamera,
     layout: PadLayout,
-    heights: Mapping[Cell, int],
-    near_m: tuple[float, float],
+    blocks: Sequence[Block],
+    point_m: tuple[float, float],
     lone_block_px: int,
-    area_fraction: float = STACK_AREA_FRACTION,
-    inside_share: float = STACK_INSIDE_SHARE,
     small_fraction: float = STACK_SMALL_FRACTION,
 ) -> Placement:
-    """Where the new block rests, from the shape of the change it made.
+    """Where the new block rests, from the shape of the change it made; point_m is the change's
+    centroid through the pad plane's homography.
 
     Seen from above, a block set on another changes only the thin outline where the two differ:
-    a small change, much of it on the image of the block below, or smaller than any block in the
-    cell behind makes, half hidden as that is. Any other change is a
-    block on the pad: its position is moved until the centroid of the change it would make (its
-    projected cube, less what nearer blocks hide) meets the observed centroid, and that position
-    gives the cell."""
+    a change smaller than any block in the cell behind makes, half hidden as that is, is a block
+    resting on the block below whose image holds most of it. Any other change
+    is tried as a block on the pad and as one on each block near it: each position is moved until
+    the centroid of the change it would make (its projected cube, less what nearer blocks hide)
+    meets the observed one. A position where the block would pass through a block it knows, or
+    would rest on nothing, is not possible; of the possible ones, the best overlap wins."""
     window = _Window.around(region, camera, layout)
+    window.known = [block.centre(layout) for block in blocks]
     observed = window.crop(region.mask)
     target = _centroid(observed)
     if target is None:
         return Placement(None, 0, 0.0)
-    if region.area_px < area_fraction * lone_block_px:
-        on, share = window.best_base(observed, heights, near_m)
-        small = region.area_px < small_fraction * lone_block_px
-        if on is not None and (share >= inside_share or small):
-            return Placement(on, heights[on], share)
-    x, y = near_m
-    predicted = observed
-    for _ in range(FIT_STEPS):
-        predicted = window.change(x, y, 0, heights)
-        seen = _centroid(predicted)
-        if seen is None:
-            break
-        dx, dy = window.pad_step(x, y, 0, (target[0] - seen[0], target[1] - seen[1]))
-        x, y = x + dx, y + dy
-        if abs(dx) + abs(dy) < 2e-4:
-            break
-    union = int((predicted | observed).sum())
-    iou = int((predicted & observed).sum()) / union if union else 0.0
-    cell = layout.cell_at(x, y)
-    return Placement(cell, heights.get(cell, 0) if cell else 0, iou)
+    tops = _tops(blocks, layout)
+    b = layout.block_m
+    near = height_corrected(point_m, camera.centre_m, HEIGHT_AT * b)
+    nearby = [
+        t for t in tops if np.hypot(t.x_m - near[0], t.y_m - near[1]) <= STACK_SEARCH_CELLS * layout.cell_m
+    ]
+    if region.area_px < small_fraction * lone_block_px:
+        on, share = window.best_base(observed, nearby)
+        if on is not None:
+            level = on.level + 1
+            start = height_corrected(point_m, camera.centre_m, (level + HEIGHT_AT) * b)
+            x, y, _ = window.fit(observed, target, start, level, on)
+            return Placement(layout.cell_at(x, y), level, share, (x, y))
+    fits = [(window.fit(observed, target, near, 0, None), 0)]
+    for top in nearby:
+        fits.append((window.fit(observed, target, (top.x_m, top.y_m), top.level + 1, top), top.level + 1))
+    possible = [f for f in fits if _possible(f[0][0], f[0][1], f[1], blocks, b)]
+    (x, y, iou), level = max(possible or fits, key=lambda f: f[0][2])
+    return Placement(layout.cell_at(x, y), level, iou, (x, y))
+
+
+def _tops(blocks: Sequence[Block], layout: PadLayout) -> list[Block]:
+    """The blocks with none resting on them."""
+    half = layout.block_m / 2
+    return [
+        block
+        for block in blocks
+        if not any(
+            o.level == block.level + 1 and abs(o.x_m - block.x_m) < half and abs(o.y_m - block.y_m) < half
+            for o in blocks
+        )
+    ]
+
+
+def _possible(x: float, y: float, level: int, blocks: Sequence[Block], block_m: float) -> bool:
+    """Whether a block can rest at (x, y) and level: clear of the blocks at its level, and over
+    one a level below unless it is on the pad. Yaw is not known, so both tests allow some."""
+    clear = block_m - OVERLAP_ALLOWED_M
+    for o in blocks:
+        if o.level == level and abs(x - o.x_m) < clear and abs(y - o.y_m) < clear:
+            return False
+    return level == 0 or any(
+        o.level == level - 1 and abs(x - o.x_m) <= SUPPORT_REACH_M and abs(y - o.y_m) <= SUPPORT_REACH_M
+        for o in blocks
+    )
 
 
 def _centroid(mask: Mask) -> tuple[float, float] | None:
@@ -303,6 +361,8 @@ class _Window:
     def __init__(self, camera: PadCamera, layout: PadLayout, box: tuple[int, int, int, int]) -> None:
         self.camera, self.layout, self.box = camera, layout, box
         self._drawn: dict[tuple[float, float, float, tuple[int, ...]], Mask] = {}
+        self.known: list[Floats] = []
+        """The centres of the blocks already there, that may hide a new one."""
 
     @classmethod
     def around(cls, region: Region, camera: PadCamera, layout: PadLayout) -> _Window:
@@ -316,27 +376,50 @@ class _Window:
         x0, y0, x1, y1 = self.box
         return mask[y0:y1, x0:x1]
 
-    def change(self, x: float, y: float, level: int, heights: Mapping[Cell, int]) -> Mask:
-        """Where a new block at (x, y) and level would change the image."""
-        centre = np.array([x, y, (level + 0.5) * self.layout.block_m])
-        return self._cube(centre, (-1, 1)) & ~self._nearer(heights, centre)
+    def fit(
+        self,
+        observed: Mask,
+        target: tuple[float, float],
+        start_m: tuple[float, float],
+        level: int,
+        support: Block | None,
+    ) -> tuple[float, float, float]:
+        """The position at a level whose change's centroid meets the target, and the overlap (IoU)
+        of that change with the observed one."""
+        (x, y), predicted = start_m, observed
+        for _ in range(FIT_STEPS):
+            predicted = self.change(x, y, level, support)
+            seen = _centroid(predicted)
+            if seen is None:
+                break
+            dx, dy = self.pad_step(x, y, level, (target[0] - seen[0], target[1] - seen[1]))
+            x, y = x + dx, y + dy
+            if abs(dx) + abs(dy) < 2e-4:
+                break
+        union = int((predicted | observed).sum())
+        return x, y, int((predicted & observed).sum()) / union if union else 0.0
 
-    def best_base(
-        self, observed: Mask, heights: Mapping[Cell, int], near_m: tuple[float, float]
-    ) -> tuple[Cell | None, float]:
-        """The occupied cell near near_m whose top block's image, a little grown, holds the largest
-        share of the observed change, and that share."""
+    def change(self, x: float, y: float, level: int, support: Block | None) -> Mask:
+        """Where a new block at (x, y) and level would change the image: all of its cube but what
+        nearer blocks hide, and, resting on support, where its top shows over the top below."""
+        centre = np.array([x, y, (level + 0.5) * self.layout.block_m])
+        changed = self._cube(centre, (-1, 1)) & ~self._nearer(centre)
+        if support is not None:
+            changed &= ~(self._cube(centre, (1,)) & self._cube(support.centre(self.layout), (1,)))
+        return changed
+
+    def best_base(self, observed: Mask, tops: Sequence[Block]) -> tuple[Block | None, float]:
+        """The block among tops whose image, a little grown, holds the largest share of the
+        observed change, and that share."""
         total = int(observed.sum())
-        best: tuple[Cell | None, float] = (None, 0.0)
+        best: tuple[Block | None, float] = (None, 0.0)
         grow = np.ones((2 * STACK_GROW_PX + 1, 2 * STACK_GROW_PX + 1), np.uint8)
-        for cell, height in heights.items():
-            if height <= 0 or _distance_cells(near_m, cell, self.layout) > STACK_SEARCH_CELLS:
-                continue
-            image = self._cube(_block_centre(self.layout, cell, height - 1), (-1, 1))
+        for top in tops:
+            image = self._cube(top.centre(self.layout), (-1, 1))
             grown = cv2.dilate(image.astype(np.uint8), grow).astype(bool)
             share = int((observed & grown).sum()) / total if total else 0.0
             if share > best[1]:
-                best = (cell, share)
+                best = (top, share)
         return best
 
     def pad_step(self, x: float, y: float, level: int, pixels: tuple[float, float]) -> tuple[float, float]:
@@ -349,19 +432,18 @@ class _Window:
         limit = self.layout.cell_m / 2
         return float(np.clip(step[0], -limit, limit)), float(np.clip(step[1], -limit, limit))
 
-    def _nearer(self, heights: Mapping[Cell, int], centre: Floats) -> Mask:
+    def _nearer(self, centre: Floats) -> Mask:
         """The image of every known block nearer the camera than a block at centre would be."""
         eye = self.camera.centre_m
         mine = np.linalg.norm(centre - eye)
         x0, y0, x1, y1 = self.box
         hidden = np.zeros((y1 - y0, x1 - x0), bool)
-        for other, height in heights.items():
-            for lvl in range(height):
-                block = _block_centre(self.layout, other, lvl)
-                if np.abs(block[:2] - centre[:2]).max() > 2.5 * self.layout.cell_m:
-                    continue
-                if np.linalg.norm(block - eye) < mine:
-                    hidden |= self._cube(block, (-1, 1))
+        for block in self.known:
+            if (
+                np.abs(block[:2] - centre[:2]).max() <= 2.5 * self.layout.cell_m
+                and np.linalg.norm(block - eye) < mine
+            ):
+                hidden |= self._cube(block, (-1, 1))
         return hidden
 
     def _cube(self, centre: Floats, faces: tuple[int, ...]) -> Mask:
