@@ -116,6 +116,20 @@ def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):
     assert seen.cell == (6, 2) or seen.cell == LAYOUT.cell_at(x + 0.007, y - 0.004)
 
 
+def test_a_block_resting_on_a_neighbours_overhang_is_one_level_up_over_its_own_cell(scene):
+    """A block that lands half on the block in front of it, off that block's cell, looks from the
+    camera much like one a few millimetres further out on the pad. Only the block one level up
+    clears the block in front as vision measured it, so that is what vision reports."""
+    x, y = LAYOUT.cell_centre_m((4, 6))
+    front = scene.drop(0, x, y + 0.006)
+    assert (front.cell, front.level) == ((4, 6), 0)
+    x, y = LAYOUT.cell_centre_m((4, 7))
+    behind = scene.drop(1, x, y - 0.006)
+    truth = [(t.cell, t.level) for t in scene.world.truth() if t.cell == (4, 7)]
+    assert truth == [((4, 7), 1)], "the sim should leave the block on the one in front"
+    assert (behind.cell, behind.level) == ((4, 7), 1), behind
+
+
 def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     """A block's top, seen through the pad plane's homography, lies beyond its cell, away from
     the camera: on a small pad, with the camera close, far enough to land in the next cell (the
