@@ -7,14 +7,16 @@ another block, or tipped off it. Frames before and after come from the sim's ren
 nothing, to count false drop-offs.
 
 The scenes mix lone blocks, blocks placed in the cell just behind an occupied one (seen from the
-camera, partly hidden by it) and blocks set on top of one. Vision's belief of the heights before
-each drop is the truth, so that each placement is scored on its own.
+camera, partly hidden by it) and blocks set on top of one. Vision's belief before each drop is
+the truth's cells and levels, so that each placement is scored on its own, with each block where
+vision measured it when it landed.
 
 Scored, for every trial with a block:
 - the cell by the paper's interpolation between the corner tags and by the tags' homography,
   each with and without the height correction, and by the model-based classifier;
 - stacked against placed behind, among the trials next to an occupied cell: the paper's rule
-  (distance and area thresholds) against the model-based classifier;
+  (distance and area thresholds) against the model-based classifier, and the model-based one
+  again without the blocks that came to rest tipped against another, which are neither;
 - the drop-off detector's precision and recall: the block detector's count on the pad going up,
   the frame difference, and either.
 
