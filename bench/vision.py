@@ -20,7 +20,8 @@ Scored, for every trial with a block:
 - the drop-off detector's precision and recall: the block detector's count on the pad going up,
   the frame difference, and either.
 
-Run: `python bench/vision.py [--placements 500] [--seed 1]`.
+Run: `python bench/vision.py [--placements 550] [--seed 1 [3 ...]] [--sweep]`. Several seeds are
+scored together, each its own run of scenes.
 """
 
 from __future__ import annotations
@@ -254,16 +255,20 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
     its cell's centre), with the truth's cells and levels."""
     layout, camera, lone_px = setup.layout, setup.camera, setup.lone_px
     trials = []
-    measured: list[tuple[tuple[float, float], tuple[float, float]]] = []
-    """Where each block truly landed, and where vision measured it."""
+    measured: list[tuple[tuple[float, float], Block]] = []
+    """Where each block truly landed, and the block as vision measured it."""
 
-    def measurement(xy: tuple[float, float], cell: Cell) -> tuple[float, float]:
+    def measurement(xy: tuple[float, float], cell: Cell, level: int) -> Block:
         near = [m for t, m in measured if np.hypot(t[0] - xy[0], t[1] - xy[1]) < KNOCKED_M]
-        return near[-1] if near else layout.cell_centre_m(cell)
+        return (
+            Block(near[-1].x_m, near[-1].y_m, level, near[-1].yaw_deg)
+            if near
+            else Block(*layout.cell_centre_m(cell), level)
+        )
 
     for scene in scenes:
         region, pose, heights = scene.region, scene.pose, scene.heights
-        believed = [Block(*measurement(xy, cell), level) for xy, cell, level in scene.blocks]
+        believed = [measurement(xy, cell, level) for xy, cell, level in scene.blocks]
         changed = region is not None and region.area_px >= limits.min_block * lone_px
         counted = scene.counts[1] > scene.counts[0]
         cells: dict[str, Cell | None] = {}
@@ -295,8 +300,8 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             lone_px,
             limits.stack_small,
         )
-        if scene.truth_xy is not None and model.position_m is not None:
-            measured.append((scene.truth_xy, model.position_m))
+        if scene.truth_xy is not None and model.block is not None:
+            measured.append((scene.truth_xy, model.block))
         cells["model"] = model.cell
         trial.level_model = model.level
         paper = paper_level(
@@ -306,11 +311,16 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
     return trials
 
 
-def sweep(setup: Setup, scenes: list[Scene]) -> dict[str, float]:
+def judge_runs(runs: list[tuple[Setup, list[Scene]]], limits: Thresholds) -> list[Trial]:
+    """Every run's trials, each run (one seed's scenes) judged on its own."""
+    return [trial for setup, scenes in runs for trial in judge(setup, scenes, limits)]
+
+
+def sweep(runs: list[tuple[Setup, list[Scene]]]) -> dict[str, float]:
     """The thresholds that score best on these scenes, each chosen with the others at their
     defaults: what the constants in actors/vision/state.py were set from."""
     grids = {
-        "min_block": [0.05, 0.1, 0.15, 0.2, 0.3],
+        "min_block": [0.01, 0.02, 0.03, 0.05, 0.1, 0.2],
         "stack_small": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
         "paper_distance": [0.25, 0.5, 0.75, 1.0],
         "paper_area": [0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
@@ -324,8 +334,7 @@ def sweep(setup: Setup, scenes: list[Scene]) -> dict[str, float]:
     chosen = {}
     for name, values in grids.items():
         scored = [
-            (objective[name](score(judge(setup, scenes, replace(Thresholds(), **{name: v})))), v)
-            for v in values
+            (objective[name](score(judge_runs(runs, replace(Thresholds(), **{name: v})))), v) for v in values
         ]
         chosen[name] = max(scored)[1]
         print(f"  {name}: " + ", ".join(f"{v}: {s:.4f}" for s, v in scored), flush=True)
@@ -345,6 +354,10 @@ def score(trials: list[Trial]) -> dict[str, object]:
     def right(t: Trial, cell: Cell | None, level: int) -> bool:
         return cell == t.truth_cell and level == t.truth_level
 
+    def stacked(t: Trial, level: int) -> bool:
+        """Whether the trial was found, and called stacked or not as it truly is."""
+        return t.changed and (level > 0) == (t.truth_level > 0)
+
     def precision_recall(said: str) -> dict[str, float]:
         hits = sum(getattr(t, said) for t in placed)
         false = sum(getattr(t, said) for t in nothing)
@@ -363,6 +376,8 @@ def score(trials: list[Trial]) -> dict[str, object]:
             "model": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in near) / max(len(near), 1), 4
             ),
+            "decision_model": round(sum(stacked(t, t.level_model) for t in near) / max(len(near), 1), 4),
+            "decision_paper_rule": round(sum(stacked(t, t.level_paper) for t in near) / max(len(near), 1), 4),
             "tipped": len(near) - len(flat),
             "model_resting_flat": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in flat) / max(len(flat), 1), 4
@@ -382,14 +397,14 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--placements", type=int, default=550)
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seed", type=int, nargs="+", default=[1], help="one run of scenes for each")
     parser.add_argument("--sweep", action="store_true", help="choose the thresholds on these scenes")
     args = parser.parse_args()
     started = time.monotonic()
-    setup, scenes = render_scenes(args.placements, args.seed)
+    runs = [render_scenes(args.placements, seed) for seed in args.seed]
     if args.sweep:
-        print("thresholds chosen:", sweep(setup, scenes))
-    result = score(judge(setup, scenes, Thresholds()))
+        print("thresholds chosen:", sweep(runs))
+    result = score(judge_runs(runs, Thresholds()))
     result["seconds"] = round(time.monotonic() - started, 1)
     for name, value in result["cell_accuracy"].items():  # type: ignore[attr-defined]
         print(f"cell accuracy {name:<22} {value:.4f}")

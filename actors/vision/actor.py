@@ -115,8 +115,8 @@ class Vision:
         self.pickups = PickupWatch(detector)
         self.heights: dict[Cell, int] = {}
         """What vision believes is on the pad: blocks per cell."""
-        self.positions: dict[tuple[Cell, int], tuple[float, float]] = {}
-        """Where on the pad vision measured each block of a cell and level when it landed."""
+        self.measured: dict[tuple[Cell, int], Block] = {}
+        """Each block of a cell and level as vision measured it when it landed."""
         self._info: CameraInfo | None = None
         self._latest: Frame | None = None
         self._new_frame = threading.Condition()
@@ -188,7 +188,7 @@ class Vision:
             view = PadPose(camera.plane_to_pad(self.layout.block_m), view.tags_seen, view.tag_px)
         seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout)
         self.heights = {c: self.heights.get(c, 1) for c in seen}
-        self.positions = {k: xy for k, xy in self.positions.items() if k[1] < self.heights.get(k[0], 0)}
+        self.measured = {k: b for k, b in self.measured.items() if k[1] < self.heights.get(k[0], 0)}
         occupancy = [
             CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)
             for c, h in sorted(self.heights.items())
@@ -270,9 +270,9 @@ class Vision:
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
-            cell, level, area, reason, region, position = self._locate(before, after)
-            if cell is not None and position is not None:
-                self.positions[(cell, level)] = position
+            cell, level, area, reason, region, block = self._locate(before, after)
+            if cell is not None and block is not None:
+                self.measured[(cell, level)] = block
         if cell is not None:
             self.heights[cell] = level + 1
         observation = Observation(
@@ -301,8 +301,9 @@ class Vision:
 
     def _locate(
         self, before: Snapshot, after: Snapshot
-    ) -> tuple[Cell | None, int, int, str, Region | None, tuple[float, float] | None]:
-        """The new block's cell, level, changed area and place on the pad, or why none was found."""
+    ) -> tuple[Cell | None, int, int, str, Region | None, Block | None]:
+        """The new block's cell, level, changed area and the block as measured, or why none was
+        found."""
         camera = self._pad_camera()
         shape = after.image.shape
         roi = pad_roi(camera, self.layout, shape) if camera is not None else None
@@ -330,7 +331,7 @@ class Vision:
                 continue
             placement = classify(region, camera, self.layout, before.blocks, point, lone_px)
             if placement.cell is not None:
-                return placement.cell, placement.level, region.area_px, "", region, placement.position_m
+                return placement.cell, placement.level, region.area_px, "", region, placement.block
         return None, 0, regions[0].area_px, "the change is off the grid", regions[0], None
 
     # --- helpers -----------------------------------------------------------------------------------
@@ -384,7 +385,7 @@ class Vision:
             frame,
             len(found) if count else -1,
             [d.box for d in found],
-            believed_blocks(self.heights, self.positions, self.layout),
+            believed_blocks(self.heights, self.measured, self.layout),
         )
 
     def _overlay(

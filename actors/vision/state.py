@@ -16,10 +16,10 @@ the cell behind it both change a region next to the occupied cell. The paper tel
 the distance to the occupied cell and the area of the change (``paper_level``). The model-based
 classifier (``classify``) instead predicts, for the new block on the pad and on each block near
 it, the region it would change (its projected cube, less what nearer blocks hide), fits each one's
-position to the observed region, and keeps the best fit that physics allows: from a camera nearly
-overhead, a block one level up looks much like one a few millimetres further out on the pad, and
-only one of the two clears the blocks already there. That test needs where those blocks really
-are, so vision keeps the position it measured for each block when it landed (``Block``).
+position and yaw to the observed region, and keeps the best fit that physics allows: from a
+camera nearly overhead, a block one level up looks much like one a few millimetres further out on
+the pad, and only one of the two clears the blocks already there. That test needs where those
+blocks really are, so vision keeps each block as it measured it when it landed (``Block``).
 """
 
 from __future__ import annotations
@@ -44,9 +44,11 @@ DIFF_THRESHOLD = 40
 """Grey-level change (largest over the three channels) that counts as changed."""
 MAX_BLOCK_FRACTION = 4.0
 """A changed region larger than this many blocks' images is something else: the drone, a hand."""
-MIN_BLOCK_FRACTION = 0.05
+MIN_BLOCK_FRACTION = 0.02
 """A changed region smaller than this share of a block's image is noise. A block set squarely on
-another changes little more than this. Chosen on bench/vision.py's placements (seed 1)."""
+another may change as little as 0.014 of it, and no empty drop-off changed anything; at 1280x720
+this is about 18 pixels, twice the smallest speck the cleaning keeps. Chosen on bench/vision.py's
+placements (seeds 1, 3, 5 and 6)."""
 PAPER_DISTANCE_CELLS = 1.0
 """The paper's rule: a change whose centre maps this close to an occupied cell's centre may be a
 block stacked on it. Chosen on bench/vision.py's placements (seed 1)."""
@@ -55,21 +57,28 @@ PAPER_AREA_FRACTION = 0.7
 stacked there (a top on a top changes little); a larger one is a block in the cell under it.
 Chosen on bench/vision.py's placements (seed 1)."""
 STACK_SEARCH_CELLS = 1.5
-"""The model-based classifier tries stacking on occupied cells this close to the centroid."""
+"""The model-based classifier tries stacking on blocks this close to the centroid."""
 STACK_SMALL_FRACTION = 0.4
 """A change smaller than this share of a lone block's image, on or next to a block, is a block
-resting on that one: a block in the cell behind, even half hidden, changes more. Chosen on
-bench/vision.py's placements (seed 1)."""
+resting on one near it: a block in the cell behind, even half hidden, changes more. Chosen on
+bench/vision.py's placements (seeds 1, 3, 5 and 6)."""
+SLIVER_GRIDS_M = ((0.002, 0.006), (0.0005, 0.0015))
+"""Such a block is looked for on each block near the change, within 6 mm of square on it, by
+2 mm and then by 0.5 mm: the sliver it changes is too thin for its centroid to place it."""
 OVERLAP_ALLOWED_M = 0.002
 """Two blocks at one level may seem to overlap this much: their yaw and measured positions are
-not exact. Chosen on bench/vision.py's placements (seed 1)."""
+not exact. Chosen on bench/vision.py's placements (seeds 1, 3, 5 and 6)."""
 SUPPORT_REACH_M = 0.014
 """A block rests one level up when its centre is this close, along each pad axis, to a block
 below it: less than a block's side, since a magnet holds an overhang. Chosen on bench/vision.py's
-placements (seed 1)."""
-STACK_GROW_PX = 3
-"""How far a block's image is grown for that share: a stacked block may be offset a little."""
+placements (seeds 1, 3, 5 and 6)."""
+IMPLAUSIBLE_PER_M = 100.0
+"""What a fit loses, in overlap (IoU), for each metre it would have to move to rest where it is:
+0.1 a millimetre, about what a fit's and a measurement's errors add up to. Chosen on
+bench/vision.py's placements (seeds 1, 3 to 8)."""
 FIT_STEPS = 6
+YAWS_DEG = (-20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0)
+"""The yaws a fitted block is tried at: a drop-off turns a block by up to about 15 degrees."""
 
 
 @dataclass(frozen=True)
@@ -138,8 +147,8 @@ class Placement:
     level: int
     score: float
     """How well the prediction fits: the overlap (IoU) for the model-based classifier."""
-    position_m: tuple[float, float] | None = None
-    """Where on the pad the block's centre was found, when the classifier fits one."""
+    block: Block | None = None
+    """The block as the classifier fitted it: its centre on the pad, level and yaw."""
 
 
 def changed_regions(
@@ -154,9 +163,7 @@ def changed_regions(
     mask = (diff > DIFF_THRESHOLD).astype(np.uint8)
     if roi is not None:
         mask &= roi.astype(np.uint8)
-    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    closed = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    count, labels, stats, centroids = cv2.connectedComponentsWithStats(closed)
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(_cleaned(mask))
     regions = []
     for i in sorted(range(1, count), key=lambda i: -int(stats[i, cv2.CC_STAT_AREA])):
         area = int(stats[i, cv2.CC_STAT_AREA])
@@ -164,6 +171,12 @@ def changed_regions(
             u, v = centroids[i]
             regions.append(Region(labels == i, (float(u), float(v)), area))
     return regions
+
+
+def _cleaned(mask: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """A changed mask without specks and pinholes: what a change region is made of."""
+    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return np.asarray(cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), np.uint8)
 
 
 def changed_region(
@@ -261,18 +274,22 @@ class Block:
     x_m: float
     y_m: float
     level: int
+    yaw_deg: float = 0.0
 
     def centre(self, layout: PadLayout) -> Floats:
         return np.array([self.x_m, self.y_m, (self.level + 0.5) * layout.block_m])
 
+    def moved(self, x_m: float, y_m: float, yaw_deg: float | None = None) -> Block:
+        return Block(x_m, y_m, self.level, self.yaw_deg if yaw_deg is None else yaw_deg)
+
 
 def believed_blocks(
-    heights: Mapping[Cell, int], positions: Mapping[tuple[Cell, int], tuple[float, float]], layout: PadLayout
+    heights: Mapping[Cell, int], measured: Mapping[tuple[Cell, int], Block], layout: PadLayout
 ) -> list[Block]:
-    """Every block of a belief in heights per cell, each where it was measured or else at its
+    """Every block of a belief in heights per cell, each as it was measured or else square at its
     cell's centre."""
     return [
-        Block(*positions.get((cell, level), layout.cell_centre_m(cell)), level)
+        measured.get((cell, level)) or Block(*layout.cell_centre_m(cell), level)
         for cell, height in heights.items()
         for level in range(height)
     ]
@@ -292,13 +309,14 @@ def classify(
 
     Seen from above, a block set on another changes only the thin outline where the two differ:
     a change smaller than any block in the cell behind makes, half hidden as that is, is a block
-    resting on the block below whose image holds most of it. Any other change
-    is tried as a block on the pad and as one on each block near it: each position is moved until
+    resting on one near it, found by trying positions on each. Any other change is tried as a
+    block on the pad and as one on each block near it: each position is moved until
     the centroid of the change it would make (its projected cube, less what nearer blocks hide)
-    meets the observed one. A position where the block would pass through a block it knows, or
-    would rest on nothing, is not possible; of the possible ones, the best overlap wins."""
+    meets the observed one, and turned to the yaw that overlaps it best. A fit where the block
+    would pass through a block vision knows, or rest on nothing, loses overlap for how far it
+    would have to move; the best fit wins."""
     window = _Window.around(region, camera, layout)
-    window.known = [block.centre(layout) for block in blocks]
+    window.known = list(blocks)
     observed = window.crop(region.mask)
     target = _centroid(observed)
     if target is None:
@@ -309,19 +327,14 @@ def classify(
     nearby = [
         t for t in tops if np.hypot(t.x_m - near[0], t.y_m - near[1]) <= STACK_SEARCH_CELLS * layout.cell_m
     ]
-    if region.area_px < small_fraction * lone_block_px:
-        on, share = window.best_base(observed, nearby)
-        if on is not None:
-            level = on.level + 1
-            start = height_corrected(point_m, camera.centre_m, (level + HEIGHT_AT) * b)
-            x, y, _ = window.fit(observed, target, start, level, on)
-            return Placement(layout.cell_at(x, y), level, share, (x, y))
-    fits = [(window.fit(observed, target, near, 0, None), 0)]
+    if region.area_px < small_fraction * lone_block_px and nearby:
+        block, iou = max((window.search(observed, top) for top in nearby), key=lambda f: f[1])
+        return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
+    fits = [window.fit(observed, target, Block(*near, 0), None)]
     for top in nearby:
-        fits.append((window.fit(observed, target, (top.x_m, top.y_m), top.level + 1, top), top.level + 1))
-    possible = [f for f in fits if _possible(f[0][0], f[0][1], f[1], blocks, b)]
-    (x, y, iou), level = max(possible or fits, key=lambda f: f[0][2])
-    return Placement(layout.cell_at(x, y), level, iou, (x, y))
+        fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1), top))
+    block, iou = max(fits, key=lambda f: f[1] - IMPLAUSIBLE_PER_M * _implausibility(f[0], blocks, b))
+    return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
 
 
 def _tops(blocks: Sequence[Block], layout: PadLayout) -> list[Block]:
@@ -337,17 +350,32 @@ def _tops(blocks: Sequence[Block], layout: PadLayout) -> list[Block]:
     ]
 
 
-def _possible(x: float, y: float, level: int, blocks: Sequence[Block], block_m: float) -> bool:
-    """Whether a block can rest at (x, y) and level: clear of the blocks at its level, and over
-    one a level below unless it is on the pad. Yaw is not known, so both tests allow some."""
-    clear = block_m - OVERLAP_ALLOWED_M
-    for o in blocks:
-        if o.level == level and abs(x - o.x_m) < clear and abs(y - o.y_m) < clear:
-            return False
-    return level == 0 or any(
-        o.level == level - 1 and abs(x - o.x_m) <= SUPPORT_REACH_M and abs(y - o.y_m) <= SUPPORT_REACH_M
-        for o in blocks
+def _implausibility(new: Block, blocks: Sequence[Block], block_m: float) -> float:
+    """How far, in metres, a block would have to move to rest where it is: out of the blocks at its
+    level, beyond what their yaw and measurement allow, and, off the pad, onto a block below (or
+    across two that it overlaps on either side)."""
+    deepest = max(
+        (
+            min(block_m - abs(new.x_m - o.x_m), block_m - abs(new.y_m - o.y_m))
+            for o in blocks
+            if o.level == new.level
+        ),
+        default=0.0,
     )
+    out = max(0.0, deepest - OVERLAP_ALLOWED_M)
+    if new.level == 0:
+        return out
+    below = [o for o in blocks if o.level == new.level - 1]
+    under = [o for o in below if abs(new.x_m - o.x_m) < block_m and abs(new.y_m - o.y_m) < block_m]
+    bridged = any(
+        (a.x_m - new.x_m) * (c.x_m - new.x_m) < 0 or (a.y_m - new.y_m) * (c.y_m - new.y_m) < 0
+        for i, a in enumerate(under)
+        for c in under[i + 1 :]
+    )
+    short = min(
+        (max(abs(new.x_m - o.x_m), abs(new.y_m - o.y_m)) - SUPPORT_REACH_M for o in below), default=block_m
+    )
+    return out + (0.0 if bridged else max(0.0, short))
 
 
 def _centroid(mask: Mask) -> tuple[float, float] | None:
@@ -360,9 +388,9 @@ class _Window:
 
     def __init__(self, camera: PadCamera, layout: PadLayout, box: tuple[int, int, int, int]) -> None:
         self.camera, self.layout, self.box = camera, layout, box
-        self._drawn: dict[tuple[float, float, float, tuple[int, ...]], Mask] = {}
-        self.known: list[Floats] = []
-        """The centres of the blocks already there, that may hide a new one."""
+        self._drawn: dict[tuple[float, float, int, float, tuple[int, ...]], Mask] = {}
+        self.known: list[Block] = []
+        """The blocks already there, that may hide a new one."""
 
     @classmethod
     def around(cls, region: Region, camera: PadCamera, layout: PadLayout) -> _Window:
@@ -377,54 +405,62 @@ class _Window:
         return mask[y0:y1, x0:x1]
 
     def fit(
-        self,
-        observed: Mask,
-        target: tuple[float, float],
-        start_m: tuple[float, float],
-        level: int,
-        support: Block | None,
-    ) -> tuple[float, float, float]:
-        """The position at a level whose change's centroid meets the target, and the overlap (IoU)
-        of that change with the observed one."""
-        (x, y), predicted = start_m, observed
-        for _ in range(FIT_STEPS):
-            predicted = self.change(x, y, level, support)
-            seen = _centroid(predicted)
-            if seen is None:
-                break
-            dx, dy = self.pad_step(x, y, level, (target[0] - seen[0], target[1] - seen[1]))
-            x, y = x + dx, y + dy
-            if abs(dx) + abs(dy) < 2e-4:
-                break
-        union = int((predicted | observed).sum())
-        return x, y, int((predicted & observed).sum()) / union if union else 0.0
+        self, observed: Mask, target: tuple[float, float], start: Block, support: Block | None
+    ) -> tuple[Block, float]:
+        """The block, from start, whose change's centroid meets the target, turned to the yaw whose
+        change overlaps the observed one best, and that overlap (IoU)."""
+        block = self._centre_on(observed, target, start, support)
+        block = max(
+            (block.moved(block.x_m, block.y_m, yaw) for yaw in YAWS_DEG),
+            key=lambda turned: self._overlap(observed, turned, support),
+        )
+        block = self._centre_on(observed, target, block, support)
+        return block, self._overlap(observed, block, support)
 
-    def change(self, x: float, y: float, level: int, support: Block | None) -> Mask:
-        """Where a new block at (x, y) and level would change the image: all of its cube but what
-        nearer blocks hide, and, resting on support, where its top shows over the top below."""
-        centre = np.array([x, y, (level + 0.5) * self.layout.block_m])
-        changed = self._cube(centre, (-1, 1)) & ~self._nearer(centre)
-        if support is not None:
-            changed &= ~(self._cube(centre, (1,)) & self._cube(support.centre(self.layout), (1,)))
-        return changed
-
-    def best_base(self, observed: Mask, tops: Sequence[Block]) -> tuple[Block | None, float]:
-        """The block among tops whose image, a little grown, holds the largest share of the
-        observed change, and that share."""
-        total = int(observed.sum())
-        best: tuple[Block | None, float] = (None, 0.0)
-        grow = np.ones((2 * STACK_GROW_PX + 1, 2 * STACK_GROW_PX + 1), np.uint8)
-        for top in tops:
-            image = self._cube(top.centre(self.layout), (-1, 1))
-            grown = cv2.dilate(image.astype(np.uint8), grow).astype(bool)
-            share = int((observed & grown).sum()) / total if total else 0.0
-            if share > best[1]:
-                best = (top, share)
+    def search(self, observed: Mask, support: Block) -> tuple[Block, float]:
+        """The block resting on support, within SLIVER_REACH_M of square on it, whose change
+        overlaps the observed one best, and that overlap (IoU): a coarse grid, then a fine one."""
+        best = (Block(support.x_m, support.y_m, support.level + 1, support.yaw_deg), -1.0)
+        for step, reach in SLIVER_GRIDS_M:
+            around = best[0]
+            for dx in np.arange(-reach, reach + step / 2, step):
+                for dy in np.arange(-reach, reach + step / 2, step):
+                    block = around.moved(around.x_m + dx, around.y_m + dy)
+                    iou = self._overlap(observed, block, support)
+                    if iou > best[1]:
+                        best = (block, iou)
         return best
 
-    def pad_step(self, x: float, y: float, level: int, pixels: tuple[float, float]) -> tuple[float, float]:
-        """The pad move of a point at (x, y) and a block's height that moves its image by pixels."""
-        z = (level + 0.5) * self.layout.block_m
+    def _centre_on(
+        self, observed: Mask, target: tuple[float, float], block: Block, support: Block | None
+    ) -> Block:
+        for _ in range(FIT_STEPS):
+            seen = _centroid(self.change(block, support))
+            if seen is None:
+                break
+            dx, dy = self.pad_step(block, (target[0] - seen[0], target[1] - seen[1]))
+            block = block.moved(block.x_m + dx, block.y_m + dy)
+            if abs(dx) + abs(dy) < 2e-4:
+                break
+        return block
+
+    def _overlap(self, observed: Mask, block: Block, support: Block | None) -> float:
+        predicted = self.change(block, support)
+        union = int((predicted | observed).sum())
+        return int((predicted & observed).sum()) / union if union else 0.0
+
+    def change(self, block: Block, support: Block | None) -> Mask:
+        """Where a new block would change the image: all of its cube but what nearer blocks hide,
+        and, resting on support, where its top shows over the top below; cleaned as an observed
+        change is."""
+        changed = self._cube(block, (-1, 1)) & ~self._nearer(block)
+        if support is not None:
+            changed &= ~(self._cube(block, (1,)) & self._cube(support, (1,)))
+        return _cleaned(changed.astype(np.uint8)).astype(bool)
+
+    def pad_step(self, block: Block, pixels: tuple[float, float]) -> tuple[float, float]:
+        """The pad move of a block's centre that moves its image by pixels."""
+        x, y, z = block.centre(self.layout)
         d = 0.001
         ends = self.camera.project([(x, y, z), (x + d, y, z), (x, y + d, z)])
         jacobian = np.column_stack([ends[1] - ends[0], ends[2] - ends[0]]) / d
@@ -432,27 +468,34 @@ class _Window:
         limit = self.layout.cell_m / 2
         return float(np.clip(step[0], -limit, limit)), float(np.clip(step[1], -limit, limit))
 
-    def _nearer(self, centre: Floats) -> Mask:
-        """The image of every known block nearer the camera than a block at centre would be."""
+    def _nearer(self, block: Block) -> Mask:
+        """The image of every known block nearer the camera than the given one."""
         eye = self.camera.centre_m
+        centre = block.centre(self.layout)
         mine = np.linalg.norm(centre - eye)
         x0, y0, x1, y1 = self.box
         hidden = np.zeros((y1 - y0, x1 - x0), bool)
-        for block in self.known:
-            if (
-                np.abs(block[:2] - centre[:2]).max() <= 2.5 * self.layout.cell_m
-                and np.linalg.norm(block - eye) < mine
-            ):
-                hidden |= self._cube(block, (-1, 1))
+        for other in self.known:
+            at = other.centre(self.layout)
+            close = np.abs(at[:2] - centre[:2]).max() <= 2.5 * self.layout.cell_m
+            if close and np.linalg.norm(at - eye) < mine:
+                hidden |= self._cube(other, (-1, 1))
         return hidden
 
-    def _cube(self, centre: Floats, faces: tuple[int, ...]) -> Mask:
+    def _cube(self, block: Block, faces: tuple[int, ...]) -> Mask:
         """The filled image of a block's corners at the given heights (-1 bottom, 1 top)."""
-        key = (round(centre[0], 5), round(centre[1], 5), round(centre[2], 5), faces)
+        key = (round(block.x_m, 5), round(block.y_m, 5), block.level, round(block.yaw_deg, 2), faces)
         if key not in self._drawn:
             x0, y0, x1, y1 = self.box
             half = self.layout.block_m / 2
-            corners = [centre + np.array([a, b, c]) * half for a in (-1, 1) for b in (-1, 1) for c in faces]
+            c, s = np.cos(np.radians(block.yaw_deg)), np.sin(np.radians(block.yaw_deg))
+            centre = block.centre(self.layout)
+            corners = [
+                centre + np.array([(a * c - b * s) * half, (a * s + b * c) * half, h * half])
+                for a in (-1, 1)
+                for b in (-1, 1)
+                for h in faces
+            ]
             self._drawn[key] = _hull_mask(self.camera.project(corners) - (x0, y0), (y1 - y0, x1 - x0))
         return self._drawn[key]
 
@@ -464,14 +507,9 @@ def block_side_px(camera: PadCamera, layout: PadLayout) -> float:
     return float(np.linalg.norm(ends[1] - ends[0]))
 
 
-def _block_centre(layout: PadLayout, cell: Cell, level: int) -> Floats:
-    x, y = layout.cell_centre_m(cell)
-    return np.array([x, y, (level + 0.5) * layout.block_m])
-
-
 def _block_mask(camera: PadCamera, layout: PadLayout, cell: Cell, level: int, shape: tuple[int, ...]) -> Mask:
     window = _Window(camera, layout, (0, 0, shape[1], shape[0]))
-    return window._cube(_block_centre(layout, cell, level), (-1, 1))
+    return window._cube(Block(*layout.cell_centre_m(cell), level), (-1, 1))
 
 
 def _hull_mask(pixels: Floats, shape: tuple[int, ...]) -> Mask:
