@@ -62,9 +62,9 @@ STACK_SMALL_FRACTION = 0.4
 """A change smaller than this share of a lone block's image, on or next to a block, is a block
 resting on one near it: a block in the cell behind, even half hidden, changes more. Chosen on
 bench/vision.py's placements (seeds 1, 3, 5 and 6)."""
-SLIVER_GRIDS_M = ((0.002, 0.006), (0.0005, 0.0015))
-"""Such a block is looked for on each block near the change, within 6 mm of square on it, by
-2 mm and then by 0.5 mm: the sliver it changes is too thin for its centroid to place it."""
+ON_TOP_GRIDS_M = ((0.003, 0.012), (0.001, 0.002), (0.0005, 0.0005))
+"""A block resting on another is looked for within 12 mm of square on it, by 3 mm, then 1 mm and
+0.5 mm: where its sides barely change the image, the centroid of what changed misplaces it."""
 OVERLAP_ALLOWED_M = 0.002
 """Two blocks at one level may seem to overlap this much: their yaw and measured positions are
 not exact. Chosen on bench/vision.py's placements (seeds 1, 3, 5 and 6)."""
@@ -333,6 +333,7 @@ def classify(
     fits = [window.fit(observed, target, Block(*near, 0), None)]
     for top in nearby:
         fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1), top))
+        fits.append(window.search(observed, top))
     block, iou = max(fits, key=lambda f: f[1] - IMPLAUSIBLE_PER_M * _implausibility(f[0], blocks, b))
     return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
 
@@ -418,10 +419,10 @@ class _Window:
         return block, self._overlap(observed, block, support)
 
     def search(self, observed: Mask, support: Block) -> tuple[Block, float]:
-        """The block resting on support, within SLIVER_REACH_M of square on it, whose change
-        overlaps the observed one best, and that overlap (IoU): a coarse grid, then a fine one."""
+        """The block resting on support whose change overlaps the observed one best, and that
+        overlap (IoU): on a coarse grid around square on it, then a fine one."""
         best = (Block(support.x_m, support.y_m, support.level + 1, support.yaw_deg), -1.0)
-        for step, reach in SLIVER_GRIDS_M:
+        for step, reach in ON_TOP_GRIDS_M:
             around = best[0]
             for dx in np.arange(-reach, reach + step / 2, step):
                 for dy in np.arange(-reach, reach + step / 2, step):
