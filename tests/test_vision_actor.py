@@ -130,6 +130,20 @@ def test_a_block_resting_on_a_neighbours_overhang_is_one_level_up_over_its_own_c
     assert (behind.cell, behind.level) == ((4, 7), 1), behind
 
 
+def test_a_block_across_the_gap_between_two_blocks_is_one_level_up(scene):
+    """Two blocks set a little towards the cell between them leave too narrow a gap: a block
+    dropped there rests across both, one level up over an empty cell."""
+    x, y = LAYOUT.cell_centre_m((4, 6))
+    scene.drop(0, x, y + 0.005)
+    x, y = LAYOUT.cell_centre_m((4, 8))
+    scene.drop(1, x, y - 0.005)
+    x, y = LAYOUT.cell_centre_m((4, 7))
+    across = scene.drop(2, x, y)
+    truth = [(t.cell, t.level) for t in scene.world.truth() if t.cell == (4, 7)]
+    assert truth == [((4, 7), 1)], "the sim should leave the block across the two"
+    assert (across.cell, across.level) == ((4, 7), 1), across
+
+
 def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     """A block's top, seen through the pad plane's homography, lies beyond its cell, away from
     the camera: on a small pad, with the camera close, far enough to land in the next cell (the
