@@ -17,6 +17,8 @@ Scored, for every trial with a block:
 - stacked against placed behind, among the trials next to an occupied cell: the paper's rule
   (distance and area thresholds) against the model-based classifier, and the model-based one
   again without the blocks that came to rest tipped against another, which are neither;
+- how long the model-based classifier takes a drop-off, against finding the pad's tags in the
+  same frames in the same run;
 - the drop-off detector's precision and recall: the block detector's count on the pad going up,
   the frame difference, and either.
 
@@ -88,6 +90,8 @@ class Trial:
     level_model: int = 0
     level_paper: int = 0
     cell_paper: Cell | None = None
+    classify_s: float = 0.0
+    find_s: float = 0.0
     tipped: bool = False
     """The block came to rest tipped, leaning on another: neither stacked nor beside it."""
 
@@ -164,6 +168,8 @@ class Scene:
     pose: PadView
     counts: tuple[int, int]
     """The block detector's count on the pad, before and after."""
+    find_s: float = 0.0
+    """How long finding the pad's tags in the frame after took: the baseline for classify's time."""
 
 
 @dataclass(frozen=True)
@@ -218,7 +224,9 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
             truth = set_down(world, x + dx, y + dy, float(rng.uniform(-15, 15)))
         after = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
         assert before is not None and after is not None
+        found_at = time.perf_counter()
         pose = finder.find(after)
+        find_s = time.perf_counter() - found_at
         if pose is None:  # a block that tipped off the grid onto a tag: a scene vision cannot judge
             lost += 1
             continue
@@ -239,6 +247,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
                 region,
                 pose,
                 counts,
+                find_s,
             )
         )
         if len(scenes) % 50 == 0:
@@ -291,6 +300,7 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             cells[f"{name}+height"] = layout.cell_at(*lifted)
         assert points["homography"] is not None
         near = height_corrected(points["homography"], camera.centre_m, HEIGHT_AT * layout.block_m)
+        classified_at = time.perf_counter()
         model = classify(
             region,
             camera,
@@ -300,6 +310,7 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             lone_px,
             limits.stack_small,
         )
+        trial.classify_s, trial.find_s = time.perf_counter() - classified_at, scene.find_s
         if scene.truth_xy is not None and model.block is not None:
             measured.append((scene.truth_xy, model.block))
         cells["model"] = model.cell
@@ -350,6 +361,8 @@ def score(trials: list[Trial]) -> dict[str, object]:
     }
     near = [t for t in placed if t.kind in ("behind", "stacked")]
     flat = [t for t in near if not t.tipped]
+    timed = [t for t in placed if t.classify_s] or placed
+    spent, finds = [t.classify_s for t in timed], [t.find_s for t in timed]
 
     def right(t: Trial, cell: Cell | None, level: int) -> bool:
         return cell == t.truth_cell and level == t.truth_level
@@ -383,6 +396,11 @@ def score(trials: list[Trial]) -> dict[str, object]:
                 sum(right(t, t.cells.get("model"), t.level_model) for t in flat) / max(len(flat), 1), 4
             ),
         },
+        "classify_ms": {
+            "mean": round(1000 * float(np.mean(spent)), 1),
+            "p95": round(1000 * float(np.percentile(spent, 95)), 1),
+            "vs_finding_the_tags": round(float(np.mean(spent)) / max(float(np.mean(finds)), 1e-9), 2),
+        },
         "dropoff": {
             "empty_trials": len(nothing),
             "count_or_difference": precision_recall("found"),
@@ -410,6 +428,7 @@ def main() -> None:
         print(f"cell accuracy {name:<22} {value:.4f}")
     print("stacked vs behind", result["stacked_vs_behind"])
     print("drop-off", result["dropoff"])
+    print("classify per drop-off (ms)", result["classify_ms"])
     print(json.dumps(result))
 
 
