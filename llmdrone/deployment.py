@@ -184,7 +184,9 @@ def host_specs(d: Deployment, host: str, configs: dict[str, Path], record_to: Pa
     for name in h.actors:
         extra = ["--grid", str(d.grid)] if registry.ACTORS[name].takes_grid else []
         if name == "recorder":
-            extra += ["--output", str(record_to or default_recording())]
+            # A deployment is one site, and its access control answers history queries for that
+            # site alone: a recorder of every site would get nothing back after a restart.
+            extra += ["--output", str(record_to or default_recording()), "--this-site-only"]
         options = ["--config", str(configs[name]), *extra, *h.options.get(name, [])]
         specs.append(ActorSpec(name, options, host))
     return specs

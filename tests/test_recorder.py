@@ -1,6 +1,8 @@
 """The recorder as its own process, camera frames stored once, and reports read back from its
 files."""
 
+import json
+import os
 import signal
 import subprocess
 import sys
@@ -13,16 +15,19 @@ import cv2
 import msgspec
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from llmdrone import deployment
+from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.foxglove import bus_schema
 from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, read_messages, summary
 from llmdrone.recorder.replay import Options, load
 from llmdrone.recorder.report import load_build, write_report
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor
+from tests.conftest import actor, actor_pid, free_endpoint, llmdrone, wait_until
 from tests.foxglove_client import protobuf_type
 
 PLAN0 = m.Plan(build_id="b1", revision=0, title="bar", grid=4, new=[(0, 1), (1, 1)], existing_used=[])
@@ -298,3 +303,44 @@ def test_a_restarted_recorder_starts_a_new_part_and_never_truncates(tmp_path):
     assert [n for _, _, n in read_messages(path)] == [1] and [
         n for _, _, n in read_messages(second.paths[0])
     ] == [2]
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.integration
+def test_a_recorder_restarted_under_a_sites_access_control_gets_back_what_publishers_keep(tmp_path, site):
+    """A SIGKILL loses what the recorder had not yet written. The recorder that `up` starts again
+    asks the publishers' caches for what they keep, over TLS with the site's access control on,
+    as a deployment file runs it."""
+    file = tmp_path / "site.toml"
+    port = free_endpoint().rsplit(":", 1)[1]
+    file.write_text(
+        f'site = "{site}"\ngrid = 4\nsecurity = "tls"\n\n'
+        f'[hosts.this]\naddress = "127.0.0.1"\nport = {port}\nactors = ["recorder"]\n'
+    )
+    certs = llmdrone("deploy", "certs", "--deployment", str(file))
+    assert certs.returncode == 0, certs.stderr
+    d = deployment.load(file)
+    path = tmp_path / "build.mcap"
+    command = [sys.executable, "-m", "llmdrone", "up", "--deployment", str(file), "--host", "this"]
+    log = (tmp_path / "up.log").open("wb")
+    up = subprocess.Popen(
+        [*command, "--record", str(path), "--log-dir", str(tmp_path / "logs")], stdout=log, stderr=log
+    )
+    config = zenoh.Config.from_json5(json.dumps(deployment.session_config(d, "this", "planner")))
+    try:
+        with Actor("planner", config, site) as planner:
+            assert planner.wait_for(["recorder"], 60) == [], (tmp_path / "up.log").read_text()
+            planner.publish(keys.PLANNER_PLAN, PLAN0)
+            first = actor_pid("recorder", site)
+            assert first is not None
+            os.kill(first, signal.SIGKILL)  # before its second is up: the plan is not on disk yet
+            assert wait_until(lambda: actor_pid("recorder", site) not in (None, first), 30)
+            assert wait_until(lambda: (tmp_path / "build_1.mcap").exists(), 30)
+            assert planner.wait_for(["recorder"], 30) == []
+            time.sleep(3)
+    finally:
+        up.send_signal(signal.SIGINT)
+        up.wait(60)
+        log.close()
+    again = [msg for _, msg, _ in read_messages(tmp_path / "build_1.mcap")]
+    assert PLAN0 in again, "the restarted recorder has the plan from the planner's cache"
