@@ -229,11 +229,17 @@ class World:
     # --- bodies ----------------------------------------------------------------------------------
 
     def _ground(self) -> None:
+        # Blocks rest on the plane at z = 0, where the pad is printed and where vision's model of a
+        # block puts its base; the slab drawn for the floor lies just under it.
         shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
         visual = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=[5, 5, 0.001], rgbaColor=[0.45, 0.47, 0.5, 1], physicsClientId=self.client
+            p.GEOM_BOX,
+            halfExtents=[5, 5, 0.001],
+            visualFramePosition=[0, 0, -0.001],
+            rgbaColor=[0.45, 0.47, 0.5, 1],
+            physicsClientId=self.client,
         )
-        body = p.createMultiBody(0, shape, visual, [0, 0, -0.001], physicsClientId=self.client)
+        body = p.createMultiBody(0, shape, visual, [0, 0, 0], physicsClientId=self.client)
         p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
 
     def _pad(self) -> None:

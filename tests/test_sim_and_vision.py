@@ -115,3 +115,18 @@ def test_vision_sees_every_block_on_the_whole_pad(world, layout, pilot):
     pose = finder.find(image)
     assert pose is not None
     assert occupied_cells(rectify(image, pose, layout), layout) == sorted(cells)
+
+
+def test_blocks_rest_on_the_pad_where_vision_models_them(world, layout, pilot):
+    """Vision's model of a block (actors/vision/state.Block) puts its base on the pad's plane.
+    A sim whose blocks sink a millimetre below it shifts every fit towards the camera."""
+    from llmdrone.actors.vision.state import Block
+
+    drop_block(pilot, layout, (2, 2))
+    drop_block(pilot, layout, (2, 2), action=1)
+    truth = {t.level: t.position_m for t in world.truth() if t.cell == (2, 2)}
+    assert sorted(truth) == [0, 1]
+    for level, (x, y, z) in truth.items():
+        assert abs(z - Block(x, y, level).centre(layout)[2]) < 3e-4, f"level {level} rests at z = {z:.4f} m"
+    tray = [world.position(b)[2] for b in world.blocks if b.slot is not None]
+    assert tray and all(abs(z - layout.block_m / 2) < 3e-4 for z in tray)
