@@ -166,6 +166,27 @@ def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     assert state.cells == truth
 
 
+def test_a_block_just_past_a_border_is_seen_in_its_own_cell_not_the_one_its_sides_lean_into():
+    """Seen from the side, a block shows the faces that look towards the camera, and at the height
+    of its top those lie on the camera's side of it: a block 1.4 mm past the border of the cell
+    towards the camera, as the lab preset's build left one, was counted in that cell too."""
+    small = PadLayout(cells=4)
+    scene = Scene(ColourDetector(), small)
+    scene.frame()
+    scene.vision.sync_once()
+    eye_x = SimCamera.over(small).eye_m[0]
+    for cell in [(1, 1), (3, 1), (1, 3), (3, 3)]:
+        x, y = small.cell_centre_m(cell)
+        border = x - small.cell_m / 2 if x > eye_x else x + small.cell_m / 2
+        set_down(scene.world, border + np.sign(x - eye_x) * 0.0014, y)
+    scene.frame()
+    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    truth = scene.world.block_cells()
+    scene.world.close()
+    assert truth == [(1, 1), (1, 3), (3, 1), (3, 3)]
+    assert state.cells == truth
+
+
 def test_an_empty_pad_has_no_blocks(scene):
     state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
     assert state.pad_found and state.cells == [] and state.occupancy == []

@@ -182,11 +182,13 @@ class Vision:
             return SceneState(stamp_ns=time.time_ns(), pad_found=False, reason="no frame with the pad's tags")
         view = shot.view
         camera = self._pad_camera()
+        eye_m = None
         if camera is not None:
             # Blocks are looked for at the height of their tops: a block's top seen through the
             # pad plane's homography lies beyond its cell, away from the camera.
             view = PadPose(camera.plane_to_pad(self.layout.block_m), view.tags_seen, view.tag_px)
-        seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout)
+            eye_m = (float(camera.centre_m[0]), float(camera.centre_m[1]), float(camera.centre_m[2]))
+        seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout, eye_m)
         self.heights = {c: self.heights.get(c, 1) for c in seen}
         self.measured = {k: b for k, b in self.measured.items() if k[1] < self.heights.get(k[0], 0)}
         occupancy = [

@@ -16,6 +16,8 @@ from llmdrone.schemas.pad import PadLayout
 
 PX_PER_CELL = 40
 """Resolution of the rectified pad image."""
+HULL_FIT_STEPS = 3
+"""Steps of the fit of a lone block's image to its blob: each leaves about 3% of the error."""
 MIN_BLOB_BLOCKS = 0.3
 """A blob of block pixels smaller than this share of a block is noise, or a block's edge seen
 past its neighbour."""
@@ -96,24 +98,35 @@ SATURATED_ABOVE = 80
 """Saturation over which a pixel is a block: coloured blocks on a white and grey pad."""
 
 
-def occupied_cells(rectified: np.ndarray, layout: PadLayout) -> list[Cell]:
+def occupied_cells(
+    rectified: np.ndarray, layout: PadLayout, eye_m: tuple[float, float, float] | None = None
+) -> list[Cell]:
     """Every cell of a rectified pad view that a block rests in. Each blob of block pixels the
-    size of one block is the block whose centre is the blob's; a larger blob (blocks that touch)
-    holds a block in each cell it covers the middle of."""
+    size of one block's image is one block; a larger blob (blocks that touch) holds a block in each
+    cell it covers the middle of. With eye_m, the camera's position over the pad, a lone block is
+    placed by its top: the view is rectified at the blocks' tops, and there a block's sides, below
+    its top, lie on the camera's side of it."""
     hsv = cv2.cvtColor(rectified, cv2.COLOR_BGR2HSV)
     grey = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
     mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
     opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(opened)
-    block_px = (layout.block_m / layout.cell_m * PX_PER_CELL) ** 2
+    per_m = PX_PER_CELL / layout.cell_m
+    side = layout.cells * PX_PER_CELL
+    block_side = layout.block_m * per_m
+    block_px = block_side**2
     inset = PX_PER_CELL // 4
     cells: set[Cell] = set()
     for i in range(1, count):
         area = int(stats[i, cv2.CC_STAT_AREA])
         if area < MIN_BLOB_BLOCKS * block_px:
             continue
-        if area < 1.5 * block_px:
-            u, v = centroids[i]
+        (u, v), lone_px = tuple(centroids[i]), block_px
+        if eye_m is not None:
+            under = (eye_m[0] * per_m, side - eye_m[1] * per_m)
+            shrink = (eye_m[2] - layout.block_m) / eye_m[2]
+            (u, v), lone_px = _lone_block_top((u, v), under, shrink, block_side)
+        if area < 1.5 * lone_px:
             cells.add((int(u // PX_PER_CELL), layout.cells - 1 - int(v // PX_PER_CELL)))
             continue
         blob = labels == i
@@ -127,3 +140,23 @@ def occupied_cells(rectified: np.ndarray, layout: PadLayout) -> list[Cell]:
                 if middle.size and middle.mean() >= 0.5:
                     cells.add((x, y))
     return sorted(c for c in cells if layout.contains(c))
+
+
+def _lone_block_top(
+    centroid: tuple[float, float], under: tuple[float, float], shrink: float, block_side: float
+) -> tuple[tuple[float, float], float]:
+    """Where a lone block's top lies in a view rectified at the height of its top, and the area
+    of its image there. That image is the hull of its top and of its base, and the base is its
+    top shrunk towards the point under the camera by shrink; the top is moved until that hull's
+    centroid meets the blob's."""
+    square = np.array([(-1, -1), (1, -1), (1, 1), (-1, 1)], np.float64) * block_side / 2
+    target = np.array(centroid)
+    top = target.copy()
+    area = block_side**2
+    for _ in range(HULL_FIT_STEPS):
+        corners = top + square
+        base = np.asarray(under) + shrink * (corners - under)
+        moments = cv2.moments(cv2.convexHull(np.vstack([corners, base]).astype(np.float32)))
+        area = moments["m00"]
+        top += target - np.array([moments["m10"], moments["m01"]]) / area
+    return (float(top[0]), float(top[1])), float(area)
