@@ -187,6 +187,25 @@ def test_a_block_just_past_a_border_is_seen_in_its_own_cell_not_the_one_its_side
     assert state.cells == truth
 
 
+def test_a_block_just_off_the_grid_is_off_it_and_not_stacked_on_its_neighbour():
+    """A block whose centre lands 2 mm past the grid's edge rests on the pad's margin, off the
+    grid. Seen only up to the grid's edge, its change was a third of a block, which reads as one
+    resting on the block beside it: the windy build counted it stacked in (2, 0)."""
+    small = PadLayout(cells=4)
+    scene = Scene(ColourDetector(), small)
+    scene.frame()
+    scene.vision.sync_once()
+    scene.drop(0, 0.0355, 0.0155)
+    x, _ = small.cell_centre_m((2, 0))
+    off = scene.drop(1, x + 0.001, -0.0022)
+    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    truth = scene.world.block_cells()
+    scene.world.close()
+    assert truth == [(1, 0)]
+    assert off.cell is None, off
+    assert state.cells == truth
+
+
 def test_an_empty_pad_has_no_blocks(scene):
     state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
     assert state.pad_found and state.cells == [] and state.occupancy == []

@@ -3,6 +3,7 @@ which cells hold a block."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -73,11 +74,18 @@ def blocks_on_pad(
 
 
 def rectify(bgr: np.ndarray, pose: PadPose, layout: PadLayout) -> np.ndarray:
-    """A top-down image of the grid, PX_PER_CELL pixels a cell, row 0 at the pad's top edge."""
-    scale = PX_PER_CELL / layout.cell_m
-    side = layout.cells * PX_PER_CELL
-    pad_to_rect = np.array([[scale, 0, 0], [0, -scale, side], [0, 0, 1]], np.float64)
+    """A top-down image of the grid and of a border of the pad around it (border_px wide, short of
+    the corner tags), PX_PER_CELL pixels a cell, the top row first."""
+    scale, border = PX_PER_CELL / layout.cell_m, border_px(layout)
+    side = layout.cells * PX_PER_CELL + 2 * border
+    pad_to_rect = np.array([[scale, 0, border], [0, -scale, side - border], [0, 0, 1]], np.float64)
     return cv2.warpPerspective(bgr, pad_to_rect @ pose.image_to_pad, (side, side))
+
+
+def border_px(layout: PadLayout) -> int:
+    """The border rectify keeps around the grid: a block whose centre is just off the grid is seen
+    whole there, and found off it."""
+    return int(layout.tag_gap_m / layout.cell_m * PX_PER_CELL)
 
 
 def decode_jpeg(data: bytes | memoryview, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
@@ -111,8 +119,8 @@ def occupied_cells(
     mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
     opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(opened)
-    per_m = PX_PER_CELL / layout.cell_m
-    side = layout.cells * PX_PER_CELL
+    per_m, border = PX_PER_CELL / layout.cell_m, border_px(layout)
+    bottom = layout.cells * PX_PER_CELL + border  # the grid's edge at y = 0, in the view
     block_side = layout.block_m * per_m
     block_px = block_side**2
     inset = PX_PER_CELL // 4
@@ -123,19 +131,19 @@ def occupied_cells(
             continue
         (u, v), lone_px = tuple(centroids[i]), block_px
         if eye_m is not None:
-            under = (eye_m[0] * per_m, side - eye_m[1] * per_m)
+            under = (border + eye_m[0] * per_m, bottom - eye_m[1] * per_m)
             shrink = (eye_m[2] - layout.block_m) / eye_m[2]
             (u, v), lone_px = _lone_block_top((u, v), under, shrink, block_side)
         if area < 1.5 * lone_px:
-            cells.add((int(u // PX_PER_CELL), layout.cells - 1 - int(v // PX_PER_CELL)))
+            cells.add((math.floor((u - border) / PX_PER_CELL), math.floor((bottom - v) / PX_PER_CELL)))
             continue
         blob = labels == i
         for x in range(layout.cells):
             for y in range(layout.cells):
-                row = (layout.cells - 1 - y) * PX_PER_CELL
+                row, column = bottom - (y + 1) * PX_PER_CELL, border + x * PX_PER_CELL
                 middle = blob[
                     row + inset : row + PX_PER_CELL - inset,
-                    x * PX_PER_CELL + inset : (x + 1) * PX_PER_CELL - inset,
+                    column + inset : column + PX_PER_CELL - inset,
                 ]
                 if middle.size and middle.mean() >= 0.5:
                     cells.add((x, y))

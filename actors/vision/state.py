@@ -188,9 +188,12 @@ def changed_region(
 
 
 def pad_roi(camera: PadCamera, layout: PadLayout, shape: tuple[int, ...], levels: int = 3) -> Mask:
-    """Where in the image a block on the grid can appear, stacked up to `levels` high."""
-    s, h = layout.size_m, levels * layout.block_m
-    corners = [(x, y, z) for x in (0.0, s) for y in (0.0, s) for z in (0.0, h)]
+    """Where in the image a block on the grid can appear, stacked up to `levels` high, and one
+    that lands just off it: the printed pad out to the gap before its corner tags. A block whose
+    centre is a little off the grid changes all of that; cut at the grid's edge, its change is a
+    sliver, like one of a block resting on its neighbour."""
+    g, s, h = layout.tag_gap_m, layout.size_m, levels * layout.block_m
+    corners = [(x, y, z) for x in (-g, s + g) for y in (-g, s + g) for z in (0.0, h)]
     return _hull_mask(camera.project(corners), shape)
 
 
