@@ -170,6 +170,8 @@ class Scene:
     """The block detector's count on the pad, before and after."""
     find_s: float = 0.0
     """How long finding the pad's tags in the frame after took: the baseline for classify's time."""
+    before_jpeg: bytes = b""
+    """The frame before, as the camera sent it: classify reads the colours of the blocks in it."""
 
 
 @dataclass(frozen=True)
@@ -209,7 +211,8 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
             world.close()
             world = World(layout)
         heights, blocks = heights_of(world), blocks_of(world)
-        before = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
+        before_jpeg = renderer.render_jpeg(scene_boxes(world))
+        before = decode_jpeg(before_jpeg)
         assert before is not None
         view_before = finder.find(before)
         nothing = rng.random() < NOTHING_SHARE
@@ -248,6 +251,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
                 pose,
                 counts,
                 find_s,
+                before_jpeg if region is not None else b"",
             )
         )
         if len(scenes) % 50 == 0:
@@ -300,9 +304,12 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             cells[f"{name}+height"] = layout.cell_at(*lifted)
         assert points["homography"] is not None
         near = height_corrected(points["homography"], camera.centre_m, HEIGHT_AT * layout.block_m)
+        before = decode_jpeg(scene.before_jpeg)
+        assert before is not None
         classified_at = time.perf_counter()
         model = classify(
             region,
+            before,
             camera,
             layout,
             believed,

@@ -144,6 +144,19 @@ def test_a_block_across_the_gap_between_two_blocks_is_one_level_up(scene):
     assert (across.cell, across.level) == ((4, 7), 1), across
 
 
+def test_a_block_across_two_blocks_off_centre_is_in_the_cell_its_centre_is_over(scene):
+    """A block that comes to rest across two blocks 1 mm apart, its centre 3.7 mm inside the cell
+    of one of them: where its top lies over either block's top, the image does not change. Vision
+    took only one of them as its support and put the block over the other's cell (bench/vision.py,
+    seed 3, had it so)."""
+    scene.drop(0, 0.0491, 0.0074)
+    scene.drop(1, 0.0318, 0.0134)
+    across = scene.drop(2, 0.0418, 0.0096)
+    truth = [(t.cell, t.level) for t in scene.world.truth() if t.level == 1]
+    assert truth == [((2, 0), 1)], "the sim should leave the block across the two"
+    assert (across.cell, across.level) == ((2, 0), 1), across
+
+
 def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     """A block's top, seen through the pad plane's homography, lies beyond its cell, away from
     the camera: on a small pad, with the camera close, far enough to land in the next cell (the

@@ -331,7 +331,7 @@ class Vision:
                 if cell is not None:
                     return cell, 0, region.area_px, "", region, None
                 continue
-            placement = classify(region, camera, self.layout, before.blocks, point, lone_px)
+            placement = classify(region, before.image, camera, self.layout, before.blocks, point, lone_px)
             if placement.cell is not None:
                 return placement.cell, placement.level, region.area_px, "", region, placement.block
         return None, 0, regions[0].area_px, "the change is off the grid", regions[0], None

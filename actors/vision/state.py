@@ -15,8 +15,12 @@ Stacked or placed behind: a block that comes to rest on an occupied cell and one
 the cell behind it both change a region next to the occupied cell. The paper tells them apart by
 the distance to the occupied cell and the area of the change (``paper_level``). The model-based
 classifier (``classify``) instead predicts, for the new block on the pad and on each block near
-it, the region it would change (its projected cube, less what nearer blocks hide), fits each one's
-position and yaw to the observed region, and keeps the best fit that physics allows: from a
+it, the region it would change, fits each one's position and yaw to the observed region, and
+keeps the best fit that physics allows. A face of the new block changes a pixel when its colour
+differs from that pixel in the frame before; its colour is that of the faces that look the same
+way on the blocks already there, seen in that frame. So a top over a top, or a side over the side
+of the block below, changes nothing, as in the image, and a block bridging two others is seen as
+such. From a
 camera nearly overhead, a block one level up looks much like one a few millimetres further out on
 the pad, and only one of the two clears the blocks already there. That test needs where those
 blocks really are, so vision keeps each block as it measured it when it landed (``Block``).
@@ -78,6 +82,10 @@ IMPLAUSIBLE_PER_M = 100.0
 """What a fit loses, in overlap (IoU), for each metre it would have to move to rest where it is:
 0.1 a millimetre, about what a fit's and a measurement's errors add up to. Chosen on
 bench/vision.py's placements (seeds 1, 3 to 8)."""
+TOP_FACE = 1
+"""The label of a block's top in a face image; its sides follow it."""
+MIN_FACE_PX = 8
+"""A kind of face shows its colour when known blocks show this many pixels of it, away from edges."""
 FIT_STEPS = 6
 YAWS_DEG = (-20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0)
 """The yaws a fitted block is tried at: a drop-off turns a block by up to about 15 degrees."""
@@ -302,6 +310,7 @@ def believed_blocks(
 
 def classify(
     region: Region,
+    before: np.ndarray,
     camera: PadCamera,
     layout: PadLayout,
     blocks: Sequence[Block],
@@ -309,19 +318,19 @@ def classify(
     lone_block_px: int,
     small_fraction: float = STACK_SMALL_FRACTION,
 ) -> Placement:
-    """Where the new block rests, from the shape of the change it made; point_m is the change's
-    centroid through the pad plane's homography.
+    """Where the new block rests, from the shape of the change it made; before is the frame the
+    change was found against, and point_m the change's centroid through the pad plane's
+    homography.
 
     Seen from above, a block set on another changes only the thin outline where the two differ:
     a change smaller than any block in the cell behind makes, half hidden as that is, is a block
     resting on one near it, found by trying positions on each. Any other change is tried as a
-    block on the pad and as one on each block near it: each position is moved until
-    the centroid of the change it would make (its projected cube, less what nearer blocks hide)
-    meets the observed one, and turned to the yaw that overlaps it best. A fit where the block
-    would pass through a block vision knows, or rest on nothing, loses overlap for how far it
-    would have to move; the best fit wins."""
-    window = _Window.around(region, camera, layout)
-    window.known = list(blocks)
+    block on the pad and as one on each block near it: each position is moved until the
+    centroid of the change it would make (those of its faces that differ from the frame before,
+    less what nearer blocks hide) meets the observed one, and turned to the yaw that overlaps it
+    best. A fit where the block would pass through a block vision knows, or rest on nothing,
+    loses overlap for how far it would have to move; the best fit wins."""
+    window = _Window.around(region, before, camera, layout, blocks)
     observed = window.crop(region.mask)
     target = _centroid(observed)
     if target is None:
@@ -335,9 +344,9 @@ def classify(
     if region.area_px < small_fraction * lone_block_px and nearby:
         block, iou = max((window.search(observed, top) for top in nearby), key=lambda f: f[1])
         return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
-    fits = [window.fit(observed, target, Block(*near, 0), None)]
+    fits = [window.fit(observed, target, Block(*near, 0))]
     for top in nearby:
-        fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1), top))
+        fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1)))
         fits.append(window.search(observed, top))
     block, iou = max(fits, key=lambda f: f[1] - IMPLAUSIBLE_PER_M * _implausibility(f[0], blocks, b))
     return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
@@ -392,36 +401,48 @@ def _centroid(mask: Mask) -> tuple[float, float] | None:
 class _Window:
     """Block images drawn in a crop of the frame around a changed region, each drawn once."""
 
-    def __init__(self, camera: PadCamera, layout: PadLayout, box: tuple[int, int, int, int]) -> None:
+    def __init__(
+        self,
+        camera: PadCamera,
+        layout: PadLayout,
+        box: tuple[int, int, int, int],
+        before: np.ndarray | None = None,
+        known: Sequence[Block] = (),
+    ) -> None:
         self.camera, self.layout, self.box = camera, layout, box
+        self.known = list(known)
+        """The blocks already there: they may hide a new one, and show the colour of its faces."""
+        x0, y0, x1, y1 = box
+        self._before = None if before is None else before[y0:y1, x0:x1].astype(np.int16)
         self._drawn: dict[tuple[float, float, int, float, tuple[int, ...]], Mask] = {}
-        self.known: list[Block] = []
-        """The blocks already there, that may hide a new one."""
+        self._faces: dict[tuple[float, float, int, float], npt.NDArray[np.uint8]] = {}
+        self._colours: dict[int, Floats] | None = None
 
     @classmethod
-    def around(cls, region: Region, camera: PadCamera, layout: PadLayout) -> _Window:
+    def around(
+        cls, region: Region, before: np.ndarray, camera: PadCamera, layout: PadLayout, known: Sequence[Block]
+    ) -> _Window:
         ys, xs = np.nonzero(region.mask)
         reach = 3 * block_side_px(camera, layout)
         h, w = region.mask.shape
         x0, y0 = max(int(xs.min() - reach), 0), max(int(ys.min() - reach), 0)
-        return cls(camera, layout, (x0, y0, min(int(xs.max() + reach), w), min(int(ys.max() + reach), h)))
+        box = (x0, y0, min(int(xs.max() + reach), w), min(int(ys.max() + reach), h))
+        return cls(camera, layout, box, before, known)
 
     def crop(self, mask: Mask) -> Mask:
         x0, y0, x1, y1 = self.box
         return mask[y0:y1, x0:x1]
 
-    def fit(
-        self, observed: Mask, target: tuple[float, float], start: Block, support: Block | None
-    ) -> tuple[Block, float]:
+    def fit(self, observed: Mask, target: tuple[float, float], start: Block) -> tuple[Block, float]:
         """The block, from start, whose change's centroid meets the target, turned to the yaw whose
         change overlaps the observed one best, and that overlap (IoU)."""
-        block = self._centre_on(observed, target, start, support)
+        block = self._centre_on(target, start)
         block = max(
             (block.moved(block.x_m, block.y_m, yaw) for yaw in YAWS_DEG),
-            key=lambda turned: self._overlap(observed, turned, support),
+            key=lambda turned: self._overlap(observed, turned),
         )
-        block = self._centre_on(observed, target, block, support)
-        return block, self._overlap(observed, block, support)
+        block = self._centre_on(target, block)
+        return block, self._overlap(observed, block)
 
     def search(self, observed: Mask, support: Block) -> tuple[Block, float]:
         """The block resting on support whose change overlaps the observed one best, and that
@@ -432,16 +453,14 @@ class _Window:
             for dx in np.arange(-reach, reach + step / 2, step):
                 for dy in np.arange(-reach, reach + step / 2, step):
                     block = around.moved(around.x_m + dx, around.y_m + dy)
-                    iou = self._overlap(observed, block, support)
+                    iou = self._overlap(observed, block)
                     if iou > best[1]:
                         best = (block, iou)
         return best
 
-    def _centre_on(
-        self, observed: Mask, target: tuple[float, float], block: Block, support: Block | None
-    ) -> Block:
+    def _centre_on(self, target: tuple[float, float], block: Block) -> Block:
         for _ in range(FIT_STEPS):
-            seen = _centroid(self.change(block, support))
+            seen = _centroid(self.change(block))
             if seen is None:
                 break
             dx, dy = self.pad_step(block, (target[0] - seen[0], target[1] - seen[1]))
@@ -450,19 +469,56 @@ class _Window:
                 break
         return block
 
-    def _overlap(self, observed: Mask, block: Block, support: Block | None) -> float:
-        predicted = self.change(block, support)
+    def _overlap(self, observed: Mask, block: Block) -> float:
+        predicted = self.change(block)
         union = int((predicted | observed).sum())
         return int((predicted & observed).sum()) / union if union else 0.0
 
-    def change(self, block: Block, support: Block | None) -> Mask:
-        """Where a new block would change the image: all of its cube but what nearer blocks hide,
-        and, resting on support, where its top shows over the top below; cleaned as an observed
-        change is."""
-        changed = self._cube(block, (-1, 1)) & ~self._nearer(block)
-        if support is not None:
-            changed &= ~(self._cube(block, (1,)) & self._cube(support, (1,)))
+    def change(self, block: Block) -> Mask:
+        """Where a new block would change the image: each face of it that nearer blocks leave in
+        view, where its colour differs from the frame before (all of a face whose colour no known
+        block shows); cleaned as an observed change is."""
+        faces = self._face_image(block)
+        changed = (faces > 0) & ~self._nearer(block)
+        if self._before is not None:
+            for face, colour in self._face_colours().items():
+                here = changed & (faces == face)
+                if here.any():
+                    seen = self._before[here].reshape(int(here.sum()), -1)
+                    changed[here] = np.abs(seen - colour).max(axis=1) > DIFF_THRESHOLD
         return _cleaned(changed.astype(np.uint8)).astype(bool)
+
+    def _face_colours(self) -> dict[int, Floats]:
+        """The colour, in the frame before, of each kind of face (TOP_FACE, or a side by the way
+        it faces) on the known blocks, away from their edges."""
+        if self._colours is None:
+            assert self._before is not None
+            painted = np.zeros(self._before.shape[:2], np.uint8)
+            eye = self.camera.centre_m
+            for other in sorted(
+                self.known, key=lambda o: -float(np.linalg.norm(o.centre(self.layout) - eye))
+            ):
+                faces = self._face_image(other)
+                painted[faces > 0] = faces[faces > 0]
+            self._colours = {}
+            for face in range(TOP_FACE, TOP_FACE + 5):
+                inside = cv2.erode((painted == face).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+                count = int(inside.sum())
+                if count >= MIN_FACE_PX:
+                    self._colours[face] = np.median(self._before[inside].reshape(count, -1), axis=0)
+        return self._colours
+
+    def _face_image(self, block: Block) -> npt.NDArray[np.uint8]:
+        """The faces of a block the camera sees, each pixel labelled with its face: TOP_FACE, or a
+        side by the pad direction it faces (TOP_FACE + 1 to 4 for +x, +y, -x, -y)."""
+        key = (round(block.x_m, 5), round(block.y_m, 5), block.level, round(block.yaw_deg, 2))
+        if key not in self._faces:
+            x0, y0, x1, y1 = self.box
+            image = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            for face, corners in _visible_faces(block, self.layout, self.camera.centre_m):
+                image[_hull_mask(self.camera.project(corners) - (x0, y0), image.shape)] = face
+            self._faces[key] = image
+        return self._faces[key]
 
     def pad_step(self, block: Block, pixels: tuple[float, float]) -> tuple[float, float]:
         """The pad move of a block's centre that moves its image by pixels."""
@@ -493,17 +549,36 @@ class _Window:
         key = (round(block.x_m, 5), round(block.y_m, 5), block.level, round(block.yaw_deg, 2), faces)
         if key not in self._drawn:
             x0, y0, x1, y1 = self.box
-            half = self.layout.block_m / 2
-            c, s = np.cos(np.radians(block.yaw_deg)), np.sin(np.radians(block.yaw_deg))
-            centre = block.centre(self.layout)
-            corners = [
-                centre + np.array([(a * c - b * s) * half, (a * s + b * c) * half, h * half])
-                for a in (-1, 1)
-                for b in (-1, 1)
-                for h in faces
-            ]
+            corners = [corner for h in faces for corner in _corners(block, self.layout, h)]
             self._drawn[key] = _hull_mask(self.camera.project(corners) - (x0, y0), (y1 - y0, x1 - x0))
         return self._drawn[key]
+
+
+def _corners(block: Block, layout: PadLayout, height: int) -> list[Floats]:
+    """A block's four corners at a height (-1 bottom, 1 top), in order around it."""
+    half = layout.block_m / 2
+    c, s = np.cos(np.radians(block.yaw_deg)), np.sin(np.radians(block.yaw_deg))
+    centre = block.centre(layout)
+    return [
+        centre + np.array([(a * c - b * s) * half, (a * s + b * c) * half, height * half])
+        for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    ]
+
+
+def _visible_faces(block: Block, layout: PadLayout, eye_m: Floats) -> list[tuple[int, list[Floats]]]:
+    """The faces of a block that face the camera, each as its label and its corners."""
+    bottom, top = _corners(block, layout, -1), _corners(block, layout, 1)
+    faces = [(TOP_FACE, top)]
+    centre = block.centre(layout)
+    for i in range(4):
+        j = (i + 1) % 4
+        middle = (top[i] + top[j] + bottom[i] + bottom[j]) / 4
+        normal = middle - centre
+        normal[2] = 0.0
+        if (eye_m - middle) @ normal > 0:
+            heading = round(float(np.degrees(np.arctan2(normal[1], normal[0]))) / 90.0) % 4
+            faces.append((TOP_FACE + 1 + heading, [bottom[i], bottom[j], top[j], top[i]]))
+    return faces
 
 
 def block_side_px(camera: PadCamera, layout: PadLayout) -> float:
