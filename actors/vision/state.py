@@ -67,7 +67,8 @@ STACK_SEARCH_CELLS = 1.5
 STACK_SMALL_FRACTION = 0.4
 """A change smaller than this share of a lone block's image, on or next to a block, is a block
 resting on one near it: a block in the cell behind, even half hidden, changes more. Chosen on
-bench/vision.py's placements (seeds 1, 3, 5 and 6)."""
+bench/vision.py's placements (seeds 1, 3, 5 and 6); with the faces' colours (seeds 1, 3 to 8),
+0.3 scored the same and 0.5 one cell fewer."""
 ON_TOP_GRIDS_M = ((0.003, 0.012), (0.001, 0.002), (0.0005, 0.0005))
 """A block resting on another is looked for within 12 mm of square on it, by 3 mm, then 1 mm and
 0.5 mm: where its sides barely change the image, the centroid of what changed misplaces it."""
@@ -81,7 +82,8 @@ placements (seeds 1, 3, 5 and 6)."""
 IMPLAUSIBLE_PER_M = 100.0
 """What a fit loses, in overlap (IoU), for each metre it would have to move to rest where it is:
 0.1 a millimetre, about what a fit's and a measurement's errors add up to. Chosen on
-bench/vision.py's placements (seeds 1, 3 to 8)."""
+bench/vision.py's placements (seeds 1, 3 to 8), and again with the faces' colours: 50 lost 7
+decisions of 1260, 200 lost 2 cells of 3405."""
 TOP_FACE = 1
 """The label of a block's top in a face image; its sides follow it."""
 MIN_FACE_PX = 8
