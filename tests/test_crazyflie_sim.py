@@ -37,6 +37,7 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
+from llmdrone.actors.drone.cflink import CflibLink, stop_pings
 from llmdrone.sim.crtp import FIRST_PORT, Packet, Port, UdpLink
 
 pytestmark = pytest.mark.integration
@@ -187,13 +188,15 @@ def sim_process(
 
 @contextmanager
 def connected(uri: str, cache: Path, timeout_s: float = 10.0) -> Iterator[SyncCrazyflie]:
-    """A stock SyncCrazyflie with a TOC cache, fully connected (TOCs and every param value)."""
+    """A stock SyncCrazyflie with a TOC cache, fully connected (TOCs and every param value); its
+    pings are stopped before it closes, as the drone's link does."""
     scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=str(cache)))
     bounded(timeout_s, f"connecting to {uri}", scf.open_link)
     try:
         bounded(timeout_s, f"the param values of {uri}", scf.wait_for_params)
         yield scf
     finally:
+        stop_pings(scf.cf)
         bounded(timeout_s, f"closing {uri}", scf.close_link)
 
 
@@ -215,6 +218,7 @@ def connect_once(uri: str, cache: Path, cycle: int, timeout_s: float = 10.0) -> 
     cf.open_link(uri)
     ok = done.wait(timeout_s)
     connected_at = time.monotonic()
+    stop_pings(cf)
     bounded(timeout_s, f"close_link in cycle {cycle}", cf.close_link)
     assert ok and not failed, f"cycle {cycle} did not connect: {failed or f'no answer within {timeout_s} s'}"
     return connected_at - start, time.monotonic() - connected_at
@@ -520,7 +524,9 @@ def test_a_hundred_connects_in_a_row(router, site, tmp_path):
     # cflib writes a cache file only after fetching a TOC item by item: none was rewritten.
     assert {p.name: p.stat().st_mtime_ns for p in cache.glob("*.json")} == warm
     # Closing takes most of a cycle, in cflib: close_link joins its packet handler thread with a
-    # 1 s timeout, and that thread is often asleep in a 1 s receive_packet wait by then.
+    # 1 s timeout, and that thread is often asleep in a 1 s receive_packet wait by then. With the
+    # pings stopped first (stop_pings) nothing comes in either, so the driver's receive thread
+    # waits out its 1 s socket timeout as well: about 2 s a cycle.
     cycles = [a + b for a, b in zip(opens_s, closes_s, strict=True)]
     for what, times in (
         ("cycle", cycles),
@@ -578,6 +584,29 @@ def test_five_drones_fly_at_once(router, site, tmp_path):
     assert errors == []
     assert sorted(reached) == list(range(drones))
     print("worst settled error per drone (m):", {i: round(max(e), 4) for i, e in sorted(reached.items())})
+
+
+@pytest.mark.timeout(60)
+def test_the_drone_closes_its_link_once_cflibs_pings_have_stopped(router, site, tmp_path):
+    # cflib pings every 0.1 s from a thread of its own. A ping sent on the socket being closed
+    # fails, and the failure runs the disconnect callbacks on that thread, which join it: "cannot
+    # join current thread", seen when five drones closed at once.
+    port = free_udp_ports(1)
+    with sim_process(router, site, tmp_path / "sim.log", port):
+        link = CflibLink(f"udp://{HOST}:{port}", tmp_path / "cache", connect_timeout_s=20)
+        bounded(30, "connecting the drone's link", link.connect)
+        driver = link._cf.link
+        close_driver = driver.close
+        pinging_at_close: list[bool] = []
+
+        def close_watched() -> None:
+            pinging = [t for t in threading.enumerate() if t.name == "ping_thread" and t.is_alive()]
+            pinging_at_close.append(bool(pinging))
+            close_driver()
+
+        driver.close = close_watched
+        link.close()
+    assert pinging_at_close and not any(pinging_at_close)
 
 
 @pytest.mark.timeout(60)

@@ -37,6 +37,15 @@ _drivers_ready = threading.Lock()
 _drivers_done = False
 
 
+def stop_pings(cf: Any) -> None:
+    """Stops cflib's latency pings, waiting for its ping thread; call it before closing a link.
+
+    cflib pings every 0.1 s from a thread of its own, also while close_link closes the socket. A
+    ping that fails there runs the disconnect callbacks on the ping thread, and they join it:
+    "cannot join current thread" on stderr. Once stopped, close_link's own stop does nothing."""
+    cf.link_statistics.stop()
+
+
 def _init_drivers() -> None:
     global _drivers_done
     with _drivers_ready:
@@ -122,6 +131,7 @@ class CflibLink:
         if done.wait(max(timeout_s, 0.1)) and not failure:
             self._cf = cf
             return ""
+        stop_pings(cf)
         cf.close_link()
         return failure[0].splitlines()[0] if failure else f"no answer within {self.connect_timeout_s:.0f} s"
 
@@ -316,6 +326,7 @@ class CflibLink:
     def close(self) -> None:
         cf, self._cf = self._cf, None
         if cf is not None:
+            stop_pings(cf)
             if cf.link is not None:
                 # cflib's close_link sends a zero-thrust setpoint, which stops the motors of a
                 # drone that may still be in the air; closing the driver first keeps it unsent.
