@@ -38,7 +38,9 @@ from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
 from llmdrone.actors.drone.cflink import CflibLink, stop_pings
+from llmdrone.actors.drone.link import LinkError
 from llmdrone.sim.crtp import FIRST_PORT, Packet, Port, UdpLink
+from tests.radio import Radio
 
 pytestmark = pytest.mark.integration
 
@@ -607,6 +609,32 @@ def test_the_drone_closes_its_link_once_cflibs_pings_have_stopped(router, site, 
         driver.close = close_watched
         link.close()
     assert pinging_at_close and not any(pinging_at_close)
+
+
+@pytest.mark.timeout(90)
+def test_a_reconnect_that_gets_no_answer_leaves_the_drone_in_the_air(router, site, tmp_path):
+    # cflib's close_link sends a zero-thrust setpoint, and the firmware stops the motors on it. A
+    # connect that got no answer closed its half-open link that way, so a drone found in the air
+    # after a lost link fell where it was, with its block: seen in the link-cut build.
+    port = free_udp_ports(1)
+    with sim_process(router, site, tmp_path / "sim.log", port), Radio(port) as radio:
+        link = CflibLink(f"udp://{HOST}:{radio.port}", tmp_path / "cache", connect_timeout_s=20)
+        bounded(30, "connecting the drone's link", link.connect)
+        try:
+            bounded(10, "taking off", lambda: link.takeoff(0.3, 1.5))
+            radio.deaf.set()
+            assert wait_for(lambda: not link.connected(), 3), "the link never counted as lost"
+            link.connect_timeout_s = 2
+            with pytest.raises(LinkError, match="no answer"):
+                bounded(10, "a connect that gets no answer", link.connect)
+            radio.deaf.clear()
+            link.connect_timeout_s = 20
+            bounded(30, "connecting again", link.connect)
+            state = link.state()
+            assert state.flying and state.position_m[2] > 0.2, f"the drone came down: {state}"
+            bounded(10, "landing", lambda: link.land(1.0))
+        finally:
+            link.close()
 
 
 @pytest.mark.timeout(60)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import io
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from tests.conftest import actor, free_endpoint, free_udp_port, llmdrone, llmdrone_up
+from tests.radio import Radio
 
 pytestmark = pytest.mark.integration
 
@@ -137,51 +137,6 @@ def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset
         assert truth.blocks_on_pad == result.final_cells, "vision sees what the sim holds"
     drone_log = (tmp_path / "logs" / "drone.log").read_text()
     assert "connected to the Crazyflie at udp://127.0.0.1:" in drone_log
-
-
-class Radio:
-    """A UDP relay between the drone and the sim's Crazyflie that a test can cut, as a radio
-    link drops when the drone flies out of range or the dongle is pulled."""
-
-    def __init__(self, sim_port: int) -> None:
-        self.sim = ("127.0.0.1", sim_port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.upstream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.upstream.settimeout(0.05)
-        self.client: tuple[str, int] | None = None
-        self.cut = threading.Event()
-        self.stopping = threading.Event()
-        self.threads = [threading.Thread(target=f, daemon=True) for f in (self._up, self._down)]
-        for t in self.threads:
-            t.start()
-
-    def _up(self) -> None:
-        while not self.stopping.is_set():
-            try:
-                data, self.client = self.sock.recvfrom(64)
-            except TimeoutError:
-                continue
-            if not self.cut.is_set():
-                self.upstream.sendto(data, self.sim)
-
-    def _down(self) -> None:
-        while not self.stopping.is_set():
-            try:
-                data = self.upstream.recv(64)
-            except (TimeoutError, ConnectionRefusedError):
-                continue
-            if not self.cut.is_set() and self.client is not None:
-                self.sock.sendto(data, self.client)
-
-    def close(self) -> None:
-        self.stopping.set()
-        for t in self.threads:
-            t.join(2)
-        self.sock.close()
-        self.upstream.close()
 
 
 @pytest.mark.timeout(300)

@@ -46,6 +46,17 @@ def stop_pings(cf: Any) -> None:
     cf.link_statistics.stop()
 
 
+def _close_leaving_motors(cf: Any) -> None:
+    """Closes a cflib link, open or half-open, and leaves the motors as they are.
+
+    cflib's close_link sends a zero-thrust setpoint, on which the firmware stops the motors: a
+    drone still in the air would fall. Closing the driver first leaves that setpoint unsent."""
+    stop_pings(cf)
+    if cf.link is not None:
+        cf.link.close()
+    cf.close_link()
+
+
 def _init_drivers() -> None:
     global _drivers_done
     with _drivers_ready:
@@ -131,8 +142,7 @@ class CflibLink:
         if done.wait(max(timeout_s, 0.1)) and not failure:
             self._cf = cf
             return ""
-        stop_pings(cf)
-        cf.close_link()
+        _close_leaving_motors(cf)
         return failure[0].splitlines()[0] if failure else f"no answer within {self.connect_timeout_s:.0f} s"
 
     def _preflight(self) -> None:
@@ -326,12 +336,7 @@ class CflibLink:
     def close(self) -> None:
         cf, self._cf = self._cf, None
         if cf is not None:
-            stop_pings(cf)
-            if cf.link is not None:
-                # cflib's close_link sends a zero-thrust setpoint, which stops the motors of a
-                # drone that may still be in the air; closing the driver first keeps it unsent.
-                cf.link.close()
-            cf.close_link()
+            _close_leaving_motors(cf)
         with self._data:
             self._latest, self._latest_at = {}, 0.0
             self._thrust.clear()
