@@ -19,6 +19,7 @@ from typing import IO
 
 import pytest
 
+from llmdrone.actors.drone.cflink import TELEMETRY
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
@@ -170,6 +171,8 @@ def test_a_link_cut_mid_flight_fails_the_action_cleanly_and_the_build_goes_on(ro
     assert "the link to the vehicle" in drone_log and "was lost" in drone_log
     assert "sending it again" in planner_log, "the planner sent the action again after the reconnect"
     assert result.ok, result.error
+    # Reconnected, cflib warns for each packet of the old link's log blocks, 100 a second.
+    assert drone_log.count("no LogEntry to handle") <= len(TELEMETRY), drone_log
 
 
 @pytest.mark.timeout(180)

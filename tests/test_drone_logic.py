@@ -4,8 +4,12 @@ it carries, retries, the supply, the battery, the geofence, its record and its r
 
 from __future__ import annotations
 
+import logging
+import time
+
 import pytest
 
+from llmdrone.actors.drone.cflink import RepeatFilter
 from llmdrone.actors.drone.mission import LINK_LOST, Drone
 from llmdrone.actors.drone.profile import PROFILES
 from llmdrone.actors.drone.record import FlightRecord
@@ -178,3 +182,28 @@ def test_a_vehicle_found_in_the_air_leaves_its_block_in_the_tray_and_lands(tmp_p
     tx, ty, _ = LAYOUT.tray_m
     assert any(p[:2] == (tx, ty) for p in points(link)), "it went to the tray"
     assert not link.held and not link.flying and link.calls[-1][0] == "land"
+
+
+def test_cflibs_warning_for_each_packet_of_an_unknown_log_block_is_let_through_once_a_window():
+    seen: list[str] = []
+    logger = logging.getLogger("test.repeat-filter")
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    handler = logging.Handler()
+    handler.emit = lambda record: seen.append(record.getMessage())  # type: ignore[method-assign]
+    logger.addHandler(handler)
+    logger.addFilter(RepeatFilter(0.2))
+    for _ in range(100):
+        for block in (1, 2):
+            logger.warning("Error no LogEntry to handle id=%d", block)
+    logger.info("Have successfully started logging for id=%d", 1)
+    logger.info("Have successfully started logging for id=%d", 1)
+    time.sleep(0.3)
+    logger.warning("Error no LogEntry to handle id=%d", 1)
+    assert seen == [
+        "Error no LogEntry to handle id=1",
+        "Error no LogEntry to handle id=2",
+        "Have successfully started logging for id=1",
+        "Have successfully started logging for id=1",
+        "Error no LogEntry to handle id=1",
+    ]

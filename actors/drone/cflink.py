@@ -9,6 +9,7 @@ driver is under it.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -57,6 +58,29 @@ def _close_leaving_motors(cf: Any) -> None:
     cf.close_link()
 
 
+class RepeatFilter(logging.Filter):
+    """Lets the same warning, with the same arguments, through once per window_s.
+
+    cflib warns for every packet of a log block it does not know. After a reconnect the vehicle
+    streams the old link's blocks, 50 times a second each, until cflib resets them: hundreds of
+    lines in the drone's log for one fact."""
+
+    def __init__(self, window_s: float) -> None:
+        super().__init__()
+        self.window_s = window_s
+        self._last: dict[tuple[str, tuple[object, ...]], float] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno != logging.WARNING:
+            return True
+        args = record.args if isinstance(record.args, tuple) else ()
+        key, now = (str(record.msg), args), time.monotonic()
+        if now - self._last.get(key, -math.inf) < self.window_s:
+            return False
+        self._last[key] = now
+        return True
+
+
 def _init_drivers() -> None:
     global _drivers_done
     with _drivers_ready:
@@ -64,6 +88,7 @@ def _init_drivers() -> None:
             import cflib.crtp
 
             cflib.crtp.init_drivers()
+            logging.getLogger("cflib.crazyflie.log").addFilter(RepeatFilter(60.0))
             _drivers_done = True
 
 
