@@ -190,7 +190,7 @@ def test_cflibs_warning_for_each_packet_of_an_unknown_log_block_is_let_through_o
     logger.setLevel(logging.INFO)
     logger.propagate = False
     handler = logging.Handler()
-    handler.emit = lambda record: seen.append(record.getMessage())  # type: ignore[method-assign]
+    handler.emit = lambda record: seen.append(record.getMessage())
     logger.addHandler(handler)
     logger.addFilter(RepeatFilter(0.2))
     for _ in range(100):
