@@ -18,10 +18,40 @@ import pytest
 import zenoh
 
 from llmdrone.actors.runtime import Actor, zenoh_config
+from tests import leftovers
 
 # Journals and flight records of the actors that tests start go to a folder of this run, never
 # the user's own state; every test uses a site of its own within it.
 os.environ.setdefault("LLMDRONE_STATE_DIR", str(Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))))
+
+
+LEFTOVERS_GRACE_S = 20.0
+"""How long a test's processes, sockets and namespaces may take to go once it has ended."""
+
+
+def _leaves_nothing(request: pytest.FixtureRequest) -> Iterator[None]:
+    before = leftovers.snapshot()
+    yield
+    left = leftovers.left_behind(before, LEFTOVERS_GRACE_S)
+    if left.processes or left.sockets or left.namespaces:
+        leftovers.clean_up(left)
+        pytest.fail(f"{request.node.nodeid} left these behind:\n{leftovers.describe(left)}", pytrace=False)
+
+
+@pytest.fixture(autouse=True)
+def leaves_nothing_behind(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A multi-process test stops every process it started, closes every port its processes
+    listen on and removes the network namespaces it made, or it fails."""
+    if request.node.get_closest_marker("integration") is None:
+        yield
+    else:
+        yield from _leaves_nothing(request)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def module_leaves_nothing_behind(request: pytest.FixtureRequest) -> Iterator[None]:
+    """The same for what a module's fixtures start for all of its tests."""
+    yield from _leaves_nothing(request)
 
 
 def free_udp_port() -> int:
@@ -109,6 +139,33 @@ def wait_until(predicate: Callable[[], object], timeout_s: float = 10.0, every_s
             return True
         time.sleep(every_s)
     return bool(predicate())
+
+
+ROUTE_TIMEOUT_S = 30.0
+"""A bound on how long a declaration takes to cross the router: seconds on a busy 2-core machine."""
+
+
+def wait_heard(publisher: Actor, key: str, timeout_s: float = ROUTE_TIMEOUT_S) -> None:
+    """Wait until the publisher's session knows of a subscriber of key, so that what it
+    publishes from now on reaches one. A subscription reaches the other sessions some time after
+    it is declared, through the router, and what is published before then is lost."""
+    probe = publisher.session.declare_publisher(key)
+    try:
+        # zenoh's stub calls matching_status a bool; it is a MatchingStatus, whose truth is always True
+        heard = wait_until(lambda: probe.matching_status.matching, timeout_s)  # type: ignore[attr-defined]
+    finally:
+        probe.undeclare()
+    assert heard, f"no subscriber of {key} reached {publisher.name}'s session in {timeout_s:g} s"
+
+
+def wait_served(client: Actor, key: str, timeout_s: float = ROUTE_TIMEOUT_S) -> None:
+    """Wait until the client's session knows of a queryable of key, so that a query reaches it."""
+    querier = client.session.declare_querier(key)
+    try:
+        served = wait_until(lambda: querier.matching_status.matching, timeout_s)  # type: ignore[attr-defined]
+    finally:
+        querier.undeclare()
+    assert served, f"no queryable of {key} reached {client.name}'s session in {timeout_s:g} s"
 
 
 @contextmanager

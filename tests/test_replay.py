@@ -19,7 +19,16 @@ from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
 from llmdrone.schemas import codec
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, free_endpoint, llmdrone, llmdrone_up, wait_until
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    free_endpoint,
+    llmdrone,
+    llmdrone_up,
+    wait_heard,
+    wait_until,
+)
+from tests.slowlink import SlowLink
 
 pytestmark = pytest.mark.integration
 
@@ -291,7 +300,16 @@ def test_compare_names_what_differs():
     assert lines[0].endswith("1 differ: DIFFERENT") and "(1, 1), (2, 1)" in lines[1]
 
 
-def test_pause_and_step(router, site):
+@pytest.mark.parametrize(
+    "delays",
+    [(0.0, 0.0), (1.5, 0.0), (0.0, 1.5)],
+    ids=["loopback", "slow-declarations", "slow-deliveries"],
+)
+def test_pause_and_step(router, site, delays):
+    """Paused, replay plays nothing; a step plays one message; resumed, the rest. Also where the
+    listener's link to the router holds everything back for 1.5 s (as a busy machine can), which
+    a wait of a fixed time for the subscription, or a look at what arrived after the listener
+    closed, gets wrong."""
     import threading
 
     from llmdrone.recorder.replay import Controls, Item, Options, play
@@ -309,17 +327,21 @@ def test_pause_and_step(router, site):
     ]
     controls = Controls()
     controls.paused.set()
-    with actor("cli", router, site) as listener, actor("replay", router, site) as player:
+    up_s, down_s = delays
+    with (
+        SlowLink(router, up_s=up_s, down_s=down_s) as link,
+        actor("cli", link.endpoint, site) as listener,
+        actor("replay", router, site) as player,
+    ):
         listener.subscribe_raw(k.PLANNER_PLAN.key(site), lambda s: got.append(s[1]))
-        time.sleep(0.5)
+        wait_heard(player, k.PLANNER_PLAN.key(site))
         worker = threading.Thread(target=play, args=(player, items, Options(), controls))
         worker.start()
-        time.sleep(0.5)
-        assert got == [], "nothing plays while paused"
+        assert not wait_until(lambda: got, up_s + down_s + 1.0), "nothing plays while paused"
         controls.steps.release()
-        assert wait_until(lambda: len(got) == 1, 5)
-        time.sleep(0.3)
-        assert len(got) == 1, "a step plays exactly one message"
+        assert wait_until(lambda: len(got) == 1, ROUTE_TIMEOUT_S)
+        assert not wait_until(lambda: len(got) > 1, down_s + 1.0), "a step plays exactly one message"
         controls.paused.clear()
-        worker.join(5)
-    assert wait_until(lambda: len(got) == 3, 5)
+        worker.join(ROUTE_TIMEOUT_S)
+        assert not worker.is_alive()
+        assert wait_until(lambda: len(got) == 3, ROUTE_TIMEOUT_S), "resumed, it plays the rest"
