@@ -23,11 +23,12 @@ from llmdrone import deployment
 from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.foxglove import bus_schema
 from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, read_messages, summary
+from llmdrone.recorder.recover import recover
 from llmdrone.recorder.replay import Options, load
 from llmdrone.recorder.report import load_build, write_report
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, actor_pid, free_endpoint, llmdrone, wait_until
+from tests.conftest import ROUTE_TIMEOUT_S, actor, actor_pid, free_endpoint, llmdrone, wait_heard, wait_until
 from tests.foxglove_client import protobuf_type
 
 PLAN0 = m.Plan(build_id="b1", revision=0, title="bar", grid=4, new=[(0, 1), (1, 1)], existing_used=[])
@@ -58,6 +59,16 @@ RESULT = m.BuildResult(
 )
 
 
+def recorded_so_far(path: Path, scratch: Path) -> list[m.Message]:
+    """What a running recorder has written: it closes a chunk every half second, and recover()
+    reads every complete one of a file not yet finished."""
+    if not path.exists():
+        return []
+    copy = scratch / f"so-far-{path.name}"
+    recover(path, copy)
+    return [msg for _, msg, _ in read_messages(copy)]
+
+
 @contextmanager
 def recorder_process(path: Path, router: str, site: str) -> Iterator[None]:
     """`llmdrone record` in a process of its own, stopped with SIGTERM, as a service manager would."""
@@ -75,9 +86,17 @@ def recorder_process(path: Path, router: str, site: str) -> Iterator[None]:
 @pytest.mark.integration
 def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_path):
     path = tmp_path / "rec.mcap"
-    with recorder_process(path, router, site), actor("planner", router, site) as planner:
+    warnings: list[m.LogMessage] = []
+    undeclared = f"llmdrone/{site}/planner/undeclared"
+    with (
+        recorder_process(path, router, site),
+        actor("planner", router, site) as planner,
+        actor("cli", router, site) as cli,
+    ):
+        cli.subscribe(keys.LOGS["recorder"], lambda log: log.level == "warning" and warnings.append(log))
         assert planner.wait_for(["recorder"], 60) == []
-        time.sleep(0.5)
+        for key in (keys.PLANNER_PLAN.key(site), keys.PLANNER_RESULT.key(site), undeclared):
+            wait_heard(planner, key)
         for msg, topic in (
             (PLAN0, keys.PLANNER_PLAN),
             (PLAN1, keys.PLANNER_PLAN),
@@ -85,8 +104,10 @@ def test_record_writes_every_message_and_closes_on_sigterm(router, site, tmp_pat
         ):
             planner.publish(topic, msg)
         planner.publish_bytes(keys.PLANNER_PLAN.key(site), b"garbage")
-        planner.publish_bytes(f"llmdrone/{site}/planner/undeclared", b"x")
-        time.sleep(1.0)
+        planner.publish_bytes(undeclared, b"x")
+        # The recorder takes samples in the order they were published: once it has said what it
+        # makes of the last, it has written the rest.
+        assert wait_until(lambda: any(undeclared in w.text for w in warnings), ROUTE_TIMEOUT_S)
     recorded = [(k, msg) for k, msg, _ in read_messages(path)]
     assert (keys.PLANNER_PLAN.key(site), PLAN0) in recorded
     assert (keys.PLANNER_RESULT.key(site), RESULT) in recorded
@@ -133,11 +154,13 @@ def test_each_frame_is_stored_once_as_an_image_foxglove_shows_and_reads_back_exa
     sent = frames_of(("left", "right"), 10)
     with recorder_process(path, router, site), actor("camera", router, site) as camera:
         assert camera.wait_for(["recorder"], 60) == []
-        time.sleep(0.5)
+        wait_heard(camera, keys.CAMERA_FRAME.key(site))
         for frame in sent:
             camera.publish(keys.CAMERA_FRAME, frame)
             time.sleep(1 / 30)  # at a camera's pace: frames are published on a key that may drop
-        time.sleep(1.0)
+        assert wait_until(
+            lambda: sum(isinstance(x, m.Frame) for x in recorded_so_far(path, tmp_path)) == len(sent), 30
+        )
 
     recorded = [(key, msg) for key, msg, _ in read_messages(path) if isinstance(msg, m.Frame)]
     assert {key for key, _ in recorded} == {keys.CAMERA_FRAME.key(site)}
@@ -330,6 +353,9 @@ def test_a_recorder_restarted_under_a_sites_access_control_gets_back_what_publis
     try:
         with Actor("planner", config, site) as planner:
             assert planner.wait_for(["recorder"], 60) == [], (tmp_path / "up.log").read_text()
+            # Its token comes before its file: killed before it opens one, the next would take
+            # build.mcap, not build_1.mcap.
+            assert wait_until(path.exists, 30)
             planner.publish(keys.PLANNER_PLAN, PLAN0)
             first = actor_pid("recorder", site)
             assert first is not None
@@ -337,7 +363,7 @@ def test_a_recorder_restarted_under_a_sites_access_control_gets_back_what_publis
             assert wait_until(lambda: actor_pid("recorder", site) not in (None, first), 30)
             assert wait_until(lambda: (tmp_path / "build_1.mcap").exists(), 30)
             assert planner.wait_for(["recorder"], 30) == []
-            time.sleep(3)
+            assert wait_until(lambda: PLAN0 in recorded_so_far(tmp_path / "build_1.mcap", tmp_path), 30)
     finally:
         up.send_signal(signal.SIGINT)
         up.wait(60)

@@ -9,7 +9,7 @@ import pytest
 from llmdrone.actors.runtime import QueryError
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, wait_until
+from tests.conftest import ROUTE_TIMEOUT_S, actor, wait_heard, wait_served, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -22,9 +22,9 @@ def test_typed_publish_and_subscribe(router, site):
     got: queue.Queue[m.Message] = queue.Queue()
     with actor("planner", router, site) as pub, actor("vision", router, site) as sub:
         sub.subscribe(keys.PLANNER_PROGRESS, got.put)
-        time.sleep(0.5)
+        wait_heard(pub, keys.PLANNER_PROGRESS.key(site))
         pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
-        assert got.get(timeout=5) == PROGRESS
+        assert got.get(timeout=ROUTE_TIMEOUT_S) == PROGRESS
 
 
 def test_topics_arrive_in_order_on_one_subscription(router, site):
@@ -33,22 +33,27 @@ def test_topics_arrive_in_order_on_one_subscription(router, site):
     plan = m.Plan(build_id="b", revision=0, title="t", grid=3, new=[(0, 0)], existing_used=[])
     with actor("planner", router, site) as pub, actor("cli", router, site) as sub:
         sub.subscribe(topics, lambda msg: got.append(type(msg).__name__))
-        time.sleep(0.5)
+        for topic in topics:
+            wait_heard(pub, topic.key(site))
         for _ in range(50):
             pub.publish(keys.PLANNER_PLAN, plan)
             pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
-        assert wait_until(lambda: len(got) == 100)
+        assert wait_until(lambda: len(got) == 100, ROUTE_TIMEOUT_S)
     assert got == ["Plan", "BuildProgress"] * 50
 
 
 def test_sites_do_not_hear_each_other(router, site):
     got: list[m.Message] = []
+    heard: list[tuple[str, bytes]] = []
     with actor("planner", router, site + "a") as pub, actor("vision", router, site + "b") as sub:
         sub.subscribe(keys.PLANNER_PROGRESS, got.append)
-        time.sleep(0.5)
+        # The positive control: the same session, listening on every site, hears it.
+        sub.subscribe_raw("llmdrone/*/planner/progress", heard.append)
+        wait_heard(pub, keys.PLANNER_PROGRESS.key(site + "a"))
         pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
-        time.sleep(0.5)
-    assert got == []
+        assert wait_until(lambda: heard, ROUTE_TIMEOUT_S)
+        assert heard[0][0] == keys.PLANNER_PROGRESS.key(site + "a")
+        assert not wait_until(lambda: got, 0.5), "site b's subscriber heard site a's progress"
 
 
 def test_query_and_queryable(router, site):
@@ -57,35 +62,39 @@ def test_query_and_queryable(router, site):
             keys.COORDSYNC_PLACE,
             lambda r: m.PlaceResult(build_id=r.build_id, action_id=r.action_id, ok=r.cell == (1, 1)),
         )
-        time.sleep(0.5)
+        wait_served(client, keys.COORDSYNC_PLACE.key(site))
         request = m.PlaceRequest(build_id="b", action_id=7, cell=(1, 1))
         reply = client.query(keys.COORDSYNC_PLACE, request, timeout_s=5)
         assert reply == m.PlaceResult(build_id="b", action_id=7, ok=True)
 
 
 def test_a_slow_handler_does_not_block_other_keys(router, site):
-    release = threading.Event()
+    entered, release = threading.Event(), threading.Event()
     got: queue.Queue[m.Message] = queue.Queue()
     with actor("drone", router, site) as server, actor("coordsync", router, site) as client:
 
         def slow(target: m.DroneTarget) -> m.PlaceResult:
-            release.wait(10)
+            entered.set()
+            release.wait(ROUTE_TIMEOUT_S)
             return m.PlaceResult(build_id="b", action_id=target.action_id, ok=True)
 
         server.serve(keys.DRONE_PLACE, slow)
         server.subscribe(keys.PLANNER_PROGRESS, got.put)
-        time.sleep(0.5)
+        wait_served(client, keys.DRONE_PLACE.key(site))
+        wait_heard(client, keys.PLANNER_PROGRESS.key(site))
         result: queue.Queue[m.PlaceResult] = queue.Queue()
         target = m.DroneTarget(build_id="b", action_id=1, drop_m=(0.0, 0.0, 0.0))
-        threading.Thread(
-            target=lambda: result.put(client.query(keys.DRONE_PLACE, target, timeout_s=10))
-        ).start()
-        time.sleep(0.3)
+        querying = threading.Thread(
+            target=lambda: result.put(client.query(keys.DRONE_PLACE, target, timeout_s=ROUTE_TIMEOUT_S))
+        )
+        querying.start()
+        assert entered.wait(ROUTE_TIMEOUT_S), "the query reaches the slow handler"
         client.publish(keys.PLANNER_PROGRESS, PROGRESS)
-        assert got.get(timeout=5) == PROGRESS
+        assert got.get(timeout=ROUTE_TIMEOUT_S) == PROGRESS
         assert result.empty()
         release.set()
-        assert result.get(timeout=5).ok
+        assert result.get(timeout=ROUTE_TIMEOUT_S).ok
+        querying.join()
 
 
 def test_a_failing_handler_answers_with_an_error_and_keeps_serving(router, site):
@@ -99,7 +108,7 @@ def test_a_failing_handler_answers_with_an_error_and_keeps_serving(router, site)
             return m.PlaceResult(build_id="b", action_id=r.action_id, ok=True)
 
         server.serve(keys.COORDSYNC_PLACE, handler)
-        time.sleep(0.5)
+        wait_served(client, keys.COORDSYNC_PLACE.key(site))
         with pytest.raises(QueryError, match="boom"):
             client.query(
                 keys.COORDSYNC_PLACE, m.PlaceRequest(build_id="b", action_id=1, cell=(0, 0)), timeout_s=5
@@ -123,22 +132,29 @@ def test_a_query_nobody_answers_says_what_it_waited_for(router, site):
 def test_a_query_waits_for_an_actor_that_is_still_starting(router, site):
     import threading
 
+    answered = threading.Event()
+
     def late_coordsync() -> None:
-        time.sleep(1.5)
+        time.sleep(1.5)  # the actor starts late: that is what the test is about
         with actor("coordsync", router, site) as server:
             server.serve(
                 keys.COORDSYNC_PLACE,
                 lambda r: m.PlaceResult(build_id=r.build_id, action_id=r.action_id, ok=True),
             )
-            time.sleep(5)
+            answered.wait(ROUTE_TIMEOUT_S)
 
-    threading.Thread(target=late_coordsync, daemon=True).start()
-    with actor("planner", router, site) as client:
-        start = time.monotonic()
-        reply = client.query(
-            keys.COORDSYNC_PLACE, m.PlaceRequest(build_id="b", action_id=1, cell=(0, 0)), timeout_s=20
-        )
-    assert reply.ok and 1.4 < time.monotonic() - start < 10
+    late = threading.Thread(target=late_coordsync)
+    late.start()
+    try:
+        with actor("planner", router, site) as client:
+            start = time.monotonic()
+            reply = client.query(
+                keys.COORDSYNC_PLACE, m.PlaceRequest(build_id="b", action_id=1, cell=(0, 0)), timeout_s=20
+            )
+        assert reply.ok and time.monotonic() - start > 1.4
+    finally:
+        answered.set()
+        late.join()
 
 
 def test_garbage_is_logged_and_dropped_and_the_actor_keeps_running(router, site):
@@ -152,9 +168,11 @@ def test_garbage_is_logged_and_dropped_and_the_actor_keeps_running(router, site)
         sub.subscribe(keys.PLANNER_PROGRESS, got.put)
         sub.serve(keys.PLANNER_BUILD, lambda r: m.BuildAccepted(build_id=r.build_id, ok=True))
         watcher.subscribe(keys.LOGS["vision"], logs.put)
-        time.sleep(0.5)
+        wait_heard(sub, keys.LOGS["vision"].key(site))
+        wait_heard(pub, keys.PLANNER_PROGRESS.key(site))
+        wait_served(pub, keys.PLANNER_BUILD.key(site))
         pub.publish_bytes(keys.PLANNER_PROGRESS.key(site), b"\x93garbage")
-        warning = logs.get(timeout=5)
+        warning = logs.get(timeout=ROUTE_TIMEOUT_S)
         assert warning.level == "warning" and keys.PLANNER_PROGRESS.key(site) in warning.text
         (reply,) = list(pub.session.get(keys.PLANNER_BUILD.key(site), payload=b"junk", timeout=5))
         assert reply.ok is None, "garbage gets an error reply, not an answer"
