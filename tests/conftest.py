@@ -13,11 +13,15 @@ import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
 
 from llmdrone.actors.runtime import Actor, zenoh_config
+from llmdrone.recorder.mcapfile import read_messages
+from llmdrone.recorder.recover import recover
+from llmdrone.schemas.messages import Message
 from tests import leftovers
 
 # Journals and flight records of the actors that tests start go to a folder of this run, never
@@ -145,27 +149,47 @@ ROUTE_TIMEOUT_S = 30.0
 """A bound on how long a declaration takes to cross the router: seconds on a busy 2-core machine."""
 
 
+def _wait_matching(entity: Any, what: str, timeout_s: float) -> None:
+    try:
+        # zenoh's stub calls matching_status a bool; it is a MatchingStatus, whose truth is always True
+        matched = wait_until(lambda: entity.matching_status.matching, timeout_s)
+    finally:
+        entity.undeclare()
+    assert matched, f"{what} in {timeout_s:g} s"
+
+
 def wait_heard(publisher: Actor, key: str, timeout_s: float = ROUTE_TIMEOUT_S) -> None:
     """Wait until the publisher's session knows of a subscriber of key, so that what it
     publishes from now on reaches one. A subscription reaches the other sessions some time after
     it is declared, through the router, and what is published before then is lost."""
     probe = publisher.session.declare_publisher(key)
-    try:
-        # zenoh's stub calls matching_status a bool; it is a MatchingStatus, whose truth is always True
-        heard = wait_until(lambda: probe.matching_status.matching, timeout_s)  # type: ignore[attr-defined]
-    finally:
-        probe.undeclare()
-    assert heard, f"no subscriber of {key} reached {publisher.name}'s session in {timeout_s:g} s"
+    _wait_matching(probe, f"no subscriber of {key} reached {publisher.name}'s session", timeout_s)
+
+
+def wait_routed(endpoint: str, key: str, timeout_s: float = ROUTE_TIMEOUT_S) -> None:
+    """Wait until the router at endpoint knows of a subscriber of key (a fresh client's publisher
+    matches once the router has told it). A client sends what it publishes to its router, which
+    routes it on, so that what a process started from then on publishes is heard."""
+    with zenoh.open(zenoh_config(connect=[endpoint])) as session:
+        _wait_matching(
+            session.declare_publisher(key), f"no subscriber of {key} reached {endpoint}", timeout_s
+        )
 
 
 def wait_served(client: Actor, key: str, timeout_s: float = ROUTE_TIMEOUT_S) -> None:
     """Wait until the client's session knows of a queryable of key, so that a query reaches it."""
     querier = client.session.declare_querier(key)
-    try:
-        served = wait_until(lambda: querier.matching_status.matching, timeout_s)  # type: ignore[attr-defined]
-    finally:
-        querier.undeclare()
-    assert served, f"no queryable of {key} reached {client.name}'s session in {timeout_s:g} s"
+    _wait_matching(querier, f"no queryable of {key} reached {client.name}'s session", timeout_s)
+
+
+def recorded_so_far(path: Path, scratch: Path) -> list[Message]:
+    """What a running recorder has written: it closes a chunk every half second, and recover()
+    reads every complete one of a file not yet finished."""
+    if not path.exists():
+        return []
+    copy = scratch / f"so-far-{path.name}"
+    recover(path, copy)
+    return [msg for _, msg, _ in read_messages(copy)]
 
 
 @contextmanager

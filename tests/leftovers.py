@@ -13,6 +13,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from tests.netns import NAMESPACE_PREFIX
+
 _PROC = Path("/proc")
 _TCP_LISTEN = "0A"
 
@@ -24,6 +26,7 @@ class Snapshot:
     sockets: frozenset[str]
     """Listening TCP sockets and bound UDP sockets of this process and its descendants."""
     namespaces: frozenset[str]
+    """Network namespaces of this test run (tests/netns.py), never another's."""
 
 
 def _stat(pid: int) -> tuple[str, int] | None:
@@ -102,7 +105,8 @@ def _namespaces() -> frozenset[str]:
     if shutil.which("ip") is None:
         return frozenset()
     done = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False)
-    return frozenset(line.split()[0] for line in done.stdout.splitlines() if line.strip())
+    names = (line.split()[0] for line in done.stdout.splitlines() if line.strip())
+    return frozenset(n for n in names if n.startswith(NAMESPACE_PREFIX))
 
 
 def snapshot() -> Snapshot:

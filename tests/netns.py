@@ -18,6 +18,9 @@ from typing import IO
 import pytest
 
 SUBNET = "10.231.0"
+NAMESPACE_PREFIX = f"ld{os.getpid()}-"
+"""Every namespace this test run makes starts so, and no other run's does: what a run checks
+for and removes is its own, even with another run on the same machine."""
 
 
 def available() -> str:
@@ -50,8 +53,8 @@ class Hosts:
     def __init__(self, names: list[str], log_dir: Path) -> None:
         self.tag = uuid.uuid4().hex[:4]
         self.names = names
-        self.switch = f"ld{self.tag}sw"
-        self.ns = {name: f"ld{self.tag}h{i}" for i, name in enumerate(names)}
+        self.switch = f"{NAMESPACE_PREFIX}{self.tag}sw"
+        self.ns = {name: f"{NAMESPACE_PREFIX}{self.tag}h{i}" for i, name in enumerate(names)}
         self.address = {name: f"{SUBNET}.{i + 1}" for i, name in enumerate(names)}
         self.log_dir = log_dir
         self.processes: list[tuple[subprocess.Popen[bytes], IO[bytes]]] = []

@@ -19,10 +19,11 @@ import pytest
 from llmdrone.actors.camera.actor import Streamer
 from llmdrone.actors.camera.calibration import Calibration
 from llmdrone.actors.camera.source import Reopener, Source, kind_of
+from llmdrone.actors.runtime import Actor
 from llmdrone.actors.vision.pad import decode_jpeg
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, llmdrone
+from tests.conftest import ROUTE_TIMEOUT_S, actor, llmdrone, wait_routed
 from tests.synthetic_camera import MjpegServer
 
 
@@ -215,10 +216,16 @@ def test_a_reopener_stops_when_told():
 class Watch:
     """What a camera actor publishes: frames, CameraInfo and its log lines, each in a queue."""
 
-    def __init__(self) -> None:
+    def __init__(self, bus: Actor) -> None:
+        self.bus = bus
         self.frames: queue.Queue[m.Frame] = queue.Queue()
         self.infos: queue.Queue[m.CameraInfo] = queue.Queue()
         self.logs: queue.Queue[m.LogMessage] = queue.Queue()
+
+    def answers(self) -> bool:
+        """The camera still runs and answers its health query, whatever its source is doing."""
+        health = self.bus.query(keys.HEALTH["camera"], m.HealthRequest(), timeout_s=ROUTE_TIMEOUT_S)
+        return health.actor == "camera"
 
     def log_until(self, text: str, timeout: float = 20) -> m.LogMessage:
         deadline = time.monotonic() + timeout
@@ -242,12 +249,13 @@ class Watch:
 @contextmanager
 def camera(router: str, site: str, *options: str) -> Iterator[tuple[subprocess.Popen[bytes], Watch]]:
     """A camera actor with the options, and what it publishes; stopped as `up` stops it."""
-    watch = Watch()
     with actor("vision", router, site) as watcher:
-        watcher.subscribe(keys.CAMERA_FRAME, watch.frames.put)
-        watcher.subscribe(keys.CAMERA_INFO, watch.infos.put)
-        watcher.subscribe(keys.LOGS["camera"], watch.logs.put)
-        time.sleep(0.3)  # the subscriptions reach the router before the camera's first words
+        watch = Watch(watcher)
+        topics = (keys.CAMERA_FRAME, keys.CAMERA_INFO, keys.LOGS["camera"])
+        for topic, queue_ in zip(topics, (watch.frames, watch.infos, watch.logs), strict=True):
+            watcher.subscribe(topic, queue_.put)
+        for topic in topics:  # before the camera's first words
+            wait_routed(router, topic.key(site))
         command = [
             sys.executable,
             "-m",
@@ -374,8 +382,7 @@ def test_a_stream_that_comes_and_goes_is_said_and_retried(router, site):
         with camera(router, site, *options) as (process, watch):
             refused = watch.log_until(f"cannot open stream {server.url}", timeout=60)
             assert refused.level == "error" and "retrying every 0.5 s" in refused.text
-            time.sleep(1.5)
-            assert process.poll() is None and watch.frames.empty()
+            assert watch.answers() and process.poll() is None and watch.frames.empty()
             server.start()
             assert watch.log_until("is back").level == "info"
             first = watch.fresh_frame()
@@ -383,8 +390,7 @@ def test_a_stream_that_comes_and_goes_is_said_and_retried(router, site):
             server.stop()
             lost = watch.log_until(f"stream {server.url} stopped giving frames")
             assert lost.level == "error"
-            time.sleep(1.5)
-            assert process.poll() is None
+            assert watch.answers() and process.poll() is None
             server.start()
             watch.log_until("is back")
             assert watch.fresh_frame().seq > first.seq
@@ -407,8 +413,7 @@ def test_a_looping_video_that_vanishes_is_waited_for(router, site, tmp_path):
         video.rename(tmp_path / "away.avi")
         gone = watch.log_until("can no longer be opened")
         assert gone.level == "error" and f"video {video}" in gone.text
-        time.sleep(1.0)
-        assert process.poll() is None
+        assert watch.answers() and process.poll() is None
         (tmp_path / "away.avi").rename(video)
         watch.log_until("is back")
         watch.fresh_frame()

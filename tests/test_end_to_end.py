@@ -1,8 +1,7 @@
 """Every actor as its own process over Zenoh on loopback, building a design in the sim."""
 
 import io
-import queue
-import time
+from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
@@ -14,13 +13,23 @@ from llmdrone.recorder.mcapfile import read_messages
 from llmdrone.recorder.report import load_build
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, free_endpoint, free_udp_port, llmdrone, llmdrone_up
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    free_endpoint,
+    free_udp_port,
+    llmdrone,
+    llmdrone_up,
+    recorded_so_far,
+    wait_until,
+)
 
 pytestmark = pytest.mark.integration
 
 GARBAGE = b"\xc1 not msgpack"
 LISTENERS = ("vision", "planner", "coordsync", "drone", "sim", "recorder")
 """Actors that receive at least one key, and so must survive garbage on it."""
+GARBAGE_ROUNDS = 12
 
 
 def put_garbage_on_every_key(cli, site: str) -> None:
@@ -36,21 +45,37 @@ def put_garbage_on_every_key(cli, site: str) -> None:
         assert b"not a valid" in errors[0].payload.to_bytes()
 
 
+def recorded_results(mcap: Path, scratch: Path) -> int:
+    return sum(isinstance(msg, m.BuildResult) for msg in recorded_so_far(mcap, scratch))
+
+
 @pytest.mark.timeout(240)
 def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
     endpoint = free_endpoint()
     mcap = tmp_path / "build.mcap"
     args = ("--grid", "4", "--misplace", "1", "--misplace-by", "0,1", "--record", str(mcap))
-    warnings: queue.Queue[m.LogMessage] = queue.Queue()
+    complaints: dict[str, list[str]] = {}
     truth: list[m.SimTruth] = []
+
+    def complain(log: m.LogMessage) -> None:
+        if log.level == "warning":
+            complaints.setdefault(log.actor, []).append(log.text)
+
+    def silent() -> list[str]:
+        return [a for a in LISTENERS if not any("not a valid" in t for t in complaints.get(a, []))]
+
     with llmdrone_up(endpoint, site, tmp_path / "logs", *args) as up, actor("cli", endpoint, site) as cli:
         assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
-        cli.subscribe(
-            [keys.LOGS[a] for a in LISTENERS], lambda log: log.level == "warning" and warnings.put(log)
-        )
+        cli.subscribe([keys.LOGS[a] for a in LISTENERS], complain)
         cli.subscribe(keys.SIM_TRUTH, truth.append)
-        time.sleep(1.0)
-        put_garbage_on_every_key(cli, site)
+        # Garbage sent before an actor's subscription has crossed the router never reaches it,
+        # and its warning is lost until the cli's own subscription has: send until each says so.
+        for _ in range(GARBAGE_ROUNDS):
+            put_garbage_on_every_key(cli, site)
+            if wait_until(lambda: not silent(), 5):
+                break
+        assert not silent(), f"{silent()} said nothing of the garbage: {complaints}"
+        assert up.poll() is None, "garbage stopped llmdrone up"
 
         out = io.StringIO()
         result = follow_build(cli, "a 3 by 1 rectangle", 4, out=out, timeout_s=180)
@@ -58,14 +83,10 @@ def test_build_with_a_misplacement_replans_and_records(tmp_path, site):
         second_plans: list[m.Plan] = []
         cli.subscribe(keys.PLANNER_PLAN, second_plans.append)
         second = follow_build(cli, "a 1 by 1 square at (3, 3)", 4, out=io.StringIO(), timeout_s=120)
-        time.sleep(1.0)
-
-    complaints: dict[str, list[str]] = {}
-    while not warnings.empty():
-        log = warnings.get()
-        complaints.setdefault(log.actor, []).append(log.text)
-    for name in LISTENERS:
-        assert any("not a valid" in text for text in complaints.get(name, [])), f"{name} said nothing"
+        assert wait_until(lambda: truth and (3, 3) in truth[-1].blocks_on_pad, ROUTE_TIMEOUT_S)
+        assert wait_until(lambda: recorded_results(mcap, tmp_path) == 2, ROUTE_TIMEOUT_S), (
+            "the recorder has both builds' results"
+        )
 
     assert result.ok, result.error
     assert result.misplaced == 1 and result.replans >= 1

@@ -23,12 +23,20 @@ from llmdrone import deployment
 from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.foxglove import bus_schema
 from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, read_messages, summary
-from llmdrone.recorder.recover import recover
 from llmdrone.recorder.replay import Options, load
 from llmdrone.recorder.report import load_build, write_report
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
-from tests.conftest import ROUTE_TIMEOUT_S, actor, actor_pid, free_endpoint, llmdrone, wait_heard, wait_until
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    actor_pid,
+    free_endpoint,
+    llmdrone,
+    recorded_so_far,
+    wait_heard,
+    wait_until,
+)
 from tests.foxglove_client import protobuf_type
 
 PLAN0 = m.Plan(build_id="b1", revision=0, title="bar", grid=4, new=[(0, 1), (1, 1)], existing_used=[])
@@ -57,16 +65,6 @@ RESULT = m.BuildResult(
     iou_final=1.0,
     elapsed_s=9.0,
 )
-
-
-def recorded_so_far(path: Path, scratch: Path) -> list[m.Message]:
-    """What a running recorder has written: it closes a chunk every half second, and recover()
-    reads every complete one of a file not yet finished."""
-    if not path.exists():
-        return []
-    copy = scratch / f"so-far-{path.name}"
-    recover(path, copy)
-    return [msg for _, msg, _ in read_messages(copy)]
 
 
 @contextmanager

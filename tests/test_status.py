@@ -22,7 +22,16 @@ from llmdrone import deployment
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.status import Place, Silent, Status, duration, judge, table
-from tests.conftest import actor, actor_pid, free_endpoint, free_udp_port, llmdrone, llmdrone_up
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    actor_pid,
+    free_endpoint,
+    free_udp_port,
+    llmdrone,
+    llmdrone_up,
+    wait_heard,
+)
 
 WATCH_S = 60.0
 
@@ -106,17 +115,19 @@ def test_an_actor_says_how_it_is_and_the_question_is_not_traced(router, site, mo
     with actor("vision", router, site) as vision, actor("cli", router, site) as cli:
         vision.serve(keys.VISION_SCENE, lambda r: m.SceneState(stamp_ns=r.stamp_ns, pad_found=False))
         cli.subscribe(keys.TRACES["vision"], traces.put)
-        time.sleep(0.5)
-        first = cli.query(keys.HEALTH["vision"], m.HealthRequest(), timeout_s=5)
+        wait_heard(vision, keys.TRACES["vision"].key(site))
+        first = cli.query(keys.HEALTH["vision"], m.HealthRequest(), timeout_s=ROUTE_TIMEOUT_S)
         assert (first.actor, first.host, first.pid, first.restarts) == ("vision", "gpu", os.getpid(), 2)
         assert first.last_problem is None and first.version == metadata.version("llmdrone")
         vision.log("warning", "the pad is out of view")
         vision.log("info", "ready")
-        later = cli.query(keys.HEALTH["vision"], m.HealthRequest(), timeout_s=5)
+        later = cli.query(keys.HEALTH["vision"], m.HealthRequest(), timeout_s=ROUTE_TIMEOUT_S)
         assert later.last_problem is not None and later.last_problem.text == "the pad is out of view"
         assert later.uptime_s > first.uptime_s
-        cli.query(keys.VISION_SCENE, m.SceneRequest(stamp_ns=1), timeout_s=5)
-        assert traces.get(timeout=5).key == keys.VISION_SCENE.key(site), "health questions leave no trace"
+        cli.query(keys.VISION_SCENE, m.SceneRequest(stamp_ns=1), timeout_s=ROUTE_TIMEOUT_S)
+        assert traces.get(timeout=ROUTE_TIMEOUT_S).key == keys.VISION_SCENE.key(site), (
+            "health questions leave no trace"
+        )
 
 
 # --- the command against running deployments ------------------------------------------------------
