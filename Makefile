@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 INSTALLED_TRAIN := $(VENV)/.installed-train
 
-.PHONY: demo test test-fast lint typecheck format bench clean
+.PHONY: demo test test-fast test-stress test-random lint typecheck format bench clean
 
 $(INSTALLED): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "make: needs Python 3.11, 3.12 or 3.13 on PATH (or PYTHON=...)"; exit 2; }
@@ -34,6 +34,16 @@ test: lint typecheck $(INSTALLED_TRAIN)
 # Unit tests only, on the in-memory bus and fakes: under 30 s.
 test-fast: $(INSTALLED)
 	$(BIN)/pytest -m "not integration and not live"
+
+# The integration tests with both cores kept busy by tools/busy.py: what passes only on an idle
+# machine fails here.
+test-stress: $(INSTALLED_TRAIN)
+	$(BIN)/python tools/busy.py -- $(BIN)/pytest -m integration
+
+# Every test in a shuffled order (pytest-randomly; it prints the seed, and `-p randomly
+# -p no:cacheprovider --randomly-seed=N` repeats it): what passes only after another test fails here.
+test-random: $(INSTALLED_TRAIN)
+	$(BIN)/pytest -p randomly
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .

@@ -251,10 +251,10 @@ def camera(router: str, site: str, *options: str) -> Iterator[tuple[subprocess.P
     """A camera actor with the options, and what it publishes; stopped as `up` stops it."""
     with actor("vision", router, site) as watcher:
         watch = Watch(watcher)
-        topics = (keys.CAMERA_FRAME, keys.CAMERA_INFO, keys.LOGS["camera"])
-        for topic, queue_ in zip(topics, (watch.frames, watch.infos, watch.logs), strict=True):
-            watcher.subscribe(topic, queue_.put)
-        for topic in topics:  # before the camera's first words
+        watcher.subscribe(keys.CAMERA_FRAME, watch.frames.put)
+        watcher.subscribe(keys.CAMERA_INFO, watch.infos.put)
+        watcher.subscribe(keys.LOGS["camera"], watch.logs.put)
+        for topic in (keys.CAMERA_FRAME, keys.CAMERA_INFO, keys.LOGS["camera"]):  # before its first words
             wait_routed(router, topic.key(site))
         command = [
             sys.executable,

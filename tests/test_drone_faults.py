@@ -23,7 +23,15 @@ from llmdrone.actors.drone.cflink import TELEMETRY
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, free_endpoint, free_udp_port, llmdrone, llmdrone_up
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    free_endpoint,
+    free_udp_port,
+    llmdrone,
+    llmdrone_up,
+    wait_until,
+)
 from tests.radio import Radio
 
 pytestmark = pytest.mark.integration
@@ -107,10 +115,7 @@ def last_truth(router: str, site: str) -> m.SimTruth:
     got: list[m.SimTruth] = []
     with actor("probe", router, site) as probe:
         probe.subscribe(keys.SIM_TRUTH, got.append)
-        deadline = time.monotonic() + 5
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.1)
-    assert got, "the sim publishes its truth"
+        assert wait_until(lambda: got, ROUTE_TIMEOUT_S), "the sim publishes its truth"
     return got[-1]
 
 
@@ -154,7 +159,7 @@ def test_a_link_cut_mid_flight_fails_the_action_cleanly_and_the_build_goes_on(ro
 
             def cut_once() -> None:
                 if flying.wait(120):
-                    time.sleep(1.0)
+                    time.sleep(1.0)  # the scenario: a second into the flight, the link is gone for 3 s
                     radio.cut.set()
                     time.sleep(3.0)
                     radio.cut.clear()

@@ -17,7 +17,7 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
-from llmdrone.schemas import codec
+from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import (
     ROUTE_TIMEOUT_S,
@@ -25,7 +25,9 @@ from tests.conftest import (
     free_endpoint,
     llmdrone,
     llmdrone_up,
+    recorded_so_far,
     wait_heard,
+    wait_routed,
     wait_until,
 )
 from tests.slowlink import SlowLink
@@ -59,9 +61,12 @@ def recorded(tmp_path_factory):
     with llmdrone_up(endpoint, site, tmp / "logs", *args), actor("cli", endpoint, site) as cli:
         assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
         cli.subscribe_raw(f"llmdrone/{site}/**", wire.append)
-        time.sleep(1.0)
+        wait_routed(endpoint, keys.PLANNER_PLAN.key(site))
         result = follow_build(cli, "a 3 by 1 rectangle", 4, timeout_s=180)
-        time.sleep(1.0)
+        assert wait_until(lambda: by_key(wire, "planner/result"), ROUTE_TIMEOUT_S)
+        assert wait_until(
+            lambda: any(isinstance(msg, m.BuildResult) for msg in recorded_so_far(path, tmp)), ROUTE_TIMEOUT_S
+        ), "the recorder has the build's result"
     assert result.ok and result.replans == 1
     return path, wire, result
 
@@ -77,12 +82,14 @@ def test_replay_at_10x_is_byte_faithful(recorded, router, site):
     recorded_site = next(k for k, _ in wire).split("/")[1]
     with actor("cli", router, recorded_site) as listener:
         listener.subscribe_raw(f"llmdrone/{recorded_site}/**", seen.append, queue_size=100_000)
-        time.sleep(0.5)
+        wait_routed(router, keys.PLANNER_PLAN.key(recorded_site))
         start = time.monotonic()
         done = llmdrone("replay", str(path), "--rate", "10", "--connect", router)
         elapsed = time.monotonic() - start
         assert done.returncode == 0, done.stderr
-        assert wait_until(lambda: len(by_key(seen, "planner/result")) == 1, 10)
+        assert wait_until(
+            lambda: all(len(by_key(seen, t)) >= len(by_key(wire, t)) for t in BUILD_TOPICS), ROUTE_TIMEOUT_S
+        )
     recorded_span = [t for _, _, t in read_messages(path)]
     assert elapsed < (recorded_span[-1] - recorded_span[0]) / 1e9 / 2, (
         "10x must be much faster than real time"
@@ -261,7 +268,9 @@ def test_a_recorder_killed_mid_build_leaves_a_recoverable_file(tmp_path, site):
             ]
         )
         assert cli.wait_for(["recorder"], 60) == []
-        time.sleep(4.0)
+        assert wait_until(
+            lambda: sum(isinstance(x, m.Frame) for x in recorded_so_far(path, tmp_path)) >= 10, 60
+        )
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(10)
     with pytest.raises(RecordingError, match="record recover"):

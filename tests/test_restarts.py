@@ -8,7 +8,6 @@ import io
 import os
 import signal
 import threading
-import time
 
 import pytest
 
@@ -16,7 +15,7 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, actor_pid, free_endpoint, llmdrone_up
+from tests.conftest import ROUTE_TIMEOUT_S, actor, actor_pid, free_endpoint, llmdrone_up, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -30,9 +29,11 @@ def test_a_build_survives_one_actor_killed(tmp_path, site, victim):
     with llmdrone_up(endpoint, site, tmp_path / "logs", *args) as up, actor("cli", endpoint, site) as cli:
         assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
         cli.subscribe(keys.SIM_TRUTH, truths.append)
+        placed = threading.Event()
+        cli.subscribe(keys.PLANNER_PROGRESS, lambda p: p.placed >= 1 and placed.set())
 
         def kill_when_building() -> None:
-            time.sleep(6)
+            assert placed.wait(150), "the build placed no block"
             pid = actor_pid(victim, site)
             assert pid is not None, f"no {victim} process"
             os.kill(pid, signal.SIGKILL)
@@ -42,7 +43,7 @@ def test_a_build_survives_one_actor_killed(tmp_path, site, victim):
         out = io.StringIO()
         result = follow_build(cli, "a 4 by 2 rectangle", 6, out=out, timeout_s=200)
         killer.join()
-        time.sleep(1.5)
+        wait_until(lambda: truths and sorted(truths[-1].blocks_on_pad) == result.final_cells, ROUTE_TIMEOUT_S)
         assert up.poll() is None
     log = (tmp_path / "logs" / "up.log").read_text()
     assert f"{victim} exited with code -9; restarting" in log, log

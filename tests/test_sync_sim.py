@@ -5,7 +5,6 @@ the AprilTag method over real Zenoh on loopback, and a build flown through coord
 from __future__ import annotations
 
 import io
-import time
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from llmdrone.actors.vision import tags as T
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, free_udp_port, wait_until
+from tests.conftest import ROUTE_TIMEOUT_S, actor, free_udp_port, wait_until
 from tests.test_drone_faults import Processes
 
 pytestmark = pytest.mark.integration
@@ -100,9 +99,9 @@ def test_a_build_on_the_moved_pad_through_apriltag_sync_lands_in_the_right_cells
             assert cli.wait_for(["sim", "vision", "planner", "coordsync", "drone"], 60) == []
             cli.subscribe(keys.SIM_TRUTH, truth.append)
             assert wait_for_poses(router, site, 1), "vision publishes the pad's pose"
-            time.sleep(0.5)
             result = follow_build(cli, "a 3 by 1 rectangle", int(GRID), out=io.StringIO(), timeout_s=180)
-            time.sleep(0.5)
+            # the sim's truth of the last drop-off comes after it on another key
+            wait_until(lambda: truth and truth[-1].blocks_on_pad == result.final_cells, ROUTE_TIMEOUT_S)
     finally:
         p.stop()
     assert result.ok, f"{result.error}\n{p.log('coordsync')}"

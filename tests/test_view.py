@@ -32,7 +32,15 @@ from llmdrone.client import follow_build
 from llmdrone.recorder.foxglove import CAMERA_CHANNELS, SITE_CHANNELS
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from tests.conftest import actor, free_endpoint, llmdrone_up, wait_until
+from tests.conftest import (
+    ROUTE_TIMEOUT_S,
+    actor,
+    free_endpoint,
+    llmdrone_up,
+    recorded_so_far,
+    wait_heard,
+    wait_until,
+)
 from tests.foxglove_client import SUBPROTOCOLS, FoxgloveClient, decode
 
 LAYOUT = Path(__file__).parent.parent / "deploy" / "foxglove-layout.json"
@@ -100,10 +108,19 @@ def watched(tmp_path_factory: pytest.TempPathFactory) -> Watched:
         assert cli.wait_for(SIM_DEPLOYMENT, 90) == []
         wanted = list(topics(site).values())
         assert client.wait_for(wanted) == []
-        client.subscribe(wanted)
-        time.sleep(1.0)
+        client.subscribe(wanted)  # what is kept comes to a late subscription too: nothing to wait for
         result = follow_build(cli, "a 3 by 1 rectangle", 4, timeout_s=180)
-        time.sleep(1.5)
+        progress = topics(site)["progress"]
+
+        def ended() -> bool:
+            """The client has the build's last progress, and the recorder every progress the
+            client has."""
+            shown = client.data(progress)
+            if not shown or client.decode(progress, shown[-1])["phase"] != "done":
+                return False
+            return sum(isinstance(msg, m.BuildProgress) for msg in recorded_so_far(path, tmp)) == len(shown)
+
+        assert wait_until(ended, ROUTE_TIMEOUT_S), "the client and the recorder have the whole build"
         live = {topic: client.data(topic) for topic in wanted}
         decoded = {
             topic: [client.decode(topic, data) for data in live[topic][-3 if "image" in topic else 0 :]]
@@ -183,20 +200,22 @@ def test_with_no_client_the_view_subscribes_to_nothing(router: str, site: str, t
     frames = keys.CAMERA_FRAME.key(site)
     try:
         with view_process(router, site, tmp_path / "view.log") as url:
-            time.sleep(2.0)
-            assert listened() == set(), "a view with no client listens to nothing"
+            assert not wait_until(listened, 2.0), "a view with no client listens to nothing"
             with FoxgloveClient(url) as client:
                 image = f"/{site}/camera/sim/image"
-                assert client.wait_for([image]) == []
-                time.sleep(1.0)
-                assert listened() == set(), "a connected client that shows nothing costs nothing"
+                assert client.wait_for([image], ROUTE_TIMEOUT_S) == []
+                assert not wait_until(listened, 1.0), "a connected client that shows nothing costs nothing"
                 client.subscribe([image])
-                assert wait_until(lambda: listened() == {frames}, 10), listened()
+                assert wait_until(lambda: listened() == {frames}, ROUTE_TIMEOUT_S), listened()
                 client.unsubscribe([image])
-                assert wait_until(lambda: listened() == set(), 10), listened()
+                assert wait_until(lambda: listened() == set(), ROUTE_TIMEOUT_S), listened()
                 client.subscribe([f"/{site}/scene/plan", image])
-                assert wait_until(lambda: listened() == {frames, keys.PLANNER_PLAN.key(site)}, 10)
-            assert wait_until(lambda: listened() == set(), 10), "a client that leaves takes its subscriptions"
+                assert wait_until(
+                    lambda: listened() == {frames, keys.PLANNER_PLAN.key(site)}, ROUTE_TIMEOUT_S
+                )
+            assert wait_until(lambda: listened() == set(), ROUTE_TIMEOUT_S), (
+                "a client that leaves takes its subscriptions"
+            )
     finally:
         session.close()
 
@@ -225,6 +244,7 @@ def test_a_client_that_stops_reading_slows_nothing_and_still_gets_the_plan(
         connect(url, subprotocols=SUBPROTOCOLS, proxy=None, max_size=None) as stalled,
     ):
         other.subscribe(keys.CAMERA_FRAME, heard.append, queue_size=4)
+        wait_heard(sim, keys.CAMERA_FRAME.key(site))
         channels: dict[str, int] = {}
         while len(channels) < 2:
             message = json.loads(stalled.recv(timeout=10))
@@ -233,7 +253,8 @@ def test_a_client_that_stops_reading_slows_nothing_and_still_gets_the_plan(
         stalled.send(
             json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in wanted]})
         )
-        time.sleep(1.0)  # from now on it reads nothing: its socket fills, then its outbox in the view
+        wait_heard(planner, keys.PLANNER_PLAN.key(site))  # the view's, for this client alone
+        # From now on the client reads nothing: its socket fills, then its outbox in the view.
         start, sent = time.monotonic(), 0
         while time.monotonic() - start < 6.0:  # 180 frames, within the view's backlog for a client
             sim.publish(keys.CAMERA_FRAME, msgspec.structs.replace(frame, seq=sent))
