@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,7 +27,16 @@ from tests import leftovers
 
 # Journals and flight records of the actors that tests start go to a folder of this run, never
 # the user's own state; every test uses a site of its own within it.
-os.environ.setdefault("LLMDRONE_STATE_DIR", str(Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))))
+RUN_STATE_DIR: Path | None = None
+if "LLMDRONE_STATE_DIR" not in os.environ:
+    RUN_STATE_DIR = Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))
+    os.environ["LLMDRONE_STATE_DIR"] = str(RUN_STATE_DIR)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """The run's state folder goes with the run; one the user named stays."""
+    if RUN_STATE_DIR is not None:
+        shutil.rmtree(RUN_STATE_DIR, ignore_errors=True)
 
 
 LEFTOVERS_GRACE_S = 20.0
