@@ -28,8 +28,9 @@ demo: $(INSTALLED)
 	$(BIN)/llmdrone demo
 
 # Everything: lint, format, types, and every test, multi-process and multi-host ones included.
+# PYTEST_ARGS="-p randomly" runs them in a shuffled order.
 test: lint typecheck $(INSTALLED_TRAIN)
-	$(BIN)/pytest
+	$(BIN)/pytest $(PYTEST_ARGS)
 
 # Unit tests only, on the in-memory bus and fakes: under 30 s.
 test-fast: $(INSTALLED)

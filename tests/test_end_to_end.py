@@ -21,6 +21,7 @@ from tests.conftest import (
     llmdrone,
     llmdrone_up,
     recorded_so_far,
+    wait_served,
     wait_until,
 )
 
@@ -40,6 +41,7 @@ def put_garbage_on_every_key(cli, site: str) -> None:
             continue
         if topic.actor not in SIM_DEPLOYMENT:
             continue  # the camera, say, does not run here to answer its health queries
+        wait_served(cli, key)  # an actor's token comes before its queryables
         errors = [r.err for r in cli.session.get(key, payload=GARBAGE, timeout=5) if r.ok is None]
         assert errors, f"garbage on {key} got no error answer"
         assert b"not a valid" in errors[0].payload.to_bytes()
