@@ -12,10 +12,12 @@ import subprocess
 import sys
 
 
-def spin() -> None:
+def spin(parent: int) -> None:
+    """Keep a core busy until this process's parent is gone, however it went."""
     count = 0
-    while True:
-        count = (count * 7 + 1) % 1_000_003
+    while os.getppid() == parent:
+        for _ in range(1_000_000):
+            count = (count * 7 + 1) % 1_000_003
 
 
 def main() -> int:
@@ -30,7 +32,8 @@ def main() -> int:
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
         parser.error("give the command to run after --")
-    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.workers)]
+    me = os.getpid()
+    spinners = [multiprocessing.Process(target=spin, args=(me,), daemon=True) for _ in range(args.workers)]
     for spinner in spinners:
         spinner.start()
     print(
