@@ -11,7 +11,10 @@ BUSY = Path(__file__).parent.parent / "tools" / "busy.py"
 SIBLINGS = """
 import os, sys
 def parent_of(pid):
-    return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1]
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1]
+    except OSError:  # gone while we looked
+        return None
 kin = [p for p in os.listdir("/proc") if p.isdigit() and parent_of(p) == str(os.getppid())]
 sys.exit(len(kin))
 """
