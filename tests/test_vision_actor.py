@@ -45,6 +45,7 @@ class Scene:
         self.vision = Vision(bus, layout, PadSync(layout, args, bus.log), detector)
         self.vision.start()
         self.seq = 0
+        self.last_frame_ns = 0
         self.vision.on_camera_info(camera.info(time.time_ns(), "sim"))
 
     def frame(
@@ -52,7 +53,7 @@ class Scene:
     ) -> int:
         self.seq += 1
         jpeg = data if data is not None else self.renderer.render_jpeg([*scene_boxes(self.world), *extra])
-        stamp = time.time_ns()
+        stamp = self.last_frame_ns = time.time_ns()
         self.vision.on_frame(
             m.Frame(
                 stamp_ns=stamp,
@@ -83,6 +84,11 @@ class Scene:
         assert truth.cell == seen.cell or truth.cell is None
         return seen
 
+    def whole_pad(self) -> m.SceneState:
+        """Vision's whole-pad view from the last frame, however long ago that came: the scene
+        query waits for a frame taken after its stamp, and these tests send frames only by hand."""
+        return self.vision.scene(m.SceneRequest(stamp_ns=self.last_frame_ns - 1))
+
     def logs(self, level: str) -> list[str]:
         return [text for _, lvl, text in self.network.logs if lvl == level]
 
@@ -103,7 +109,7 @@ def test_a_drop_off_gives_its_cell_and_a_block_set_on_another_its_level(scene):
     assert first.blocks_after == first.blocks_before + 1, "the detector counted the new block"
     second = scene.drop(1, *LAYOUT.cell_centre_m((3, 4)))
     assert (second.cell, second.level) == ((3, 4), 1), second
-    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    state = scene.whole_pad()
     assert [(c.cell, c.height) for c in state.occupancy] == [((3, 4), 2)]
     drawn = {o.kind: o for o in scene.network.of(keys.VISION_OVERLAY)}
     assert len(drawn["pad"].outlines) == 5, "the grid's edge and its four tags"
@@ -173,7 +179,7 @@ def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     x, y = small.cell_centre_m((1, 1))
     set_down(scene.world, x + 0.008, y)  # the windy build's block: 1.5 mm from its cell's border
     scene.frame()
-    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    state = scene.whole_pad()
     truth = scene.world.block_cells()
     scene.world.close()
     assert state.cells == truth
@@ -193,7 +199,7 @@ def test_a_block_just_past_a_border_is_seen_in_its_own_cell_not_the_one_its_side
         border = x - small.cell_m / 2 if x > eye_x else x + small.cell_m / 2
         set_down(scene.world, border + np.sign(x - eye_x) * 0.0014, y)
     scene.frame()
-    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    state = scene.whole_pad()
     truth = scene.world.block_cells()
     scene.world.close()
     assert truth == [(1, 1), (1, 3), (3, 1), (3, 3)]
@@ -211,7 +217,7 @@ def test_a_block_just_off_the_grid_is_off_it_and_not_stacked_on_its_neighbour():
     scene.drop(0, 0.0355, 0.0155)
     x, _ = small.cell_centre_m((2, 0))
     off = scene.drop(1, x + 0.001, -0.0022)
-    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    state = scene.whole_pad()
     truth = scene.world.block_cells()
     scene.world.close()
     assert truth == [(1, 0)]
@@ -219,8 +225,19 @@ def test_a_block_just_off_the_grid_is_off_it_and_not_stacked_on_its_neighbour():
     assert state.cells == truth
 
 
+def test_the_whole_pad_is_read_from_the_last_frame_however_long_ago_it_came(scene):
+    """A scene query is answered from a frame taken after its stamp. These tests asked for one
+    taken in the last second, which a busy machine can take longer than to judge a drop-off: with
+    no new frame, vision rightly said it had no pad."""
+    scene.drop(0, *LAYOUT.cell_centre_m((3, 4)))
+    time.sleep(1.2)  # a second's work on a busy machine
+    stale = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    assert not stale.pad_found and stale.reason == "no frame with the pad's tags"
+    assert scene.whole_pad().cells == [(3, 4)]
+
+
 def test_an_empty_pad_has_no_blocks(scene):
-    state = scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9))
+    state = scene.whole_pad()
     assert state.pad_found and state.cells == [] and state.occupancy == []
 
 
@@ -312,7 +329,7 @@ def test_a_look_at_the_whole_pad_during_a_drop_off_does_not_make_the_block_its_o
     scene.event("picked", 0)
     set_down(scene.world, *LAYOUT.cell_centre_m((2, 7)))
     scene.frame()
-    assert scene.vision.scene(m.SceneRequest(stamp_ns=time.time_ns() - 10**9)).cells == [(2, 7)]
+    assert scene.whole_pad().cells == [(2, 7)]
     scene.event("clear", 0)
     seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
     assert (seen.cell, seen.level) == ((2, 7), 0)
