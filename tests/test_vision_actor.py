@@ -236,6 +236,24 @@ def test_the_whole_pad_is_read_from_the_last_frame_however_long_ago_it_came(scen
     assert scene.whole_pad().cells == [(3, 4)]
 
 
+def test_an_event_handled_late_is_judged_on_the_first_frame_after_it(scene):
+    """A vision actor that falls behind (a busy machine, a replay at 4x) handles a drone event
+    after more frames have come. Judged on the newest, its "before" frame already showed the
+    block down, and the drop-off saw no change."""
+    picked_ns = time.time_ns()
+    scene.frame()  # the pad as it was when the drone picked the block up
+    set_down(scene.world, *LAYOUT.cell_centre_m((4, 6)))
+    scene.frame()  # the block down, before vision has got to the pickup
+    scene.vision.on_drone_event(
+        m.DroneEvent(
+            build_id="b", action_id=0, stamp_ns=picked_ns, phase="picked", position_m=(0.0, 0.0, 0.1)
+        )
+    )
+    scene.event("clear", 0)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert (seen.cell, seen.level) == ((4, 6), 0), seen
+
+
 def test_an_empty_pad_has_no_blocks(scene):
     state = scene.whole_pad()
     assert state.pad_found and state.cells == [] and state.occupancy == []

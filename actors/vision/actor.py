@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -77,6 +78,10 @@ from llmdrone.schemas.messages import (
 from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
+RECENT_FRAMES = 32
+"""Frames kept, so that an event handled late is judged on the first frame after it, not on the
+newest: a vision actor that falls behind (a busy machine, a replay at 4x) saw the block already
+down in its "before" frame, and so no change."""
 SYNC_PERIOD_S = 1.0
 FEATURES_EVERY = 3
 """While it watches the supply, vision draws the tracked features over every third frame."""
@@ -119,6 +124,7 @@ class Vision:
         """Each block of a cell and level as vision measured it when it landed."""
         self._info: CameraInfo | None = None
         self._latest: Frame | None = None
+        self._recent: deque[Frame] = deque(maxlen=RECENT_FRAMES)
         self._new_frame = threading.Condition()
         self._before: dict[tuple[str, int], Snapshot] = {}
         self._picked_at: dict[tuple[str, int], Vec3] = {}
@@ -148,6 +154,7 @@ class Vision:
             return
         with self._new_frame:
             self._latest = frame
+            self._recent.append(frame)
             self._new_frame.notify_all()
         if self.pickups.armed:
             gray = self._decode(frame, cv2.IMREAD_GRAYSCALE)
@@ -367,7 +374,7 @@ class Vision:
                 if left <= 0 or not self._new_frame.wait(left):
                     self._warn("no-frame", "no camera frame arrived after a drone event")
                     return None
-            frame = self._latest
+            frame = next(f for f in self._recent if f.stamp_ns > stamp_ns)
         image = self._decode(frame, cv2.IMREAD_COLOR)
         if image is None:
             return None
