@@ -10,15 +10,17 @@
 - The pick-and-place cycle in sim seconds, and the misplacement rate of each preset: the drone
   actor's own flight code (actors/drone/mission.py) flies the sim's vehicle in this process,
   faster than real time. Each flight is a fresh world: take off (which draws the estimate's
-  bias anew), place FLIGHT_BLOCKS blocks, land. The flights take turns over every other cell of
-  the 10x10 pad, so that no block lands beside another. A misplacement is a block whose centre,
-  once at rest, lies outside its cell; an action the drone reports failed is counted apart, and
-  ends its flight.
+  bias anew), place FLIGHT_BLOCKS blocks, land. With `--cells touching` (the default) each
+  flight builds TOUCHING_PATCH, blocks side by side as designs put them, somewhere else on the
+  10x10 pad; with `--cells spaced` the flights take turns over every other cell, so that no
+  block lands beside another. A misplacement is a block whose centre, once at rest, lies
+  outside its cell; an action the drone reports failed is counted apart, and ends its flight.
 
 The timings run first, alone; then the presets fly in parallel processes (--jobs), which is
 fair to them because they count sim seconds.
 
-Run: `python bench/sim.py [--placements 100] [--profile paper] [--seed 1] [--connects 100]`.
+Run: `python bench/sim.py [--placements 100] [--cells touching|spaced] [--profile paper] [--seed 1]
+[--connects 100]`.
 """
 
 from __future__ import annotations
@@ -227,21 +229,37 @@ class Tally:
         return self.misplaced / self.placed if self.placed else float("nan")
 
 
-def spaced_cells(layout: PadLayout) -> list[m.Cell]:
-    """Every other cell in x and in y: blocks that land inside their cells never touch."""
-    return [(x, y) for y in range(0, layout.cells, 2) for x in range(0, layout.cells, 2)]
+def spaced_flight(layout: PadLayout, flight: int) -> list[m.Cell]:
+    """Every other cell in x and in y, FLIGHT_BLOCKS a flight: blocks that land inside their
+    cells never touch."""
+    cells = [(x, y) for y in range(0, layout.cells, 2) for x in range(0, layout.cells, 2)]
+    start = flight * FLIGHT_BLOCKS % len(cells)
+    return (cells * 2)[start : start + FLIGHT_BLOCKS]
 
 
-def placements(preset: str, count: int, profile: str, seed: int) -> Tally:
+TOUCHING_PATCH = ((0, 0), (1, 0), (2, 0), (0, 1), (1, 1))
+"""A flight's blocks when they touch, in the order flown: a row of three, then two on it, the
+last lowered into the corner of two placed neighbours."""
+
+
+def touching_flight(layout: PadLayout, flight: int) -> list[m.Cell]:
+    """TOUCHING_PATCH, moved to another part of the pad each flight."""
+    corners = [(x, y) for y in range(0, layout.cells - 1, 3) for x in range(0, layout.cells - 2, 3)]
+    ox, oy = corners[flight % len(corners)]
+    return [(ox + x, oy + y) for x, y in TOUCHING_PATCH]
+
+
+FLIGHTS = {"spaced": spaced_flight, "touching": touching_flight}
+
+
+def placements(preset: str, count: int, profile: str, seed: int, cells: str = "spaced") -> Tally:
     tally = Tally(preset)
     layout = PadLayout()
-    cells = spaced_cells(layout)
     with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
         record = FlightRecord(Path(tmp) / "drone.sqlite")
         flight = 0
         while tally.tried < count:
-            start = flight * FLIGHT_BLOCKS % len(cells)
-            targets = (cells * 2)[start : start + min(FLIGHT_BLOCKS, count - tally.tried)]
+            targets = FLIGHTS[cells](layout, flight)[: count - tally.tried]
             _fly_once(
                 layout, PRESETS[preset], seed * 1000 + flight, record, PROFILES[profile], targets, tally
             )
@@ -312,7 +330,7 @@ def _landed(world: World, block: Block, max_s: float = 3.0) -> tuple[float, floa
 # --- report --------------------------------------------------------------------------------------
 
 
-def _run_preset(job: tuple[str, int, str, int]) -> tuple[Tally, float]:
+def _run_preset(job: tuple[str, int, str, int, str]) -> tuple[Tally, float]:
     start = time.perf_counter()
     tally = placements(*job)
     return tally, time.perf_counter() - start
@@ -378,16 +396,24 @@ def main() -> None:
         metavar="PRESET",
         help="(default all)",
     )
+    parser.add_argument(
+        "--cells",
+        choices=sorted(FLIGHTS),
+        default="touching",
+        help="spaced: every other cell, no block beside another; touching: blocks side by side, as "
+        "designs put them (default)",
+    )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="presets flown at once")
     args = parser.parse_args()
 
     start = time.perf_counter()
     _print_speed(args.connects)
     print(
-        f"\n{args.profile} profile, seed {args.seed}, {FLIGHT_BLOCKS} blocks per take-off\n"
+        f"\n{args.profile} profile, seed {args.seed}, {args.cells} cells, "
+        f"{FLIGHT_BLOCKS} blocks per take-off\n"
         "preset   tried failed  misplaced   rate  cycle s  error mm p50/p90  wall s"
     )
-    jobs = [(preset, args.placements, args.profile, args.seed) for preset in args.presets]
+    jobs = [(preset, args.placements, args.profile, args.seed, args.cells) for preset in args.presets]
     # The timings above ran alone; the placements count sim seconds, so they may share the CPUs.
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(jobs)))) as pool:
         for tally, wall_s in pool.map(_run_preset, jobs):
