@@ -35,7 +35,7 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.actors.runtime import Actor, zenoh_config
 from llmdrone.cli import build_parser
 from llmdrone.client import BuildError, follow_build
-from llmdrone.deployment import deployment_specs, fresh_sim_supply
+from llmdrone.deployment import deployment_specs, fresh_sim_state
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.supervisor import Supervisor, local_endpoint
@@ -94,7 +94,7 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     up += ["--listen-router", endpoint, "--site", site, "--log-dir", str(logs / f"{preset}-{seed}-{design}")]
     args = build_parser().parse_args(up)
     supervisor = Supervisor(deployment_specs(args, None), listen=endpoint, site=site, log_dir=args.log_dir)
-    fresh_sim_supply(supervisor.specs, site)
+    fresh_sim_state(supervisor.specs, site)
     supervisor.start()
     truths: list[m.SimTruth] = []
     try:

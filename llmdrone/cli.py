@@ -14,7 +14,7 @@ import msgspec
 from llmdrone.actors import registry
 from llmdrone.actors.planner.backends import BACKENDS
 from llmdrone.actors.planner.config import PromptVariant, add_config_argument
-from llmdrone.deployment import deployment_specs, fresh_sim_supply
+from llmdrone.deployment import deployment_specs, fresh_sim_state
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
 
@@ -160,7 +160,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             verbose=args.verbose,
         )
-    fresh_sim_supply(supervisor.specs, supervisor.site)
+    fresh_sim_state(supervisor.specs, supervisor.site)
     supervisor.start()
     return supervisor.run_until_stopped()
 

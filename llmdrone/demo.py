@@ -8,7 +8,7 @@ import sys
 
 from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
 from llmdrone.client import BuildError, follow_args, summarise
-from llmdrone.deployment import deployment_specs, fresh_sim_supply, run_dir
+from llmdrone.deployment import deployment_specs, fresh_sim_state, run_dir
 from llmdrone.errors import LlmDroneError
 from llmdrone.recorder.report import write_report
 from llmdrone.supervisor import Supervisor, local_endpoint
@@ -32,7 +32,7 @@ def run_demo(args: argparse.Namespace) -> int:
         verbose=args.verbose,
     )
     print(f"demo: starting {len(supervisor.specs)} actors; their logs go to {out / 'logs'}")
-    fresh_sim_supply(supervisor.specs, args.site)
+    fresh_sim_state(supervisor.specs, args.site)
     supervisor.start()
     code = 0
     try:

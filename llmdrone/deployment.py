@@ -220,17 +220,22 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
     return specs
 
 
-def fresh_sim_supply(specs: list[ActorSpec], site: str) -> None:
-    """A sim starts with every supply slot full, so when this host starts one beside the drone,
-    the drone's record of emptied slots starts again too. Restarts of either keep the record."""
+def fresh_sim_state(specs: list[ActorSpec], site: str) -> None:
+    """A sim starts with every supply slot full and an empty pad, so when this host starts one
+    beside the drone, the drone's record of emptied slots starts again too, and beside the
+    planner, the planner's memory of the pad. Restarts of any of them keep their records."""
     from llmdrone.actors.drone.record import FlightRecord
+    from llmdrone.actors.planner.journal import Journal
     from llmdrone.actors.runtime import state_dir
 
     names = {spec.name for spec in specs}
-    if {"sim", "drone"} <= names:
-        path = state_dir(site) / "drone.sqlite"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        FlightRecord(path).refill()
+    if "sim" not in names:
+        return
+    state_dir(site).mkdir(parents=True, exist_ok=True)
+    if "drone" in names:
+        FlightRecord(state_dir(site) / "drone.sqlite").refill()
+    if "planner" in names:
+        Journal(state_dir(site) / "planner.sqlite").clear_pad()
 
 
 def default_recording() -> Path:

@@ -154,6 +154,11 @@ class BuildResult(Message, frozen=True):
     cost_usd: float = 0.0
     replanning: bool = True
     """False when the build was asked not to replan: then final_target is the first plan's."""
+    final_pad: list[CellState] = msgspec.field(default_factory=list)
+    """What the build believes is on the pad at its end, cell by cell with its height."""
+    final_check: str = ""
+    """What the final whole-pad check compared and found, in words; a build is ok only when
+    vision's view of the whole pad agreed with final_pad."""
 
 
 class LlmExchange(Message, frozen=True):
@@ -331,18 +336,31 @@ class VisionOverlay(Message, frozen=True):
     points_px: list[tuple[float, float]] = msgspec.field(default_factory=list)
 
 
-class SceneRequest(Message, frozen=True):
-    """Planner to vision: what is on the whole pad now? Answered by SceneState."""
-
-    stamp_ns: int
-
-
 class CellState(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     cell: Cell
     height: int
     """Blocks stacked in the cell: 1 for a single block."""
-    confidence: float
+    confidence: float = 1.0
     """0 to 1."""
+
+
+class SceneRequest(Message, frozen=True):
+    """Planner to vision: what is on the whole pad now? Answered by SceneState. With expect,
+    also: does the pad look as it would with exactly these blocks on it?"""
+
+    stamp_ns: int
+    expect: list[CellState] | None = None
+    """What the asker believes is on the pad, cell by cell with its height."""
+
+
+class CellDoubt(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A cell where the image and a belief about the pad disagree."""
+
+    cell: Cell
+    believed: int
+    """Blocks the belief has in the cell."""
+    seen: str
+    """What the image shows there, in words: "no block", "a block not believed", ..."""
 
 
 class SceneState(Message, frozen=True):
@@ -355,6 +373,9 @@ class SceneState(Message, frozen=True):
     """The occupied cells with their heights; cells holds the same cells, without them."""
     reason: str = ""
     """Why the pad was not found, when it was not."""
+    doubts: list[CellDoubt] | None = None
+    """Where the image disagrees with the request's expect, cell by cell: empty when it agrees;
+    None when nothing was expected."""
 
 
 # --- sim ground truth (never read by vision) --------------------------------------------------------

@@ -8,7 +8,7 @@ would not survive the wire does not survive here either.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -167,3 +167,17 @@ class FakeDroneLink:
         self.calls.append((name, *args))
         if name == self.fail_on:
             raise LinkError(f"{name} failed: the fake was told to fail")
+
+
+def judged_scene(pad: Mapping[m.Cell, int], request: m.SceneRequest) -> m.SceneState:
+    """Vision's answer for a pad of known blocks per cell: every cell where the request's
+    expectation differs from it, as vision names them."""
+    doubts = None
+    if request.expect is not None:
+        expected = {c.cell: c.height for c in request.expect}
+        doubts = [
+            m.CellDoubt(cell=cell, believed=expected.get(cell, 0), seen=f"{pad.get(cell, 0)} high")
+            for cell in sorted({*expected, *pad})
+            if expected.get(cell, 0) != pad.get(cell, 0)
+        ]
+    return m.SceneState(stamp_ns=request.stamp_ns, pad_found=True, cells=sorted(pad), doubts=doubts)

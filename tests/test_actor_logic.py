@@ -5,7 +5,8 @@ restart rule. Each test runs in milliseconds and names the part that broke."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections import Counter
+from collections.abc import Callable, Sequence
 
 import msgspec
 import pytest
@@ -23,7 +24,7 @@ from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.supervisor import Supervisor, _Child
-from tests.fakes import FakeBus, FakeNetwork
+from tests.fakes import FakeBus, FakeNetwork, judged_scene
 from tests.foxglove_client import decode_view
 
 Lands = Callable[[int, m.Cell], m.Cell | None]
@@ -40,13 +41,18 @@ def world(
     ok: bool = True,
     stacks: Callable[[int], int] = lambda action: 0,
     picks: Callable[[int], bool] = lambda action: True,
+    existing: Sequence[m.Cell] = (),
+    pad: Counter[m.Cell] | None = None,
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
-    level `stacks` says; vision sees its block leave the supply unless `picks` says not."""
+    level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
+    judges the whole pad by where the blocks are (pad, when given, is that pad)."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
     asked: list[m.PlaceRequest] = []
+    blocks = Counter(existing) if pad is None else pad
+    vision.serve(keys.VISION_SCENE, lambda request: judged_scene(blocks, request))
 
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
@@ -62,6 +68,8 @@ def world(
                 ),
             )
             cell = lands(request.action_id, request.cell)
+            if cell is not None:
+                blocks[cell] += 1
             observed = m.Observation(
                 build_id=request.build_id,
                 action_id=request.action_id,
@@ -93,7 +101,7 @@ def build(
     planner = FakeBus("planner", network)
     observations = Observations()
     planner.subscribe([keys.VISION_OBSERVATION, keys.VISION_PICKUP], observations.add)
-    asked = world(network, lands, ok, **world_options)
+    asked = world(network, lands, ok, existing=existing, **world_options)
     design = m.DesignRequest(build_id="b1", text=request, grid=grid, replanning=replanning)
     backend = backend or OfflineBackend()
     result = Build(planner, design, backend, PlannerConfig(), observations, tuple(existing)).run()
@@ -445,7 +453,7 @@ class Pad:
         return m.PlaceResult(build_id=request.build_id, action_id=request.action_id, ok=True)
 
     def scene(self, request: m.SceneRequest) -> m.SceneState:
-        return m.SceneState(stamp_ns=request.stamp_ns, pad_found=True, cells=sorted(self.blocks))
+        return judged_scene(dict.fromkeys(self.blocks, 1), request)
 
 
 def test_a_restarted_planner_resumes_the_build_from_its_journal(tmp_path, monkeypatch):
@@ -532,3 +540,24 @@ def test_the_build_summary_shows_what_the_model_cost():
     )
     assert "model: 3 request(s), 300 tokens in, 0 out, 5000 read from the cache" in summarise(paid)
     assert "$0.0210" in summarise(paid)
+
+
+def test_a_build_whose_pad_vision_disputes_is_not_done():
+    """The build's word is the truth: a block the build does not know of (here one that a
+    person left) keeps it from ending ok, and the error names the cell and both accounts."""
+    result, network, _ = build("a 3 by 1 rectangle", 4, pad=Counter({(3, 3): 1}))
+    assert not result.ok
+    assert "(3, 3): the build has 0 block(s), vision sees 1 high" in result.error
+    assert result.final_check.startswith("disagreed after 3 looks")
+    assert [(c.cell, c.height) for c in result.final_pad] == [((0, 1), 1), ((1, 1), 1), ((2, 1), 1)]
+    warnings = [text for _, level, text in network.logs if level == "warning" and "final check" in text]
+    assert len(warnings) == 3, "each of the three looks is a fresh question to vision"
+
+
+def test_a_build_ends_ok_only_after_the_whole_pad_agrees():
+    result, _, _ = build("a 3 by 1 rectangle", 4, stacks=lambda action: 0)
+    assert result.ok and "agreed with the build's 3 block(s) in 3 cell(s)" in result.final_check
+    stacked, _, _ = build(
+        "a 3 by 1 rectangle", 4, lands=lambda a, c: (0, 1) if a == 1 else c, stacks=lambda a: int(a == 1)
+    )
+    assert dict((c.cell, c.height) for c in stacked.final_pad)[(0, 1)] == 2, "a stack is believed by level"

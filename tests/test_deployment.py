@@ -82,3 +82,21 @@ def test_the_log_says_who_can_reach_the_router():
     assert "loopback only" in security_note("tcp/127.0.0.1:7447", secured=False)
     assert "OPEN TO THE NETWORK" in security_note("tcp/0.0.0.0:7447", secured=False)
     assert "mutual TLS" in security_note("tls/10.0.0.1:7447", secured=True)
+
+
+def test_a_fresh_sim_starts_with_a_full_supply_and_a_pad_the_planner_remembers_empty(tmp_path, monkeypatch):
+    from llmdrone.actors.drone.record import FlightRecord
+    from llmdrone.actors.planner.journal import Journal
+
+    monkeypatch.setenv("LLMDRONE_STATE_DIR", str(tmp_path))
+    (tmp_path / "lab").mkdir()
+    journal = Journal(tmp_path / "lab" / "planner.sqlite")
+    journal.landed("b", 0, (1, 2))
+    record = FlightRecord(tmp_path / "lab" / "drone.sqlite")
+    record.use_slot()
+    assert journal.pad() == {(1, 2)} and record.slots_used() == 1
+    specs = [deployment.ActorSpec(name=name) for name in ("sim", "drone", "planner")]
+    deployment.fresh_sim_state(specs[1:], "lab")
+    assert journal.pad() == {(1, 2)} and record.slots_used() == 1, "no new sim, so the records stand"
+    deployment.fresh_sim_state(specs, "lab")
+    assert journal.pad() == set() and record.slots_used() == 0

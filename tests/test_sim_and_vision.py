@@ -130,3 +130,38 @@ def test_blocks_rest_on_the_pad_where_vision_models_them(world, layout, pilot):
         assert abs(z - Block(x, y, level).centre(layout)[2]) < 3e-4, f"level {level} rests at z = {z:.4f} m"
     tray = [world.position(b)[2] for b in world.blocks if b.slot is not None]
     assert tray and all(abs(z - layout.block_m / 2) < 3e-4 for z in tray)
+
+
+@pytest.mark.parametrize("size_px", [(640, 480), (1280, 720)])
+def test_a_stacked_block_is_not_taken_for_a_block_in_the_next_cell(layout, size_px):
+    """The wrong claims of the issue: a block one level up on (4, 0) read as a block in (5, 0),
+    and a build that believed so reported done. The whole-pad check sees each belief that is
+    not the pad, and none that is."""
+    from llmdrone.actors.vision.verify import verify
+    from llmdrone.sim.scenes import set_down
+
+    world = World(layout)
+    try:
+        for cell in [(3, 0), (4, 0), (4, 0), (1, 3)]:
+            set_down(world, *layout.cell_centre_m(cell))
+        truth = sorted((t.cell, t.level) for t in world.truth() if t.cell)
+        assert truth == [((1, 3), 0), ((3, 0), 0), ((4, 0), 0), ((4, 0), 1)]
+        over = SimCamera.over(layout, *size_px)
+        rotation, translation = over.extrinsics()
+        camera = PadCamera(over.intrinsics(), np.zeros(0), rotation, translation)
+        image = decode_jpeg(Renderer(layout, over).render_jpeg(scene_boxes(world)))
+        assert image is not None
+        pad = {(3, 0): 1, (4, 0): 2, (1, 3): 1}
+        assert verify(image, camera, layout, pad) == []
+        wrong = {
+            "stack read as the next cell": ({(3, 0): 1, (4, 0): 1, (5, 0): 1, (1, 3): 1}, (5, 0)),
+            "stack top missed": ({(3, 0): 1, (4, 0): 1, (1, 3): 1}, (4, 0)),
+            "one level too many": ({(3, 0): 1, (4, 0): 3, (1, 3): 1}, (4, 0)),
+            "a block gone": ({(3, 0): 1, (4, 0): 2}, (1, 3)),
+            "a block never placed": ({**pad, (5, 5): 1}, (5, 5)),
+        }
+        for name, (belief, cell) in wrong.items():
+            doubts = verify(image, camera, layout, belief)
+            assert [d.cell for d in doubts] == [cell], f"{name}: {doubts}"
+    finally:
+        world.close()

@@ -114,6 +114,10 @@ class Journal:
     def pad(self) -> set[Cell]:
         return {(x, y) for x, y in self._do("SELECT x, y FROM pad")}
 
+    def clear_pad(self) -> None:
+        """Forget the blocks on the pad: a new sim starts with none."""
+        self._do("DELETE FROM pad")
+
     def unfinished(self) -> list[Unfinished]:
         builds = []
         for build_id, request, existing in self._do(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import msgspec
 
@@ -21,6 +22,7 @@ from llmdrone.schemas.messages import (
     BuildProgress,
     BuildResult,
     Cell,
+    CellState,
     DesignRequest,
     LlmExchange,
     Observation,
@@ -34,6 +36,9 @@ PLACE_TIMEOUT_S = 180.0
 OBSERVATION_TIMEOUT_S = 20.0
 SCENE_TIMEOUT_S = 15.0
 SCENE_ATTEMPTS = 3
+FINAL_LOOKS = 3
+"""Fresh frames the final whole-pad check asks vision to judge the build's pad on, before a
+disagreement stops the build."""
 RECORDED_OBSERVATION_WAIT_S = 3.0
 """For an action the drone had flown before: its observation can only come from history."""
 MAX_REPLANS = 10
@@ -117,6 +122,7 @@ class Build:
         self.placed: list[Cell] = []
         self.misplaced = 0
         self.next_action = 0
+        self.final_check = "not made: the build did not reach its end"
         self._in_flight: Action | None = None
         """An action that was sent but not seen to land when the planner stopped."""
         if resume is not None:
@@ -153,6 +159,7 @@ class Build:
                     PlanningContext(self.request.text, self.request.grid, occupied=self.existing), cause=""
                 )
             self._place_all()
+            self._check_final_pad()
         except (BuildFailed, PlanningError) as exc:
             error = str(exc)
             self._progress("failed", error)
@@ -220,6 +227,54 @@ class Build:
                 previous_target=tuple(self.plans[-1].target),
             ),
             cause=cause,
+        )
+
+    def believed_pad(self) -> dict[Cell, int]:
+        """What the build believes is on the pad: blocks per cell, from earlier builds and this one."""
+        return dict(Counter([*self.existing, *self.placed]))
+
+    def _check_final_pad(self) -> None:
+        """A build ends ok only when vision, judging fresh frames, agrees with what it believes is
+        on the pad, cell by cell and level by level. Each look is a new frame; a disagreement that
+        stays for FINAL_LOOKS stops the build, naming the cells in doubt."""
+        pad = self.believed_pad()
+        expect = [CellState(cell=c, height=h) for c, h in sorted(pad.items())]
+        blocks = sum(pad.values())
+        self._progress("verifying", f"checking the whole pad: {blocks} block(s) in {len(pad)} cell(s)")
+        trouble, doubt = "", ""
+        for look in range(1, FINAL_LOOKS + 1):
+            self._wait_reachable()
+            try:
+                scene = self.actor.query(
+                    keys.VISION_SCENE,
+                    SceneRequest(stamp_ns=time.time_ns(), expect=expect),
+                    timeout_s=SCENE_TIMEOUT_S,
+                )
+            except QueryError as exc:
+                trouble = f"vision could not be asked: {exc}"
+                continue
+            if not scene.pad_found or scene.doubts is None:
+                trouble = f"vision could not judge the pad: {scene.reason or 'no answer to the check'}"
+                continue
+            if not scene.doubts:
+                self.final_check = (
+                    f"vision's view of the whole pad agreed with the build's {blocks} block(s) in "
+                    f"{len(pad)} cell(s), by cell and level (look {look} of {FINAL_LOOKS})"
+                )
+                return
+            doubt = "; ".join(
+                f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen}" for d in scene.doubts
+            )
+            self.actor.log("warning", f"final check, look {look} of {FINAL_LOOKS}: {doubt}")
+        if not doubt:
+            self.final_check = f"could not be made in {FINAL_LOOKS} looks: {trouble}"
+            raise BuildFailed(
+                f"the final whole-pad check could not be made, so the build is not reported done: {trouble}"
+            )
+        self.final_check = f"disagreed after {FINAL_LOOKS} looks: {doubt}"
+        raise BuildFailed(
+            f"the pad is not what the build placed, so it is not reported done: {doubt}. "
+            "Look at the pad, clear or fix those cells, and send the build again"
         )
 
     def _pickup_failed(self, action: int, cell: Cell, pickup: PickupObservation, pickup_try: int) -> None:
@@ -429,4 +484,6 @@ class Build:
             planner_attempts=len(stats.attempts),
             **stats.totals(),  # type: ignore[arg-type]
             replanning=self.request.replanning,
+            final_pad=[CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())],
+            final_check=self.final_check,
         )

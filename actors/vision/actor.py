@@ -60,6 +60,7 @@ from llmdrone.actors.vision.state import (
 )
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
 from llmdrone.actors.vision.tags import compose, from_pose, inverse
+from llmdrone.actors.vision.verify import verify
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     CameraInfo,
@@ -183,12 +184,22 @@ class Vision:
 
     def scene(self, request: SceneRequest) -> SceneState:
         """The whole pad as it is, from a frame taken after the request: every cell a block
-        covers, with its height as vision believes it."""
+        covers, with its height as vision believes it; and, when the request says what it
+        expects, every cell where the frame disagrees with that (verify.py)."""
         shot = self._snapshot_after(request.stamp_ns, count=False)
         if shot is None:
             return SceneState(stamp_ns=time.time_ns(), pad_found=False, reason="no frame with the pad's tags")
         view = shot.view
         camera = self._pad_camera()
+        doubts = None
+        if request.expect is not None:
+            if camera is None:
+                return SceneState(
+                    stamp_ns=time.time_ns(),
+                    pad_found=False,
+                    reason="the camera's pose on the pad is not known yet, so a belief cannot be checked",
+                )
+            doubts = verify(shot.image, camera, self.layout, {c.cell: c.height for c in request.expect})
         eye_m = None
         if camera is not None:
             # Blocks are looked for at the height of their tops: a block's top seen through the
@@ -202,7 +213,9 @@ class Vision:
             CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)
             for c, h in sorted(self.heights.items())
         ]
-        return SceneState(stamp_ns=time.time_ns(), pad_found=True, cells=seen, occupancy=occupancy)
+        return SceneState(
+            stamp_ns=time.time_ns(), pad_found=True, cells=seen, occupancy=occupancy, doubts=doubts
+        )
 
     # --- pickups and drop-offs ---------------------------------------------------------------------
 

@@ -256,7 +256,7 @@ def height_corrected(point_m: tuple[float, float], camera_m: Floats, height_m: f
 
 def block_area_px(camera: PadCamera, layout: PadLayout, cell: Cell, shape: tuple[int, ...]) -> int:
     """The image area of a lone block resting in a cell."""
-    return int(_block_mask(camera, layout, cell, 0, shape).sum())
+    return int(block_mask(camera, layout, Block(*layout.cell_centre_m(cell), 0), shape).sum())
 
 
 def paper_level(
@@ -590,9 +590,16 @@ def block_side_px(camera: PadCamera, layout: PadLayout) -> float:
     return float(np.linalg.norm(ends[1] - ends[0]))
 
 
-def _block_mask(camera: PadCamera, layout: PadLayout, cell: Cell, level: int, shape: tuple[int, ...]) -> Mask:
-    window = _Window(camera, layout, (0, 0, shape[1], shape[0]))
-    return window._cube(Block(*layout.cell_centre_m(cell), level), (-1, 1))
+def block_mask(
+    camera: PadCamera,
+    layout: PadLayout,
+    block: Block,
+    shape: tuple[int, ...],
+    box: tuple[int, int, int, int] | None = None,
+) -> Mask:
+    """Where a block's image lies in a frame of this shape, or in a crop of it (x0, y0, x1, y1)."""
+    window = _Window(camera, layout, box or (0, 0, shape[1], shape[0]))
+    return window._cube(block, (-1, 1))
 
 
 def _hull_mask(pixels: Floats, shape: tuple[int, ...]) -> Mask:
