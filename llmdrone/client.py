@@ -163,6 +163,7 @@ def summarise(result: BuildResult) -> str:
         f"repairs {result.plan_repairs or 'none'}",
         f"final IoU: {result.iou_final:.3f}",
         f"IoU against first plan: {result.iou_first:.3f}",
+        f"final whole-pad check: {result.final_check or 'not made'}",
     ]
     if not result.replanning:
         lines.append("replanning was off: every cell of the first plan was flown, whatever landed where")
