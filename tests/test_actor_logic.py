@@ -561,3 +561,27 @@ def test_a_build_ends_ok_only_after_the_whole_pad_agrees():
         "a 3 by 1 rectangle", 4, lands=lambda a, c: (0, 1) if a == 1 else c, stacks=lambda a: int(a == 1)
     )
     assert dict((c.cell, c.height) for c in stacked.final_pad)[(0, 1)] == 2, "a stack is believed by level"
+
+
+def test_a_plan_is_flown_so_that_no_block_goes_between_two_placed_ones_unless_the_paper_prompt_orders_it():
+    from llmdrone.actors.planner.backends import Answer
+
+    order = [(1, 0), (3, 0), (2, 0), (2, 1)]
+
+    class Fixed(OfflineBackend):
+        def ask(self, prompt, ctx, call):
+            plan = {"title": "t", "new_cells": order, "existing_cells_used": [], "reasoning": "r"}
+            return Answer(plan, model="fixed")
+
+    def flown(config):
+        network = FakeNetwork()
+        planner = FakeBus("planner", network)
+        observations = Observations()
+        planner.subscribe([keys.VISION_OBSERVATION, keys.VISION_PICKUP], observations.add)
+        asked = world(network, exact)
+        design = m.DesignRequest(build_id="b", text="a 3 by 1 rectangle", grid=4)
+        Build(planner, design, Fixed(), config, observations).run()
+        return [r.cell for r in asked]
+
+    assert flown(PlannerConfig()) == [(1, 0), (3, 0), (2, 1), (2, 0)]
+    assert flown(PlannerConfig(prompt="paper")) == order, "the paper's prompt keeps the model's order"

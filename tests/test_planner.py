@@ -6,7 +6,7 @@ from llmdrone.actors.planner import shapes
 from llmdrone.actors.planner.backends import OfflineBackend, PlanningError
 from llmdrone.actors.planner.config import PromptVariant
 from llmdrone.actors.planner.draw import DRAWINGS
-from llmdrone.actors.planner.layout import build_order, relayout
+from llmdrone.actors.planner.layout import build_order, placing_order, relayout
 from llmdrone.actors.planner.offline import design_for
 from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import (
@@ -266,3 +266,13 @@ def test_injected_instructions_stay_inside_the_request_and_cannot_break_the_grid
 def test_a_cell_with_a_minus_sign_is_refused_not_flipped(request_text):
     with pytest.raises(PlanningError, match="negative coordinate"):
         offline_plan(PlanningContext(request_text, 10))
+
+
+def test_a_block_is_not_lowered_between_two_placed_neighbours_when_another_order_exists():
+    row = [(0, 0), (1, 0), (2, 0)]
+    assert placing_order(row, []) == row, "a plan with no such block keeps its order"
+    # A misplacement left a block in (4, 0): (3, 0) would go between (2, 0) and it, so it waits
+    # for (5, 0), and then goes, as nothing else can.
+    after = placing_order([(0, 0), (1, 0), (2, 0), (3, 0), (5, 0)], [(4, 0)])
+    assert after == [(0, 0), (1, 0), (2, 0), (5, 0), (3, 0)]
+    assert placing_order([(1, 0), (3, 0), (2, 0), (2, 1)], []) == [(1, 0), (3, 0), (2, 1), (2, 0)]

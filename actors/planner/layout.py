@@ -36,6 +36,24 @@ def build_order(cells: Iterable[Cell]) -> list[Cell]:
     return sorted(cells, key=lambda c: (c[1], c[0]))
 
 
+def placing_order(cells: Iterable[Cell], placed: Iterable[Cell]) -> list[Cell]:
+    """The cells in their given order, except that one whose block would be lowered between two
+    placed neighbours (left and right, or below and above) waits while another can go first:
+    such a block meets a neighbour's edge whenever the drone is a few millimetres off."""
+    done, waiting, order = set(placed), list(cells), []
+    while waiting:
+        cell = next((c for c in waiting if not _between_two(c, done)), waiting[0])
+        waiting.remove(cell)
+        order.append(cell)
+        done.add(cell)
+    return order
+
+
+def _between_two(cell: Cell, placed: set[Cell]) -> bool:
+    x, y = cell
+    return {(x - 1, y), (x + 1, y)} <= placed or {(x, y - 1), (x, y + 1)} <= placed
+
+
 def orientations(design: Cells) -> Iterable[tuple[int, str, Cells, int, int]]:
     """Each rotation and reflection of a design, moved so that its box starts at (0, 0), as
     ``(symmetry index, name, cells, width, height)``; index 0 is the design's own orientation."""

@@ -12,6 +12,7 @@ import msgspec
 from llmdrone.actors.planner.backends import PlannerBackend, PlanningError
 from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.journal import Action, Journal, Unfinished
+from llmdrone.actors.planner.layout import placing_order
 from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
@@ -115,6 +116,9 @@ class Build:
         self.existing = existing
         """Blocks already on the pad when the build starts, from earlier builds."""
         self.planner = Planner(backend, config, on_exchange=self.record_exchange)
+        self.keep_model_order = config.prompt == "paper"
+        """The paper's prompt has the model choose the build order; any other is reordered so
+        that no block is lowered between two placed neighbours where another order exists."""
         self.observations = observations
         self.journal = journal
         self.started = time.monotonic()
@@ -388,12 +392,13 @@ class Build:
         self._publish_plan(self.planner.plan(ctx), cause, ctx.occupied)
 
     def _publish_plan(self, draft: PlanDraft, cause: str, occupied: tuple[Cell, ...]) -> None:
+        new = list(draft.new_cells) if self.keep_model_order else placing_order(draft.new_cells, occupied)
         plan = Plan(
             build_id=self.request.build_id,
             revision=len(self.plans),
             title=draft.title,
             grid=self.request.grid,
-            new=list(draft.new_cells),
+            new=new,
             existing_used=list(draft.existing_cells_used),
             occupied=sorted(set(occupied)),
             reasoning=draft.reasoning,
