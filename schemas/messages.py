@@ -211,11 +211,17 @@ class DroneTarget(Message, frozen=True):
     drop_m: Vec3
 
 
+FailureKind = Literal["", "in_the_way"]
+"""Why an action failed, for the planner to act on: "in_the_way", the block met something over
+its cell (a misplaced neighbour, a block left leaning) and the drone left it in the tray."""
+
+
 class PlaceResult(Message, frozen=True):
     build_id: str
     action_id: int
     ok: bool
     error: str = ""
+    failure: FailureKind = ""
     from_record: bool = False
     """Answered from the drone's flight record: the action was flown before, nothing flew now."""
 

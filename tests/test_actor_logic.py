@@ -43,10 +43,12 @@ def world(
     picks: Callable[[int], bool] = lambda action: True,
     existing: Sequence[m.Cell] = (),
     pad: Counter[m.Cell] | None = None,
+    in_the_way: Sequence[m.Cell] = (),
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
-    judges the whole pad by where the blocks are (pad, when given, is that pad)."""
+    judges the whole pad by where the blocks are (pad, when given, is that pad). A block for a
+    cell of in_the_way meets something there, and goes to the tray."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -56,6 +58,15 @@ def world(
 
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
+        if request.cell in in_the_way:
+            error = "the block is still under the drone after 2 drop-offs: left it in the tray"
+            return m.PlaceResult(
+                build_id=request.build_id,
+                action_id=request.action_id,
+                ok=False,
+                error=error,
+                failure="in_the_way",
+            )
         if ok:
             picked = picks(request.action_id)
             vision.publish(
@@ -585,3 +596,17 @@ def test_a_plan_is_flown_so_that_no_block_goes_between_two_placed_ones_unless_th
 
     assert flown(PlannerConfig()) == [(1, 0), (3, 0), (2, 1), (2, 0)]
     assert flown(PlannerConfig(prompt="paper")) == order, "the paper's prompt keeps the model's order"
+
+
+def test_a_cell_with_something_in_the_way_is_planned_around_and_the_build_goes_on():
+    result, network, asked = build("a 3 by 1 rectangle", 4, in_the_way=[(1, 1)])
+    assert result.ok, result.error
+    assert (1, 1) not in result.final_cells and (1, 1) not in result.final_target
+    assert len(result.final_cells) == 3 and result.iou_final == 1.0, "the whole design, elsewhere"
+    assert [r.cell for r in asked].count((1, 1)) == 1, "a blocked cell is not tried again"
+    (plan,) = [p for p in network.of(keys.PLANNER_PLAN) if p.revision == 1]
+    assert plan.cause.startswith("(1, 1) is blocked")
+    first, _, _ = build("a 3 by 1 rectangle", 4, in_the_way=[(1, 1)], replanning=False)
+    assert first.ok and first.final_cells == [(0, 1), (2, 1)], (
+        "without replanning, the rest of the first plan"
+    )

@@ -196,6 +196,12 @@ def test_request_cannot_close_its_own_delimiter():
     assert text.count("</design_request>") == 1
 
 
+def test_a_replan_prompt_names_the_blocked_cells():
+    ctx = PlanningContext("row 0", 4, occupied=((0, 0),), previous_target=((0, 0), (1, 0)), blocked=((1, 0),))
+    assert "something is in the way. Plan no block on them: [[1, 0]]." in user_message(ctx)
+    assert "Blocked" not in user_message(PlanningContext("row 0", 4))
+
+
 def test_replan_prompt_names_desired_and_actual_cells():
     ctx = PlanningContext(
         "a heart",

@@ -122,3 +122,11 @@ def test_every_worked_example_is_a_program_that_draws_its_plan():
         drawn = set(checked.draft.new_cells) | set(checked.draft.existing_cells_used)
         wanted = {tuple(c) for c in [*cells["new_cells"], *cells["existing_cells_used"]]}
         assert drawn == wanted, ctx.request
+
+
+def test_a_program_draws_nothing_on_a_blocked_cell():
+    from llmdrone.actors.planner.validate import read_answer
+
+    checked = read_answer(GOOD, CTX.grid, CTX.occupied, blocked=[(4, 3)])
+    assert checked.ok and set(checked.draft.new_cells) == SQUARE - {(4, 3), (5, 5)}
+    assert checked.repairs == ["dropped_blocked"]

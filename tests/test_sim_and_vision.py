@@ -165,3 +165,20 @@ def test_a_stacked_block_is_not_taken_for_a_block_in_the_next_cell(layout, size_
             assert [d.cell for d in doubts] == [cell], f"{name}: {doubts}"
     finally:
         world.close()
+
+
+def test_a_block_that_meets_something_over_its_cell_goes_to_the_tray_and_says_why(world, layout, pilot):
+    """A block left leaning over the edge of (2, 2) keeps the drone's block off the pad: the
+    drone leaves its block in the tray and answers "in_the_way", for the planner to go around."""
+    from llmdrone.sim.scenes import set_down
+
+    x, y = layout.cell_centre_m((2, 2))
+    set_down(world, x + 0.7 * layout.block_m, y)
+    pilot.record.use_slot()  # set_down took the first slot's block
+    cx, cy, cz = cell_to_world(layout, (2, 2))
+    result = pilot.place(m.DroneTarget(build_id="b", action_id=0, drop_m=(cx, cy, cz)))
+    assert not result.ok and result.failure == "in_the_way", result.error
+    assert "left it in the tray" in result.error
+    tx, ty, _ = layout.tray_m
+    in_tray = [t for t in world.truth() if np.hypot(t.position_m[0] - tx, t.position_m[1] - ty) < 0.03]
+    assert len(in_tray) == 1 and not in_tray[0].held and world.drones[0].held is None

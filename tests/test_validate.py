@@ -66,3 +66,11 @@ def test_a_list_of_partial_designs_is_merged_in_order():
 
 def test_several_problems_are_all_reported():
     assert set(kinds({**GOOD, "new_cells": [[5, 5], [1, 1], [1, 1]]})) == {"out_of_bounds", "duplicate"}
+
+
+def test_blocked_cells_take_no_block():
+    answer = {"title": "t", "new_cells": [[0, 0], [1, 0]], "existing_cells_used": [], "reasoning": ""}
+    checked = read_answer(answer, 4, [], blocked=[(1, 0)])
+    assert checked.ok and checked.draft.new_cells == [(0, 0)] and checked.repairs == ["dropped_blocked"]
+    strict = read_answer(answer, 4, [], blocked=[(1, 0)], strict=True)
+    assert [p.kind for p in strict.problems] == ["blocked"]

@@ -24,7 +24,15 @@ from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.runtime import Bus
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import DroneEvent, DroneTarget, PlaceResult, SupplyRefill, SupplyState, Vec3
+from llmdrone.schemas.messages import (
+    DroneEvent,
+    DroneTarget,
+    FailureKind,
+    PlaceResult,
+    SupplyRefill,
+    SupplyState,
+    Vec3,
+)
 from llmdrone.schemas.pad import PadLayout
 
 DRONE_MASS_KG = 0.0297
@@ -41,6 +49,10 @@ class FlightError(LlmDroneError):
 
 class Geofenced(FlightError):
     pass
+
+
+class InTheWay(FlightError):
+    """The block met something over its cell, and is in the tray now."""
 
 
 class Drone:
@@ -98,7 +110,7 @@ class Drone:
                 return self._refuse(target, _link_message(exc))
             except (FlightError, PreflightError) as exc:
                 self.record.mark(key, "failed")
-                return self._refuse(target, str(exc))
+                return self._refuse(target, str(exc), "in_the_way" if isinstance(exc, InTheWay) else "")
             finally:
                 self._idle_since = time.monotonic()
             result = PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=True)
@@ -250,9 +262,11 @@ class Drone:
                 "warning",
                 f"the pad did not take the block at {_fmt(target.drop_m)} (try {attempt} of {p.drop_tries})",
             )
-        raise FlightError(
+        left = self._leave_in_tray()
+        where = "left it in the tray" if left else "found no block under the drone at the tray"
+        raise InTheWay(
             f"the block is still under the drone after {p.drop_tries} drop-offs at {_fmt(target.drop_m)}: "
-            "the pad's magnet did not take it; is something in the way?"
+            f"the pad's magnet did not take it, so something is in the way; {where}"
         )
 
     def _pick(self, slot: int) -> None:
@@ -382,9 +396,11 @@ class Drone:
         low, high = self.layout.flight_volume_m()
         return f"the setpoint {_fmt(point)} is outside the flight volume {_fmt(low)} to {_fmt(high)}"
 
-    def _refuse(self, target: DroneTarget, error: str) -> PlaceResult:
+    def _refuse(self, target: DroneTarget, error: str, failure: FailureKind = "") -> PlaceResult:
         self.actor.log("error", f"action {target.action_id} failed: {error}")
-        return PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=False, error=error)
+        return PlaceResult(
+            build_id=target.build_id, action_id=target.action_id, ok=False, error=error, failure=failure
+        )
 
     def _event(self, target: DroneTarget, phase: Literal["picked", "released", "clear"], at: Vec3) -> None:
         self.actor.publish(

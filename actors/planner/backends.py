@@ -70,7 +70,12 @@ class OfflineBackend:
     def ask(self, prompt: str, ctx: PlanningContext, call: Call) -> Answer:
         try:
             plan = offline.plan_answer(
-                ctx.request, ctx.grid, ctx.occupied, ctx.misplaced is not None, ctx.previous_target
+                ctx.request,
+                ctx.grid,
+                ctx.occupied,
+                ctx.misplaced is not None or bool(ctx.blocked),
+                ctx.previous_target,
+                ctx.blocked,
             )
         except offline.NotUnderstood as exc:
             raise PlanningError(str(exc)) from exc

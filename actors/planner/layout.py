@@ -4,6 +4,7 @@ reuses the most blocks already placed."""
 from __future__ import annotations
 
 from collections.abc import Iterable
+from collections.abc import Set as AbstractSet
 
 from llmdrone.schemas.messages import Cell
 
@@ -63,22 +64,31 @@ def orientations(design: Cells) -> Iterable[tuple[int, str, Cells, int, int]]:
         yield index, name, shifted(turned, -min_x, -min_y), w, h
 
 
-def relayout(design: Cells, placed: Cells, grid: int, previous: Cells) -> tuple[str, Cells]:
-    """The placement of a design that keeps the most placed blocks, then needs the fewest new
-    ones, then keeps the design's own orientation, then stays closest to the previous target.
-    Returns a description of the move and the cells.
+def relayout(
+    design: Cells, placed: Cells, grid: int, previous: Cells, blocked: AbstractSet[Cell] = frozenset()
+) -> tuple[str, Cells]:
+    """The placement of a design clear of blocked cells that keeps the most placed blocks, then
+    needs the fewest new ones, then keeps the design's own orientation, then stays closest to the
+    previous target. Where no placement of the whole design is clear, the previous target less
+    the blocked cells. Returns a description of the move and the cells.
 
     Only layouts that put some design cell on some placed block can keep a block, so those are
-    the only shifts searched, besides the previous target itself."""
-    best: tuple[str, Cells] = ("as planned", set(previous))
-    best_key = (len(previous & placed), -len(previous - placed), 0, len(previous))
+    the only shifts searched, besides the previous target itself; with blocked cells in the
+    previous target, every shift is."""
+    complete = not previous & blocked
+    best: tuple[str, Cells] = ("as planned" if complete else "less the blocked cells", previous - blocked)
+    best_key = (complete, len(previous & placed), -len(previous - placed - blocked), 0, len(previous))
     for index, name, base, w, h in orientations(design):
         shifts = {(px - bx, py - by) for bx, by in base for px, py in placed}
+        if not complete:
+            shifts |= {(dx, dy) for dx in range(grid) for dy in range(grid)}
         for dx, dy in shifts:
             if not (0 <= dx <= grid - w and 0 <= dy <= grid - h):
                 continue
             candidate = shifted(base, dx, dy)
-            key = (len(candidate & placed), -len(candidate - placed), -index, len(candidate & previous))
+            if candidate & blocked:
+                continue
+            key = (True, len(candidate & placed), -len(candidate - placed), -index, len(candidate & previous))
             if key > best_key:
                 best_key, best = key, (name, candidate)
     return best

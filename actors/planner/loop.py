@@ -43,6 +43,9 @@ disagreement stops the build."""
 RECORDED_OBSERVATION_WAIT_S = 3.0
 """For an action the drone had flown before: its observation can only come from history."""
 MAX_REPLANS = 10
+MAX_BLOCKED = 3
+"""Cells found blocked in one build before it stops: more means something is wrong with the
+pad, not with a cell."""
 PLACE_ATTEMPTS = 5
 PICKUP_TRIES = 3
 """Actions flown for one cell in a row whose block vision saw stay in the supply."""
@@ -63,6 +66,10 @@ def _transient(error: str) -> bool:
 
 class BuildFailed(LlmDroneError):
     pass
+
+
+class CellBlocked(LlmDroneError):
+    """The drone could not lower a block onto the cell: something is in the way."""
 
 
 class Observations:
@@ -125,6 +132,8 @@ class Build:
         self.plans: list[Plan] = []
         self.placed: list[Cell] = []
         self.misplaced = 0
+        self.blocked: set[Cell] = set()
+        """Cells where the drone could not lower a block: the plan goes around them."""
         self.next_action = 0
         self.final_check = "not made: the build did not reach its end"
         self._in_flight: Action | None = None
@@ -193,7 +202,11 @@ class Build:
         if self.journal is not None:
             self.journal.sent(self.request.build_id, action, cell)
         self._progress("placing", f"placing block {len(self.placed) + 1} at {cell}")
-        flown_before = self._place(action, cell)
+        try:
+            flown_before = self._place(action, cell)
+        except CellBlocked as exc:
+            self._go_around(action, cell, str(exc))
+            return
         self._progress("verifying", f"checking where block {len(self.placed) + 1} landed")
         pickup = (
             None if flown_before else self.observations.pickup(self.request.build_id, action, PICKUP_WAIT_S)
@@ -229,6 +242,7 @@ class Build:
                 occupied=tuple(sorted({*self.existing, *self.placed})),
                 misplaced=Misplacement(desired=cell, actual=landed),
                 previous_target=tuple(self.plans[-1].target),
+                blocked=tuple(sorted(self.blocked)),
             ),
             cause=cause,
         )
@@ -279,6 +293,36 @@ class Build:
         raise BuildFailed(
             f"the pad is not what the build placed, so it is not reported done: {doubt}. "
             "Look at the pad, clear or fix those cells, and send the build again"
+        )
+
+    def _go_around(self, action: int, cell: Cell, error: str) -> None:
+        """Something is in the way over a cell: its block is in the drone's tray, and the plan goes
+        around the cell, with replanning on; with it off, the first plan goes on without it."""
+        if self.journal is not None:
+            self.journal.failed(self.request.build_id, action)
+        self.blocked.add(cell)
+        if len(self.blocked) > MAX_BLOCKED:
+            raise BuildFailed(
+                f"more than {MAX_BLOCKED} cells were blocked ({sorted(self.blocked)}); last: {error}"
+            )
+        cause = f"{cell} is blocked: {error}"
+        self.actor.log("warning", f"action {action}: {cause}; planning around it")
+        if not self.request.replanning:
+            self._progress("placing", f"{cause}; replanning is off, so the build goes on without it")
+            plan = self.plans[-1]
+            self.plans[-1] = msgspec.structs.replace(plan, new=[c for c in plan.new if c != cell])
+            return
+        if len(self.plans) > MAX_REPLANS:
+            raise BuildFailed(f"gave up after {MAX_REPLANS} replans")
+        self._plan(
+            PlanningContext(
+                self.request.text,
+                self.request.grid,
+                occupied=tuple(sorted({*self.existing, *self.placed})),
+                previous_target=tuple(self.plans[-1].target),
+                blocked=tuple(sorted(self.blocked)),
+            ),
+            cause=cause,
         )
 
     def _pickup_failed(self, action: int, cell: Cell, pickup: PickupObservation, pickup_try: int) -> None:
@@ -380,6 +424,8 @@ class Build:
                 continue
             if result.ok:
                 return bool(result.from_record)
+            if result.failure == "in_the_way":
+                raise CellBlocked(result.error)
             if attempt < PLACE_ATTEMPTS and _transient(result.error):
                 self.actor.log("warning", f"action {action}: {result.error}; sending it again")
                 self._wait_reachable()

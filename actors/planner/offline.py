@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 
 from llmdrone.actors.planner.draw import ProgramError, compile_program
@@ -61,10 +62,14 @@ def design_for(request: str, grid: int, existing: Iterable[Cell] = ()) -> Design
     return Design(reading.program.title, cells, reading.unknown)
 
 
-def replan(design: Design, placed: Cells, grid: int, previous: Cells) -> tuple[str, Cells]:
-    """Lay the design out again around the blocks already placed. Returns a reason and the new
-    target: the rotation, reflection and shift of the design that keeps the most placed blocks."""
-    how, target = relayout(design.cells, placed, grid, previous)
+def replan(
+    design: Design, placed: Cells, grid: int, previous: Cells, blocked: AbstractSet[Cell] = frozenset()
+) -> tuple[str, Cells]:
+    """Lay the design out again around the blocks already placed and clear of blocked cells.
+    Returns a reason and the new target: the rotation, reflection and shift of the whole design
+    that keeps the most placed blocks, or, where none is clear, the previous target less the
+    blocked cells."""
+    how, target = relayout(design.cells, placed, grid, previous, blocked)
     kept = len(target & placed)
     (px, py, _, _), (tx, ty, _, _) = bounds(previous), bounds(target)
     moves = []
@@ -81,13 +86,18 @@ def replan(design: Design, placed: Cells, grid: int, previous: Cells) -> tuple[s
 
 
 def plan_answer(
-    request: str, grid: int, occupied: Iterable[Cell], replanning: bool, previous_target: Iterable[Cell]
+    request: str,
+    grid: int,
+    occupied: Iterable[Cell],
+    replanning: bool,
+    previous_target: Iterable[Cell],
+    blocked: Iterable[Cell] = (),
 ) -> dict[str, object]:
     """The offline planner's answer, in the shape a model is asked for (see prompt.PLAN_SCHEMA)."""
     placed = set(occupied)
     design = design_for(request, grid, placed)
     if replanning:
-        reasoning, target = replan(design, placed, grid, set(previous_target))
+        reasoning, target = replan(design, placed, grid, set(previous_target), set(blocked))
     else:
         reasoning, target = f"drew {design.title}", design.cells
         if design.unknown:

@@ -93,7 +93,12 @@ class Planner:
             self.stats.reprompts += bool(problems)
             answer, budget = self._complete_answer(user_message(asked), asked, deadline, budget)
             checked = read_answer(
-                answer.content, ctx.grid, ctx.occupied, strict=self.config.strict, repair=repair
+                answer.content,
+                ctx.grid,
+                ctx.occupied,
+                strict=self.config.strict,
+                repair=repair,
+                blocked=ctx.blocked,
             )
             self.stats.repairs.update(checked.repairs)
             self.stats.failures.update(p.kind for p in checked.problems)

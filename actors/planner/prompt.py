@@ -179,6 +179,8 @@ class PlanningContext:
     occupied: tuple[Cell, ...] = ()
     misplaced: Misplacement | None = None
     previous_target: tuple[Cell, ...] = ()
+    blocked: tuple[Cell, ...] = ()
+    """Cells where a block could not be lowered: something is in the way."""
     feedback: str = ""
     """Errors in the previous answer, for a reprompt."""
 
@@ -192,6 +194,11 @@ def user_message(ctx: PlanningContext) -> str:
         "grows to the right, y grows up. 'x' is a block, 'o' is free. Top row first:\n"
         + render_scene(ctx.grid, ctx.occupied),
     ]
+    if ctx.blocked:
+        parts.append(
+            "# Blocked Cells\nA block could not be lowered onto these cells: something is in the way. "
+            f"Plan no block on them: {[list(c) for c in ctx.blocked]}."
+        )
     if ctx.misplaced is not None:
         correct = sorted(set(ctx.occupied) - {ctx.misplaced.actual})
         parts.append(

@@ -32,6 +32,7 @@ FAILURES = (
     "out_of_bounds",
     "duplicate",
     "overlaps_existing",
+    "blocked",
     "empty_plan",
     "program_error",
 )
@@ -67,8 +68,10 @@ def read_answer(
     *,
     strict: bool = False,
     repair: bool = True,
+    blocked: Iterable[Cell] = (),
 ) -> Checked:
-    """A model's answer (its text, or the arguments of its tool call) checked against the scene."""
+    """A model's answer (its text, or the arguments of its tool call) checked against the scene:
+    cells that hold a block, and cells that are blocked (something is in the way), take none."""
     repairs: list[str] = []
     objects = _json_objects(answer) if isinstance(answer, str) else answer
     if isinstance(objects, dict):
@@ -81,7 +84,7 @@ def read_answer(
     if len(objects) > 1:
         repairs.append("merged_split")
     if "steps" in objects[0]:
-        return _check_program(_merge(objects, ("steps",)), grid, set(occupied), repairs)
+        return _check_program(_merge(objects, ("steps",)), grid, set(occupied), set(blocked), repairs)
     merged = _merge(objects, CELL_FIELDS)
     non_integer = _non_integer_cells(merged)
     if non_integer:
@@ -92,7 +95,7 @@ def read_answer(
         draft = msgspec.convert(merged, PlanDraft)
     except msgspec.ValidationError as exc:
         return Checked(None, [Problem("schema_mismatch", str(exc))], repairs)
-    return _check_cells(draft, grid, set(occupied), strict or not repair, repairs)
+    return _check_cells(draft, grid, set(occupied), set(blocked), strict or not repair, repairs)
 
 
 def _json_objects(text: str) -> list[Any]:
@@ -144,16 +147,20 @@ def _non_integer_cells(obj: dict[str, Any]) -> list[Any]:
 
 
 def _check_cells(
-    draft: PlanDraft, grid: int, occupied: set[Cell], strict: bool, repairs: list[str]
+    draft: PlanDraft, grid: int, occupied: set[Cell], blocked: set[Cell], strict: bool, repairs: list[str]
 ) -> Checked:
     problems: list[Problem] = []
     new = [tuple(c) for c in draft.new_cells]
-    taken = [c for c in new if c in occupied]
-    if taken and strict:
-        problems.append(Problem("overlaps_existing", f"cells {taken} already hold a block"))
-    elif taken:
-        repairs.append("dropped_occupied")
-        new = [c for c in new if c not in occupied]
+    for kind, repair, cells, why in (
+        ("overlaps_existing", "dropped_occupied", occupied, "already hold a block"),
+        ("blocked", "dropped_blocked", blocked, "are blocked: something is in the way"),
+    ):
+        taken = [c for c in new if c in cells]
+        if taken and strict:
+            problems.append(Problem(kind, f"cells {taken} {why}"))
+        elif taken:
+            repairs.append(repair)
+            new = [c for c in new if c not in cells]
     outside = [c for c in new if not (0 <= c[0] < grid and 0 <= c[1] < grid)]
     if outside:
         problems.append(Problem("out_of_bounds", f"cells {outside} are off the {grid}x{grid} grid"))
@@ -178,7 +185,9 @@ def _check_cells(
     return Checked(repaired, problems, repairs)
 
 
-def _check_program(answer: dict[str, Any], grid: int, occupied: set[Cell], repairs: list[str]) -> Checked:
+def _check_program(
+    answer: dict[str, Any], grid: int, occupied: set[Cell], blocked: set[Cell], repairs: list[str]
+) -> Checked:
     """A design program, compiled: its cells become the plan, new ones in build order. A program
     that does not fit the schema or cannot be drawn is a problem the model is told about."""
     try:
@@ -192,7 +201,9 @@ def _check_program(answer: dict[str, Any], grid: int, occupied: set[Cell], repai
         cells = compile_program(Program(title=program.title, steps=program.steps), grid, occupied)
     except ProgramError as exc:
         return Checked(None, [Problem("program_error", str(exc))], repairs)
-    new = build_order(cells - occupied)
+    if cells & blocked:
+        repairs.append("dropped_blocked")
+    new = build_order(cells - occupied - blocked)
     draft = PlanDraft(program.title, new, sorted(cells & occupied), program.reasoning)
     problems = [] if new or cells & occupied else [Problem("empty_plan", "the plan places no blocks")]
     return Checked(draft, problems, repairs)
