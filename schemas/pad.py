@@ -8,6 +8,7 @@ AprilTags sit just outside the grid's corners, ids 0 to 3 counter-clockwise from
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 
@@ -38,6 +39,24 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     cell_m: float = 0.01905
     block_m: float = 0.016
     """Side of a block: a cube that fits its cell with 3 mm to spare."""
+    surface: Literal["humps", "flat"] = "humps"
+    """humps: the paper's pad, a raised truncated pyramid with a magnet at its top in every cell,
+    and blocks hollowed underneath to fit one, with the same hump on top (sim/blocks.py); flat: a
+    flat pad and plain cubes, whose magnets take a block that comes within 3 mm."""
+    hump_base_m: float = 0.011
+    hump_top_m: float = 0.005
+    hump_height_m: float = 0.004
+    """The humps' sizes are ours, read off the paper's photo of its pad as a share of a cell: a
+    base a little over half the cell, a flat top about a quarter of it, a few millimetres high."""
+    hump_clearance_m: float = 0.0005
+    """How much larger, all round, the hollow under a block is than the hump it fits."""
+    bevel_m: float = 0.0015
+    """The bevel on a block's outer edges, top and bottom."""
+    magnet_pull_n: float = 0.6
+    """The pull of a pad's (or a block's top) magnet on a block's, at contact: a little more than
+    the drone's hanging magnet holds (0.5 N), as a stronger magnet must be."""
+    magnet_reach_m: float = 0.003
+    """Where that pull has fallen to a quarter; at a centimetre it is under 1%."""
     block_kg: float = 0.005
     """A printed block with its magnet. With the drone's hanging magnet this stays well within
     the Crazyflie's 15 g payload."""
@@ -87,6 +106,15 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             raise PadFileError(f"a pad needs at least one cell per side, not {self.cells}")
         if not 0 < self.block_m < self.cell_m:
             raise PadFileError(f"a block of {self.block_m} m does not fit a cell of {self.cell_m} m")
+        if self.surface == "humps":
+            opening = self.hump_base_m / 2 + self.hump_clearance_m
+            if not 0 < self.hump_top_m < self.hump_base_m or self.hump_height_m <= 0:
+                raise PadFileError("a hump needs a top narrower than its base, and a positive height")
+            if opening + self.bevel_m >= self.block_m / 2 or self.hump_height_m >= self.block_m / 2:
+                raise PadFileError(
+                    f"a hump of {self.hump_base_m} m by {self.hump_height_m} m, with its clearance and "
+                    f"the bevel, leaves no wall in a block of {self.block_m} m"
+                )
         if self.supply_slots < 1 or self.supply_pitch_m < self.block_m:
             raise PadFileError("the supply needs at least one slot, each wider than a block")
         if self.origin_tag_id in self.tag_centres_m():

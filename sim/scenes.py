@@ -33,7 +33,8 @@ def set_down(world: World, x_m: float, y_m: float, yaw_deg: float = 0.0) -> Bloc
     client = world.client
     p.resetBasePositionAndOrientation(block.body, [x_m, y_m, z], yaw, physicsClientId=client)
     p.resetBaseVelocity(block.body, [0, 0, 0], [0, 0, 0], physicsClientId=client)
-    block.slot, block.on_magnet = None, True
+    p.changeDynamics(block.body, -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=client)
+    block.slot, block.on_magnet, block.placed_at_s = None, True, world.t_s
     for _ in range(round(SETTLE_S * PHYSICS_HZ)):
         world.step()
     return world.truth()[world.blocks.index(block)]

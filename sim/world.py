@@ -7,8 +7,12 @@ damped string, so it swings, and pulls back on the drone with the string's tensi
 
 The magnets are passive, as in the paper: a block attaches when the drone's hanging magnet comes
 within reach of its top, and comes off when it is lowered onto the pad (or onto a block on the
-pad, or the tray), whose magnets are stronger. A switchable magnet, which the paper names as
-future work, is an option: then a block attaches and comes off only while the magnet is on.
+pad, or the tray), whose magnets are stronger. On the paper's pad (the pad file's surface
+"humps", sim/blocks.py) the pad's and the blocks' magnets pull with a force that falls off with
+distance, and the block is the pad's once that pull beats the hanging magnet's hold; on a flat
+pad it is the pad's once it comes within DETACH_GAP_M. A switchable magnet, which the paper
+names as future work, is an option: then a block attaches and comes off only while the magnet
+is on.
 
 Only one thread at a time may call a World; pybullet clients are not thread-safe.
 """
@@ -28,6 +32,7 @@ import pybullet as p
 
 from llmdrone.schemas.messages import BlockTruth, Cell, Vec3
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.sim.blocks import MARGIN_M, block_shape, hollow_depth_m, magnet_pull_n, pad_humps_shape
 from llmdrone.sim.crazyflie import Variable
 from llmdrone.sim.flight import Errors, Vehicle
 
@@ -49,6 +54,18 @@ at about 1.5 Hz."""
 STRING_TWIST_DAMPING = 3e-6
 HELD_SPIN_DAMPING = 0.95
 """pybullet's angular damping of a held block (its default is 0.04)."""
+PULL_FOR_S = 3.0
+"""A block let go is pulled by the magnets near it for this long, by when it has settled; after
+that, gravity and the humps hold it, and the sim spends no time on it until it is knocked."""
+APPLIED_PULL_MAX_N = 0.1
+"""The most of a magnet's pull that is applied to a block: twice its weight. Whether the pad
+takes a block goes by the whole pull; applied whole, a pull of 25 times a block's weight over
+the last millimetre slams it onto its hump, and pybullet's contacts at 240 Hz then throw it and
+the block under it off their humps."""
+STIRRED_M_S = 1e-4
+"""A block at rest moving faster than this has been knocked, and its magnet holds it again."""
+PULL_REACH_M = 0.012
+"""Beyond this a magnet's pull (under 0.4% of its pull at contact) is left out."""
 
 MagnetKind = Literal["passive", "switchable"]
 
@@ -213,6 +230,9 @@ class World:
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(1 / PHYSICS_HZ, physicsClientId=self.client)
         self._tmp = tempfile.TemporaryDirectory(prefix="llmdrone-sim-")
+        self._block_shape = (
+            block_shape(self.client, layout, Path(self._tmp.name)) if layout.surface == "humps" else -1
+        )
         self._ground()
         self._pad()
         self._origin_tag()
@@ -249,6 +269,14 @@ class World:
         lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
         pose = self.pad_pose
         self._printed_quad("pad.png", pad_texture(layout), lo, hi, (pose.x_m, pose.y_m), pose.quaternion())
+        if layout.surface == "humps":
+            shape = pad_humps_shape(self.client, layout, Path(self._tmp.name))
+            body = p.createMultiBody(
+                0, shape, -1, [pose.x_m, pose.y_m, 0], pose.quaternion(), physicsClientId=self.client
+            )
+            p.changeDynamics(
+                body, -1, lateralFriction=0.9, collisionMargin=MARGIN_M, physicsClientId=self.client
+            )
 
     def _origin_tag(self) -> None:
         """The world's origin tag, printed on the floor beside the pad."""
@@ -285,12 +313,14 @@ class World:
         p.changeVisualShape(body, -1, textureUniqueId=texture, physicsClientId=self.client)
 
     def _box(self, size_m: Vec3, rgba: tuple[float, ...], at_m: Vec3, mass: float) -> int:
+        """A body drawn as a box: a block (with the block's shape on a pad of humps), or, with no
+        mass, the drone's body, which nothing collides with."""
         half = [s / 2 for s in size_m]
-        collision = (
-            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
-            if mass > 0
-            else -1
-        )
+        collision = -1
+        if mass > 0:
+            collision = self._block_shape
+            if collision < 0:
+                collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
         visual = p.createVisualShape(
             p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client
         )
@@ -314,6 +344,18 @@ class World:
                 linearDamping=0.2,
                 physicsClientId=self.client,
             )
+            if self._block_shape >= 0:
+                # pybullet takes a compound's inertia from its bounding box; a cube's is right.
+                # A block at rest sleeps: six convex parts on the floor cost ten times a box.
+                inertia = self.layout.block_kg * b * b / 6
+                p.changeDynamics(
+                    body,
+                    -1,
+                    localInertiaDiagonal=[inertia] * 3,
+                    collisionMargin=MARGIN_M,
+                    activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
+                    physicsClientId=self.client,
+                )
             self.blocks.append(Block(body, slot=slot))
             added += 1
         return added
@@ -346,10 +388,66 @@ class World:
         dt = 1 / PHYSICS_HZ
         for drone in self.drones:
             drone.vehicle.step(dt, self._string(drone))
+        pulls = self._pull_magnets() if self.layout.surface == "humps" else {}
         p.stepSimulation(physicsClientId=self.client)
         self.t_s += dt
+        for block in self.blocks:
+            if block.body in pulls and block.held_by is None and not block.on_magnet:
+                block.on_magnet = pulls[block.body] > MAGNET_HOLD_N or self._over_tray(block)
         for drone in self.drones:
-            self._magnet(drone)
+            self._magnet(drone, pulls)
+
+    def _pull_magnets(self) -> dict[int, float]:
+        """Apply the magnets' pulls on every block that is held or was let go in the last
+        PULL_FOR_S: each is pulled by the pad's magnet of the cell under it and by the top
+        magnets of the blocks under it. Returns the strongest pull on each, by its body."""
+        layout, c = self.layout, self.client
+        moving = [
+            b
+            for b in self.blocks
+            if b.slot is None
+            and (b.held_by is not None or self.t_s - b.placed_at_s < PULL_FOR_S or self._stirred(b))
+        ]
+        if not moving:
+            return {}
+        half, hump = layout.block_m / 2, layout.hump_height_m
+        resting = [b for b in self.blocks if b.on_magnet and b.held_by is None]
+        tops = [(b, self._point_on(b, half + hump)) for b in resting]
+        pose = self.pad_pose
+        strongest: dict[int, float] = {}
+        for block in moving:
+            magnet = self._point_on(block, -half + hollow_depth_m(layout))
+            centre = self._point_on(block, 0.0).tolist()
+            targets: list[np.ndarray] = []
+            cell = layout.cell_at(*pose.to_pad(magnet[0], magnet[1]))
+            if cell is not None:
+                targets.append(np.array([*pose.to_world(*layout.cell_centre_m(cell)), hump]))
+            targets += [top for other, top in tops if other is not block]
+            best = 0.0
+            for at in targets:
+                along = at - magnet
+                distance = float(np.linalg.norm(along))
+                if distance > PULL_REACH_M or distance == 0:
+                    continue
+                pull = magnet_pull_n(layout, distance)
+                best = max(best, pull)
+                force = (min(pull, APPLIED_PULL_MAX_N) / distance) * along
+                # At the block's centre, so that the pull seats it without tipping it. The block
+                # below feels the same pull upwards, but its own magnet holds it down at least as
+                # hard: that is left out, so that what rests on the pad stays there.
+                p.applyExternalForce(block.body, -1, force.tolist(), centre, p.WORLD_FRAME, physicsClientId=c)
+            strongest[block.body] = best
+        return strongest
+
+    def _stirred(self, block: Block) -> bool:
+        velocity, _ = p.getBaseVelocity(block.body, physicsClientId=self.client)
+        return bool(velocity[0] ** 2 + velocity[1] ** 2 + velocity[2] ** 2 > STIRRED_M_S**2)
+
+    def _point_on(self, block: Block, height_m: float) -> np.ndarray:
+        """A point on a block's vertical axis, height_m above its centre, in the world."""
+        position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
+        axis = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))[:, 2]
+        return np.asarray(position) + height_m * axis
 
     def _string(self, drone: Drone) -> np.ndarray:
         """The tether as a stiff, damped string from the drone to the held block's top: it pulls
@@ -391,9 +489,15 @@ class World:
         torque = -STRING_TWIST_N_M_RAD * twist - STRING_TWIST_DAMPING * spin[2]
         p.applyExternalTorque(block.body, -1, [0.0, 0.0, torque], p.WORLD_FRAME, physicsClientId=self.client)
 
-    def _magnet(self, drone: Drone) -> None:
-        if drone.held is not None:
-            if self._pulled_off(drone.held) or (drone.magnet == "switchable" and not drone.magnet_on):
+    def _magnet(self, drone: Drone, pulls: dict[int, float]) -> None:
+        held = drone.held
+        if held is not None:
+            off = drone.magnet == "switchable" and not drone.magnet_on
+            if self.layout.surface == "humps":
+                # The pull seats a block let go over the pad, and the next step says so.
+                if off or pulls.get(held.body, 0.0) > MAGNET_HOLD_N or self._over_tray(held):
+                    self._let_go(drone, on_magnet=self._over_tray(held))
+            elif off or self._pulled_off(held):
                 self._let_go(drone)
             return
         if not drone.magnet_on:
@@ -430,7 +534,14 @@ class World:
 
     def _attach(self, drone: Drone, block: Block) -> None:
         # Two flat magnets face to face resist twisting: a held block barely spins on its string.
-        p.changeDynamics(block.body, -1, angularDamping=HELD_SPIN_DAMPING, physicsClientId=self.client)
+        # It never sleeps: pybullet would not wake it for the string's pull.
+        p.changeDynamics(
+            block.body,
+            -1,
+            angularDamping=HELD_SPIN_DAMPING,
+            activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING | p.ACTIVATION_STATE_WAKE_UP,
+            physicsClientId=self.client,
+        )
         block.held_by, block.slot = self.drones.index(drone), None
         _, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
         block.caught_yaw = p.getEulerFromQuaternion(orientation)[2]
@@ -443,15 +554,30 @@ class World:
 
     def _let_go(self, drone: Drone, on_magnet: bool = True) -> None:
         assert drone.held is not None
-        p.changeDynamics(drone.held.body, -1, angularDamping=0.04, physicsClientId=self.client)
+        p.changeDynamics(
+            drone.held.body,
+            -1,
+            angularDamping=0.04,
+            activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING | p.ACTIVATION_STATE_WAKE_UP,
+            physicsClientId=self.client,
+        )
         drone.held.held_by = None
         drone.held.on_magnet = on_magnet
         drone.held.placed_at_s = self.t_s
         drone.held = None
         drone.vehicle.scripted_offset_m = np.zeros(3)
 
+    def _over_tray(self, block: Block) -> bool:
+        """Whether a block has come down onto the tray, a flat magnet stronger than the drone's."""
+        wx, wy, z = self.position(block)
+        tx, ty, _ = self.layout.tray_m
+        return math.hypot(wx - tx, wy - ty) < 0.03 and z - self.layout.block_m / 2 < DETACH_GAP_M
+
     def _pulled_off(self, block: Block) -> bool:
-        """Whether a held block has come down onto a magnet that is stronger than the drone's."""
+        """On a flat pad: whether a held block has come down onto a magnet that is stronger than
+        the drone's, the tray's, the pad's or a block's on it."""
+        if self._over_tray(block):
+            return True
         layout = self.layout
         wx, wy, z = self.position(block)
         x, y = self.pad_pose.to_pad(wx, wy)
@@ -460,9 +586,6 @@ class World:
             -layout.margin_m <= y <= layout.size_m + layout.margin_m
         )
         if over_pad and bottom < DETACH_GAP_M:
-            return True
-        tx, ty, _ = layout.tray_m
-        if math.hypot(wx - tx, wy - ty) < 0.03 and bottom < DETACH_GAP_M:
             return True
         for other in self.blocks:
             if other is block or not other.on_magnet:

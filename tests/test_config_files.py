@@ -33,6 +33,23 @@ def test_a_pad_file_whose_block_does_not_fit_its_cell_is_refused(tmp_path):
         PadLayout.load(path)
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("hump_base_m = 0.015\n", "leaves no wall"),
+        ("hump_top_m = 0.012\n", "narrower than its base"),
+        ('surface = "bumpy"\n', "surface"),
+    ],
+)
+def test_a_pad_file_whose_humps_do_not_fit_its_blocks_is_refused(tmp_path, text, message):
+    path = tmp_path / "pad.toml"
+    path.write_text(text)
+    with pytest.raises(PadFileError, match=message):
+        PadLayout.load(path)
+    path.write_text('surface = "flat"\n' + text if "surface" not in text else 'surface = "flat"\n')
+    assert PadLayout.load(path).surface == "flat", "a flat pad has no humps to check"
+
+
 def test_a_flight_file_with_a_wrong_type_is_refused_by_field(tmp_path):
     path = tmp_path / "flight.toml"
     path.write_text('cruise_z_m = "high"\n')

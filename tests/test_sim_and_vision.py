@@ -167,9 +167,11 @@ def test_a_stacked_block_is_not_taken_for_a_block_in_the_next_cell(layout, size_
         world.close()
 
 
+@pytest.mark.parametrize("layout", [PadLayout(cells=6, surface="flat")], ids=["flat pad"])
 def test_a_block_that_meets_something_over_its_cell_goes_to_the_tray_and_says_why(world, layout, pilot):
     """A block left leaning over the edge of (2, 2) keeps the drone's block off the pad: the
-    drone leaves its block in the tray and answers "in_the_way", for the planner to go around."""
+    drone leaves its block in the tray and answers "in_the_way", for the planner to go around.
+    (On the paper's pad the humps and magnets seat such a block in a cell, out of the way.)"""
     from llmdrone.sim.scenes import set_down
 
     x, y = layout.cell_centre_m((2, 2))
@@ -182,3 +184,28 @@ def test_a_block_that_meets_something_over_its_cell_goes_to_the_tray_and_says_wh
     tx, ty, _ = layout.tray_m
     in_tray = [t for t in world.truth() if np.hypot(t.position_m[0] - tx, t.position_m[1] - ty) < 0.03]
     assert len(in_tray) == 1 and not in_tray[0].held and world.drones[0].held is None
+
+
+@pytest.mark.parametrize(("surface", "settles_within_m"), [("humps", 0.001), ("flat", None)])
+def test_on_the_papers_pad_a_block_set_a_few_millimetres_off_slides_into_its_cell(surface, settles_within_m):
+    """The pad's humps and magnets take up a landing error of a few millimetres, as the paper's
+    design means them to; a flat pad leaves the block where it fell. On a block, the block's own
+    hump does the same one level up."""
+    from llmdrone.sim.scenes import set_down
+
+    layout = PadLayout(cells=6, surface=surface)
+    world = World(layout)
+    try:
+        x, y = layout.cell_centre_m((2, 2))
+        low = set_down(world, x + 0.003, y - 0.002, yaw_deg=8)
+        high = set_down(world, x - 0.0025, y + 0.002)
+        assert (low.cell, low.level, high.cell, high.level) == ((2, 2), 0, (2, 2), 1)
+        for truth, z in ((low, 0.5), (high, 1.5)):
+            off = float(np.hypot(truth.position_m[0] - x, truth.position_m[1] - y))
+            if settles_within_m is None:
+                assert off > 0.002, "a flat pad does not move a block"
+            else:
+                assert off < settles_within_m, f"level {truth.level} rests {1000 * off:.1f} mm off"
+                assert abs(truth.position_m[2] - z * layout.block_m) < 3e-4
+    finally:
+        world.close()

@@ -28,7 +28,9 @@ from tests.fakes import FakeBus, FakeNetwork
 
 pytestmark = pytest.mark.integration
 
-LAYOUT = PadLayout(cells=10)
+LAYOUT = PadLayout(cells=10, surface="flat")
+"""A flat pad: these tests pose blocks where the paper's humps and magnets would not let them
+rest (across two blocks, over a border, just off the grid), to see vision judge each pose."""
 CAMERA = SimCamera.over(LAYOUT, 1280, 720)
 
 
@@ -167,7 +169,7 @@ def test_the_whole_pad_is_seen_at_the_height_of_the_blocks_tops():
     """A block's top, seen through the pad plane's homography, lies beyond its cell, away from
     the camera: on a small pad, with the camera close, far enough to land in the next cell (the
     windy preset's build on a 4x4 pad counted a block that was not there)."""
-    small = PadLayout(cells=4)
+    small = PadLayout(cells=4, surface="flat")
     scene = Scene(ColourDetector(), small)
     scene.frame()
     scene.vision.sync_once()
@@ -189,7 +191,7 @@ def test_a_block_just_past_a_border_is_seen_in_its_own_cell_not_the_one_its_side
     """Seen from the side, a block shows the faces that look towards the camera, and at the height
     of its top those lie on the camera's side of it: a block 1.4 mm past the border of the cell
     towards the camera, as the lab preset's build left one, was counted in that cell too."""
-    small = PadLayout(cells=4)
+    small = PadLayout(cells=4, surface="flat")
     scene = Scene(ColourDetector(), small)
     scene.frame()
     scene.vision.sync_once()
@@ -210,7 +212,7 @@ def test_a_block_just_off_the_grid_is_off_it_and_not_stacked_on_its_neighbour():
     """A block whose centre lands 2 mm past the grid's edge rests on the pad's margin, off the
     grid. Seen only up to the grid's edge, its change was a third of a block, which reads as one
     resting on the block beside it: the windy build counted it stacked in (2, 0)."""
-    small = PadLayout(cells=4)
+    small = PadLayout(cells=4, surface="flat")
     scene = Scene(ColourDetector(), small)
     scene.frame()
     scene.vision.sync_once()
