@@ -365,8 +365,10 @@ class CellDoubt(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     cell: Cell
     believed: int
     """Blocks the belief has in the cell."""
-    seen: str
-    """What the image shows there, in words: "no block", "a block not believed", ..."""
+    seen: int
+    """Blocks the image shows there."""
+    why: str = ""
+    """What in the image says so, in words."""
 
 
 class SceneState(Message, frozen=True):

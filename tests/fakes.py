@@ -176,7 +176,7 @@ def judged_scene(pad: Mapping[m.Cell, int], request: m.SceneRequest) -> m.SceneS
     if request.expect is not None:
         expected = {c.cell: c.height for c in request.expect}
         doubts = [
-            m.CellDoubt(cell=cell, believed=expected.get(cell, 0), seen=f"{pad.get(cell, 0)} high")
+            m.CellDoubt(cell=cell, believed=expected.get(cell, 0), seen=pad.get(cell, 0), why="judged")
             for cell in sorted({*expected, *pad})
             if expected.get(cell, 0) != pad.get(cell, 0)
         ]

@@ -558,7 +558,7 @@ def test_a_build_whose_pad_vision_disputes_is_not_done():
     person left) keeps it from ending ok, and the error names the cell and both accounts."""
     result, network, _ = build("a 3 by 1 rectangle", 4, pad=Counter({(3, 3): 1}))
     assert not result.ok
-    assert "(3, 3): the build has 0 block(s), vision sees 1 high" in result.error
+    assert "(3, 3): the build has 0 block(s), vision sees 1 (judged)" in result.error
     assert result.final_check.startswith("disagreed after 3 looks")
     assert [(c.cell, c.height) for c in result.final_pad] == [((0, 1), 1), ((1, 1), 1), ((2, 1), 1)]
     warnings = [text for _, level, text in network.logs if level == "warning" and "final check" in text]

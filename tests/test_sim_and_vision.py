@@ -154,15 +154,16 @@ def test_a_stacked_block_is_not_taken_for_a_block_in_the_next_cell(layout, size_
         pad = {(3, 0): 1, (4, 0): 2, (1, 3): 1}
         assert verify(image, camera, layout, pad) == []
         wrong = {
-            "stack read as the next cell": ({(3, 0): 1, (4, 0): 1, (5, 0): 1, (1, 3): 1}, (5, 0)),
-            "stack top missed": ({(3, 0): 1, (4, 0): 1, (1, 3): 1}, (4, 0)),
-            "one level too many": ({(3, 0): 1, (4, 0): 3, (1, 3): 1}, (4, 0)),
-            "a block gone": ({(3, 0): 1, (4, 0): 2}, (1, 3)),
-            "a block never placed": ({**pad, (5, 5): 1}, (5, 5)),
+            "stack read as the next cell": ({(3, 0): 1, (4, 0): 1, (5, 0): 1, (1, 3): 1}, {(5, 0)}),
+            "stack top missed": ({(3, 0): 1, (4, 0): 1, (1, 3): 1}, {(4, 0)}),
+            "one level too many": ({(3, 0): 1, (4, 0): 3, (1, 3): 1}, {(4, 0)}),
+            "stacked on the wrong neighbour": ({(3, 0): 2, (4, 0): 1, (1, 3): 1}, {(3, 0), (4, 0)}),
+            "a block gone": ({(3, 0): 1, (4, 0): 2}, {(1, 3)}),
+            "a block never placed": ({**pad, (5, 5): 1}, {(5, 5)}),
         }
-        for name, (belief, cell) in wrong.items():
-            doubts = verify(image, camera, layout, belief)
-            assert [d.cell for d in doubts] == [cell], f"{name}: {doubts}"
+        for name, (belief, cells) in wrong.items():
+            doubted = {d.cell for d in verify(image, camera, layout, belief)}
+            assert doubted and doubted <= cells, f"{name}: {doubted}"
     finally:
         world.close()
 

@@ -353,3 +353,24 @@ def test_a_look_at_the_whole_pad_during_a_drop_off_does_not_make_the_block_its_o
     scene.event("clear", 0)
     seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
     assert (seen.cell, seen.level) == ((2, 7), 0)
+
+
+def test_a_look_at_the_whole_pad_puts_no_phantom_block_into_visions_record(scene):
+    """The issue's second wrong claim came from here: the whole-pad view read a block one level up
+    on (4, 0) as a block in (5, 0), vision's record took every cell seen from above, and later
+    drop-offs were judged against that phantom. Now a look from above changes nothing vision
+    knows, a belief the frame disputes neither, and one it bears out, level by level, becomes
+    the record (after a restart, say)."""
+    scene.drop(0, *LAYOUT.cell_centre_m((4, 0)))
+    scene.drop(1, *LAYOUT.cell_centre_m((4, 0)))
+    record = dict(scene.vision.heights)
+    assert record == {(4, 0): 2}
+    scene.whole_pad()
+    assert scene.vision.heights == record, "a look from above changes nothing vision knows"
+    phantom = [m.CellState(cell=(4, 0), height=1), m.CellState(cell=(5, 0), height=1)]
+    asked = scene.vision.scene(m.SceneRequest(stamp_ns=scene.last_frame_ns - 1, expect=phantom))
+    assert [(d.cell, d.seen) for d in asked.doubts] and scene.vision.heights == record
+    del scene.vision.heights[(4, 0)]  # as after a restart
+    right = [m.CellState(cell=(4, 0), height=2)]
+    agreed = scene.vision.scene(m.SceneRequest(stamp_ns=scene.last_frame_ns - 1, expect=right))
+    assert agreed.doubts == [] and scene.vision.heights == {(4, 0): 2}

@@ -23,6 +23,7 @@ from llmdrone.schemas.messages import (
     BuildProgress,
     BuildResult,
     Cell,
+    CellDoubt,
     CellState,
     DesignRequest,
     LlmExchange,
@@ -281,7 +282,8 @@ class Build:
                 )
                 return
             doubt = "; ".join(
-                f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen}" for d in scene.doubts
+                f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen} ({d.why})"
+                for d in scene.doubts
             )
             self.actor.log("warning", f"final check, look {look} of {FINAL_LOOKS}: {doubt}")
         if not doubt:
@@ -384,12 +386,45 @@ class Build:
 
     def _reconcile(self) -> None:
         """Before a replan: count blocks that landed while an actor was down, so that they are
-        planned around and not placed again."""
-        for cell in self._unknown_blocks() or []:
-            self.actor.log(
-                "warning", f"vision sees a block in {cell} that the build did not know of; counting it"
+        planned around and not placed again. Neither account wins by default: vision judges the
+        build's belief in two fresh frames, and only blocks that both find and the build lacks
+        are counted. Fewer blocks than believed are left to the final check."""
+        first = self._doubts()
+        second = self._doubts() if first else None
+        if not first or second is None:
+            return
+        both = {(d.cell, d.seen) for d in first}
+        for d in second:
+            if (d.cell, d.seen) not in both or max(d.cell) >= self.request.grid:
+                continue
+            if d.seen > d.believed:
+                self.actor.log(
+                    "warning",
+                    f"vision sees {d.seen} block(s) in {d.cell} where the build has {d.believed} "
+                    f"({d.why}); counting them",
+                )
+                self.placed += [d.cell] * (d.seen - d.believed)
+            else:
+                self.actor.log(
+                    "warning",
+                    f"vision sees {d.seen} block(s) in {d.cell} where the build has {d.believed} "
+                    f"({d.why}); the final check looks again",
+                )
+
+    def _doubts(self) -> list[CellDoubt] | None:
+        """Where vision, judging a fresh frame, disagrees with the build's belief; None when it
+        cannot be asked or cannot judge."""
+        expect = [CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())]
+        try:
+            scene = self.actor.query(
+                keys.VISION_SCENE,
+                SceneRequest(stamp_ns=time.time_ns(), expect=expect),
+                timeout_s=SCENE_TIMEOUT_S,
             )
-            self.placed.append(cell)
+        except QueryError as exc:
+            self.actor.log("warning", f"cannot ask vision for the whole pad: {exc}")
+            return None
+        return scene.doubts if scene.pad_found else None
 
     def _wait_reachable(self) -> None:
         """No action starts while an actor it needs is unreachable: the build pauses, and goes on

@@ -184,7 +184,7 @@ class Vision:
 
     def scene(self, request: SceneRequest) -> SceneState:
         """The whole pad as it is, from a frame taken after the request: every cell a block
-        covers, with its height as vision believes it; and, when the request says what it
+        covers, with its height as vision's record has it; and, when the request says what it
         expects, every cell where the frame disagrees with that (verify.py)."""
         shot = self._snapshot_after(request.stamp_ns, count=False)
         if shot is None:
@@ -207,11 +207,15 @@ class Vision:
             view = PadPose(camera.plane_to_pad(self.layout.block_m), view.tags_seen, view.tag_px)
             eye_m = (float(camera.centre_m[0]), float(camera.centre_m[1]), float(camera.centre_m[2]))
         seen = occupied_cells(rectify(shot.image, view, self.layout), self.layout, eye_m)
-        self.heights = {c: self.heights.get(c, 1) for c in seen}
-        self.measured = {k: b for k, b in self.measured.items() if k[1] < self.heights.get(k[0], 0)}
+        if request.expect is not None and doubts == []:
+            # A belief the frame bears out, cell by cell and level by level, becomes vision's
+            # record. The cells seen above never do: a stacked block may show as one in the next
+            # cell, and every later drop-off would be judged against that phantom.
+            self.heights = {c.cell: c.height for c in request.expect}
+            self.measured = {k: b for k, b in self.measured.items() if k[1] < self.heights.get(k[0], 0)}
         occupancy = [
-            CellState(cell=c, height=h, confidence=1.0 if h == 1 else 0.8)
-            for c, h in sorted(self.heights.items())
+            CellState(cell=c, height=self.heights.get(c, 1), confidence=1.0 if c in self.heights else 0.8)
+            for c in seen
         ]
         return SceneState(
             stamp_ns=time.time_ns(), pad_found=True, cells=seen, occupancy=occupancy, doubts=doubts

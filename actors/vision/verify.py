@@ -148,8 +148,8 @@ def _missing(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
         own = scene.image(cell, level) & ~covered
         covered |= scene.image(cell, level)
         if own.sum() >= JUDGED_FROM * lone_px and scene.observed[own].mean() < SHOWN_AT_LEAST:
-            seen = "no block" if level == 0 else f"no block at level {level}"
-            doubts.append(CellDoubt(cell=cell, believed=believed[cell], seen=seen))
+            why = "no block" if level == 0 else f"no block at level {level}"
+            doubts.append(CellDoubt(cell=cell, believed=believed[cell], seen=level, why=why))
     return doubts
 
 
@@ -170,8 +170,9 @@ def _extra(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[Ce
         point = cv2.perspectiveTransform(np.array([[centroids[i]]], np.float64), to_pad)[0, 0]
         under = scene.layout.cell_at(float(point[0]), float(point[1]))
         if under is not None:
-            seen = "a block not believed" if under not in believed else "more blocks than believed"
-            doubts.append(CellDoubt(cell=under, believed=believed.get(under, 0), seen=seen))
+            count = believed.get(under, 0)
+            why = "a block not believed" if not count else "more blocks than believed"
+            doubts.append(CellDoubt(cell=under, believed=count, seen=count + 1, why=why))
     return doubts
 
 
@@ -189,5 +190,7 @@ def _heights(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
         }
         best = min(wrong, key=lambda h: wrong[h])
         if best != height and wrong[height] - wrong[best] > HEIGHT_GAIN * lone_px:
-            doubts.append(CellDoubt(cell=cell, believed=height, seen=f"{best} high"))
+            doubts.append(
+                CellDoubt(cell=cell, believed=height, seen=best, why=f"a stack {best} high fits best")
+            )
     return doubts
