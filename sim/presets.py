@@ -17,6 +17,11 @@ magnet caught no block in three tries:
     lab     9/98   (2 failed)  8/96   (4 failed)   5.3 mm, 10.5 mm
     windy   28/78 (22 failed)  36/81 (19 failed)   9.4 mm, 15.3 mm
 
+That was the flat pad. With blocks side by side on the paper's pad of humps (`--cells touching`,
+50 actions, seed 1), lab misplaced 9 of 50 and windy 16 of 38; the README's benchmarks have the
+whole table. The errors here stay as they are: they follow Bitcraze's figures, and what the pad
+does with them is the pad's.
+
 Bitcraze gives the Lighthouse system's precision as sub-millimetre and its accuracy as a few
 millimetres to a couple of centimetres depending on the base stations' placement; the lab's
 figures sit inside that range. By our estimate of a Crazyflie's rotor drag, a draught of a few
