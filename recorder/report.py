@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from llmdrone.actors.planner.scene import render_scene
 from llmdrone.gridplot import draw_grid, fill_cells
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
-from llmdrone.schemas.messages import BuildResult, Cell, DroneEvent, Observation, Plan
+from llmdrone.schemas.messages import BuildResult, Cell, CellState, DroneEvent, Observation, Plan
 
 PLANNED = "#9ecae1"
 PLACED = "#31a354"
@@ -81,6 +81,8 @@ def markdown(record: BuildRecord) -> str:
             f"{result.iou_first:.3f}",
             f"- planner calls: {result.planner_calls}; invalid answers: {result.plan_failures or 'none'}; "
             f"repairs: {result.plan_repairs or 'none'}",
+            f"- final whole-pad check: {result.final_check or 'not made'}",
+            f"- the pad as the build left it: {_pad_text(result.final_pad)}",
             *(
                 []
                 if result.replanning
@@ -110,6 +112,11 @@ def markdown(record: BuildRecord) -> str:
     for stamp, action, text in sorted(rows):
         lines.append(f"| {(stamp - start) / 1e9:.1f} | {action} | {text} |")
     return "\n".join(lines) + "\n"
+
+
+def _pad_text(pad: list[CellState]) -> str:
+    """Blocks per cell, a stack's height after its cell: "(0, 1), (2, 1) x2"."""
+    return ", ".join(f"{c.cell}" + (f" x{c.height}" if c.height > 1 else "") for c in pad) or "empty"
 
 
 def _draw(record: BuildRecord, png: Path) -> None:

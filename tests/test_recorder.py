@@ -64,6 +64,8 @@ RESULT = m.BuildResult(
     iou_first=0.0,
     iou_final=1.0,
     elapsed_s=9.0,
+    final_pad=[m.CellState(cell=(0, 2), height=1), m.CellState(cell=(1, 2), height=2)],
+    final_check="vision's view of the whole pad agreed",
 )
 
 
@@ -251,6 +253,9 @@ def test_report_draws_every_plan_and_the_result(tmp_path):
     assert record.plans == [PLAN0, PLAN1] and record.result == RESULT
     image = cv2.imread(str(png))
     assert image is not None and image.shape[1] > 2 * image.shape[0], "three panels side by side"
+    text = png.with_suffix(".md").read_text()
+    assert "- final whole-pad check: vision's view of the whole pad agreed" in text
+    assert "- the pad as the build left it: (0, 2), (1, 2) x2" in text
 
 
 def test_a_truncated_or_empty_recording_is_a_clear_error(tmp_path):

@@ -216,6 +216,7 @@ def test_inspect_and_report(recorded, tmp_path):
     text = png.with_suffix(".md").read_text()
     assert "## Replan 1: block meant for (0, 1) landed in (0, 2)" in text
     assert f"final IoU against the last plan: {result.iou_final:.3f}" in text
+    assert f"final whole-pad check: {result.final_check}" in text and "agreed" in result.final_check
     assert text.count("drone picked") == result.placed and text.count("vision saw the block") == result.placed
 
 
