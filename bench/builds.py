@@ -31,7 +31,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.actors.runtime import Actor, zenoh_config
 from llmdrone.cli import build_parser
 from llmdrone.client import BuildError, follow_build
@@ -100,7 +99,7 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     try:
         with Actor("cli", zenoh_config(connect=[local_endpoint(endpoint)]), site) as cli:
             cli.subscribe(keys.SIM_TRUTH, truths.append)
-            missing = cli.wait_for(SIM_DEPLOYMENT, 120)
+            missing = cli.wait_for([spec.name for spec in supervisor.specs], 120)
             try:
                 if missing:
                     raise BuildError(f"{', '.join(missing)} did not start")
