@@ -40,7 +40,7 @@ PHYSICS_HZ = 240
 BLOCK_COLOUR = (0.85, 0.12, 0.1, 1.0)
 DRONE_COLOUR = (0.15, 0.15, 0.18, 1.0)
 ATTACH_REACH_M = 0.006
-"""How close the hanging magnet must come to a block's top for the block to jump to it."""
+"""How close the hanging magnet must come to a block's top face for the block to jump to it."""
 DETACH_GAP_M = 0.003
 """How close a held block's bottom must come to a stronger magnet to be pulled off."""
 MAGNET_HOLD_N = 0.5
@@ -517,15 +517,22 @@ class World:
         self._attach(drone, near)
 
     def _block_in_reach(self, magnet: np.ndarray) -> Block | None:
+        """The free block whose top face the hanging magnet has come nearest, within
+        ATTACH_REACH_M, or down onto: anywhere over the face, not only over its middle."""
         half = self.layout.block_m / 2
+        best: tuple[float, Block | None] = (ATTACH_REACH_M, None)
         for block in self.blocks:
             if block.held_by is not None or block.on_magnet:
                 continue
-            centre = self.position(block)
-            top = centre + np.array([0.0, 0.0, half])
-            if np.linalg.norm(magnet - top) < ATTACH_REACH_M:
-                return block
-        return None
+            position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
+            yaw = p.getEulerFromQuaternion(orientation)[2]
+            dx, dy, dz = magnet - (np.asarray(position) + np.array([0.0, 0.0, half]))
+            along = abs(math.cos(yaw) * dx + math.sin(yaw) * dy) - half
+            across = abs(-math.sin(yaw) * dx + math.cos(yaw) * dy) - half
+            distance = math.hypot(max(along, 0.0), max(across, 0.0), max(dz, 0.0))
+            if distance < best[0] and dz > -half:
+                best = (distance, block)
+        return best[1]
 
     def _any_block_near(self, magnet: np.ndarray, distance_m: float) -> bool:
         return any(

@@ -210,3 +210,16 @@ def test_on_the_papers_pad_a_block_set_a_few_millimetres_off_slides_into_its_cel
                 assert abs(truth.position_m[2] - z * layout.block_m) < 3e-4
     finally:
         world.close()
+
+
+def test_the_hanging_magnet_catches_a_block_it_comes_down_on_anywhere_over_its_top(world, layout):
+    """With the lab's errors the drone comes down a few millimetres off a slot's middle; a
+    magnet that came down on the block's top face catches it, as one over the middle does."""
+    link = DirectLink(world, world.drones[0])
+    link.connect()
+    link.takeoff(0.1, 1.0)
+    x, y, _ = layout.supply_slot_m(0)
+    off = 0.4 * layout.block_m  # over the top face, 6.4 mm from its middle
+    link.go_to((x + off, y, 0.1), 1.0, 0.005, 2.0)
+    link.go_to((x + off, y, layout.block_m + layout.tether_m + 0.001), 2.0, 0.002, 2.0)
+    assert world.drones[0].held is not None and world.drones[0].held.slot is None
