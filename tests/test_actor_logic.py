@@ -610,3 +610,21 @@ def test_a_cell_with_something_in_the_way_is_planned_around_and_the_build_goes_o
     assert first.ok and first.final_cells == [(0, 1), (2, 1)], (
         "without replanning, the rest of the first plan"
     )
+
+
+def test_a_restarted_planner_still_plans_around_a_blocked_cell(tmp_path):
+    from llmdrone.actors.planner.journal import Journal
+
+    journal = Journal(tmp_path / "planner.sqlite")
+    request = m.DesignRequest(build_id="b", text="a 3 by 1 rectangle", grid=4)
+    journal.begin(request, ())
+    journal.sent("b", 0, (1, 1))
+    journal.failed("b", 0, blocked=True)
+    journal.sent("b", 1, (2, 1))
+    journal.failed("b", 1)
+    (resume,) = journal.unfinished()
+    planner = FakeBus("planner", FakeNetwork())
+    build = Build(
+        planner, request, OfflineBackend(), PlannerConfig(), Observations(), journal=journal, resume=resume
+    )
+    assert build.blocked == {(1, 1)}, "a failed pickup blocks nothing"

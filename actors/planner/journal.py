@@ -34,7 +34,8 @@ class Action:
     action_id: int
     cell: Cell
     state: str
-    """sent, landed (landed is where it did), or lost (nothing was seen)."""
+    """sent, landed (landed is where it did), lost (nothing was seen), failed (it placed
+    nothing), or blocked (it placed nothing, for something was in the way over its cell)."""
     landed: Cell | None = None
 
 
@@ -89,10 +90,14 @@ class Journal:
         )
         self._do("INSERT OR IGNORE INTO pad VALUES (?, ?)", *cell)
 
-    def failed(self, build_id: str, action_id: int) -> None:
-        """An action that placed nothing: a restart does not take it for one in flight."""
+    def failed(self, build_id: str, action_id: int, blocked: bool = False) -> None:
+        """An action that placed nothing: a restart does not take it for one in flight, and, when
+        its cell was blocked, plans around that cell again."""
         self._do(
-            "UPDATE actions SET state = 'failed' WHERE build_id = ? AND action_id = ?", build_id, action_id
+            "UPDATE actions SET state = ? WHERE build_id = ? AND action_id = ?",
+            "blocked" if blocked else "failed",
+            build_id,
+            action_id,
         )
 
     def finish(self, result: BuildResult) -> None:

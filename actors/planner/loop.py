@@ -152,6 +152,8 @@ class Build:
                 self.misplaced += action.landed != action.cell
             elif action.state == "sent":
                 self._in_flight = action
+            elif action.state == "blocked":
+                self.blocked.add(action.cell)
         self.next_action = max((a.action_id for a in resume.actions), default=-1) + 1
         # A cell is done once a block is on it; with replanning off, once its action landed anywhere.
         landed = {a.cell for a in resume.actions if a.state == "landed"}
@@ -301,7 +303,7 @@ class Build:
         """Something is in the way over a cell: its block is in the drone's tray, and the plan goes
         around the cell, with replanning on; with it off, the first plan goes on without it."""
         if self.journal is not None:
-            self.journal.failed(self.request.build_id, action)
+            self.journal.failed(self.request.build_id, action, blocked=True)
         self.blocked.add(cell)
         if len(self.blocked) > MAX_BLOCKED:
             raise BuildFailed(
