@@ -106,6 +106,15 @@ SATURATED_ABOVE = 80
 """Saturation over which a pixel is a block: coloured blocks on a white and grey pad."""
 
 
+def block_pixels(bgr: np.ndarray) -> np.ndarray:
+    """The pixels that show a block, as a boolean mask: dark, or coloured, on the white and grey
+    pad, without specks."""
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
+
+
 def occupied_cells(
     rectified: np.ndarray, layout: PadLayout, eye_m: tuple[float, float, float] | None = None
 ) -> list[Cell]:
@@ -114,11 +123,9 @@ def occupied_cells(
     cell it covers the middle of. With eye_m, the camera's position over the pad, a lone block is
     placed by its top: the view is rectified at the blocks' tops, and there a block's sides, below
     its top, lie on the camera's side of it."""
-    hsv = cv2.cvtColor(rectified, cv2.COLOR_BGR2HSV)
-    grey = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
-    mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
-    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    count, labels, stats, centroids = cv2.connectedComponentsWithStats(opened)
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(
+        block_pixels(rectified).astype(np.uint8)
+    )
     per_m, border = PX_PER_CELL / layout.cell_m, border_px(layout)
     bottom = layout.cells * PX_PER_CELL + border  # the grid's edge at y = 0, in the view
     block_side = layout.block_m * per_m

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 import cv2
 import numpy as np
 
-from llmdrone.actors.vision.pad import DARK_BELOW, SATURATED_ABOVE
+from llmdrone.actors.vision.pad import block_pixels
 from llmdrone.actors.vision.state import Block, Mask, PadCamera, block_mask, block_side_px, pad_roi
 from llmdrone.schemas.messages import Cell, CellDoubt
 from llmdrone.schemas.pad import PadLayout
@@ -48,14 +48,6 @@ HEIGHT_GAIN = 0.25
 image."""
 
 Key = tuple[Cell, int]
-
-
-def block_pixels(image: np.ndarray) -> Mask:
-    """The pixels that show a block: dark, or coloured, on the white and grey pad."""
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
-    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    mask = ((grey < DARK_BELOW) | (hsv[:, :, 1] > SATURATED_ABOVE)).astype(np.uint8)
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
 
 class _Scene:
@@ -104,7 +96,7 @@ class _Scene:
     def _box(self, cell: Cell, level: int) -> tuple[int, int, int, int]:
         """The crop where the block's image can lie, wherever it fits."""
         x, y = self.layout.cell_centre_m(cell)
-        reach = self.layout.block_m / 2 + TOLERANCE_M
+        reach = self.layout.block_m / 2 + self.tolerance_m
         b = self.layout.block_m
         corners = [
             (x + sx * reach, y + sy * reach, z)
