@@ -259,25 +259,15 @@ class Build:
         on the pad, cell by cell and level by level. Each look is a new frame; a disagreement that
         stays for FINAL_LOOKS stops the build, naming the cells in doubt."""
         pad = self.believed_pad()
-        expect = [CellState(cell=c, height=h) for c, h in sorted(pad.items())]
         blocks = sum(pad.values())
         self._progress("verifying", f"checking the whole pad: {blocks} block(s) in {len(pad)} cell(s)")
         trouble, doubt = "", ""
         for look in range(1, FINAL_LOOKS + 1):
             self._wait_reachable()
-            try:
-                scene = self.actor.query(
-                    keys.VISION_SCENE,
-                    SceneRequest(stamp_ns=time.time_ns(), expect=expect),
-                    timeout_s=SCENE_TIMEOUT_S,
-                )
-            except QueryError as exc:
-                trouble = f"vision could not be asked: {exc}"
+            doubts, trouble = self._judge_pad()
+            if doubts is None:
                 continue
-            if not scene.pad_found or scene.doubts is None:
-                trouble = f"vision could not judge the pad: {scene.reason or 'no answer to the check'}"
-                continue
-            if not scene.doubts:
+            if not doubts:
                 self.final_check = (
                     f"vision's view of the whole pad agreed with the build's {blocks} block(s) in "
                     f"{len(pad)} cell(s), by cell and level (look {look} of {FINAL_LOOKS})"
@@ -285,7 +275,7 @@ class Build:
                 return
             doubt = "; ".join(
                 f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen} ({d.why})"
-                for d in scene.doubts
+                for d in doubts
             )
             self.actor.log("warning", f"final check, look {look} of {FINAL_LOOKS}: {doubt}")
         if not doubt:
@@ -416,6 +406,14 @@ class Build:
     def _doubts(self) -> list[CellDoubt] | None:
         """Where vision, judging a fresh frame, disagrees with the build's belief; None when it
         cannot be asked or cannot judge."""
+        doubts, trouble = self._judge_pad()
+        if doubts is None:
+            self.actor.log("warning", trouble)
+        return doubts
+
+    def _judge_pad(self) -> tuple[list[CellDoubt] | None, str]:
+        """Vision's judgement of the build's belief in a fresh frame: the cells in doubt (empty
+        when it agrees), or None and why it could not judge."""
         expect = [CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())]
         try:
             scene = self.actor.query(
@@ -424,9 +422,10 @@ class Build:
                 timeout_s=SCENE_TIMEOUT_S,
             )
         except QueryError as exc:
-            self.actor.log("warning", f"cannot ask vision for the whole pad: {exc}")
-            return None
-        return scene.doubts if scene.pad_found else None
+            return None, f"vision could not be asked for the whole pad: {exc}"
+        if not scene.pad_found or scene.doubts is None:
+            return None, f"vision could not judge the pad: {scene.reason or 'no answer to the check'}"
+        return scene.doubts, ""
 
     def _wait_reachable(self) -> None:
         """No action starts while an actor it needs is unreachable: the build pauses, and goes on
