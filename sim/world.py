@@ -54,6 +54,10 @@ at about 1.5 Hz."""
 STRING_TWIST_DAMPING = 3e-6
 HELD_SPIN_DAMPING = 0.95
 """pybullet's angular damping of a held block (its default is 0.04)."""
+SCRIPTED_DRIFT_M_S = 0.05
+"""How fast --misplace's estimate error comes and goes: a cell in about 0.4 s."""
+SUPPLY_CLEARANCE_M = 0.005
+"""How far over the supply's blocks a caught block's bottom is before that error comes in."""
 PULL_FOR_S = 3.0
 """A block let go is pulled by the magnets near it for this long, by when it has settled; after
 that, gravity and the humps hold it, and the sim spends no time on it until it is knocked."""
@@ -176,6 +180,10 @@ class Drone:
     body: int = -1
     """A visual-only body, for pybullet's own renderer."""
     skip_attach_until_clear: bool = False
+    misplacing: bool = False
+    """The held block is --misplace's: the estimate error comes in once it clears the supply."""
+    scripted_error_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Where the vehicle's scripted estimate error drifts to."""
 
     @property
     def position_m(self) -> Vec3:
@@ -387,6 +395,7 @@ class World:
     def step(self) -> None:
         dt = 1 / PHYSICS_HZ
         for drone in self.drones:
+            self._drift_scripted_error(drone, dt)
             drone.vehicle.step(dt, self._string(drone))
         pulls = self._pull_magnets() if self.layout.surface == "humps" else {}
         p.stepSimulation(physicsClientId=self.client)
@@ -554,10 +563,25 @@ class World:
         block.caught_yaw = p.getEulerFromQuaternion(orientation)[2]
         drone.held = block
         drone.pickups += 1
-        if drone.pickups == self.faults.misplace_block:
+        drone.misplacing = drone.pickups == self.faults.misplace_block
+
+    def _drift_scripted_error(self, drone: Drone, dt: float) -> None:
+        """--misplace's estimate error comes in once the caught block has cleared the supply and
+        goes once it is let go, each at a bounded rate, as a Lighthouse estimate drifts. A step at
+        the catch jerked the drone sideways while its block sat between its neighbours."""
+        held, half = drone.held, self.layout.block_m / 2
+        cleared = held is not None and self._point_on(held, -half)[2] > 2 * half + SUPPLY_CLEARANCE_M
+        if drone.misplacing and cleared:
             dx, dy = self.faults.misplace_by_m
             # The estimate is off by the opposite amount, so the drone flies the block that far off.
-            drone.vehicle.scripted_offset_m = np.array([-dx, -dy, 0.0])
+            drone.scripted_error_m = np.array([-dx, -dy, 0.0])
+            drone.misplacing = False
+        offset = drone.vehicle.scripted_offset_m
+        gap = drone.scripted_error_m - offset
+        distance = float(np.linalg.norm(gap))
+        if distance > 0:
+            drift = min(distance, SCRIPTED_DRIFT_M_S * dt)
+            drone.vehicle.scripted_offset_m = offset + gap * (drift / distance)
 
     def _let_go(self, drone: Drone, on_magnet: bool = True) -> None:
         assert drone.held is not None
@@ -572,7 +596,8 @@ class World:
         drone.held.on_magnet = on_magnet
         drone.held.placed_at_s = self.t_s
         drone.held = None
-        drone.vehicle.scripted_offset_m = np.zeros(3)
+        drone.misplacing = False
+        drone.scripted_error_m = np.zeros(3)
 
     def _over_tray(self, block: Block) -> bool:
         """Whether a block has come down onto the tray, a flat magnet stronger than the drone's."""

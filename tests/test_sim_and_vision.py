@@ -16,7 +16,7 @@ from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import scene_boxes
 from llmdrone.sim.render import Renderer
-from llmdrone.sim.world import World
+from llmdrone.sim.world import Faults, World
 from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
@@ -223,3 +223,36 @@ def test_the_hanging_magnet_catches_a_block_it_comes_down_on_anywhere_over_its_t
     link.go_to((x + off, y, 0.1), 1.0, 0.005, 2.0)
     link.go_to((x + off, y, layout.block_m + layout.tether_m + 0.001), 2.0, 0.002, 2.0)
     assert world.drones[0].held is not None and world.drones[0].held.slot is None
+
+
+def test_a_scripted_misplacement_leaves_the_supply_alone_and_flies_the_block_a_cell_off(layout, tmp_path):
+    """--misplace is an estimate error over the pad. Set as a step at the catch, it jerked the
+    drone a cell sideways while its block still sat between its neighbours in the supply, and
+    dragged the block across the slot (a build in CI could then neither drop it nor catch again)."""
+    world = World(layout, faults=Faults(misplace_block=1, misplace_by_m=(0.0, layout.cell_m)))
+    try:
+        pilot = Drone(
+            FakeBus("drone"),
+            DirectLink(world, world.drones[0]),
+            layout,
+            FlightRecord(tmp_path / "drone.sqlite"),
+            PROFILES["fast"],
+        )
+        slot = np.asarray(layout.supply_slot_m(0)[:2])
+        dragged: list[float] = []
+        step = world.step
+
+        def step_and_watch() -> None:
+            step()
+            held = world.drones[0].held
+            if held is not None and world.position(held)[2] < 1.5 * layout.block_m:
+                off = float(np.linalg.norm(world.position(held)[:2] - slot))
+                if off < layout.cell_m * 2:  # still in the supply, not coming down on the pad
+                    dragged.append(off)
+
+        world.step = step_and_watch  # type: ignore[method-assign]
+        drop_block(pilot, layout, (1, 1))
+        assert dragged and max(dragged) < 0.001, f"the block was dragged {1000 * max(dragged):.1f} mm"
+        assert world.block_cells() == [(1, 2)]
+    finally:
+        world.close()
