@@ -250,7 +250,7 @@ def test_a_scripted_misplacement_leaves_the_supply_alone_and_flies_the_block_a_c
                 if off < layout.cell_m * 2:  # still in the supply, not coming down on the pad
                     dragged.append(off)
 
-        world.step = step_and_watch  # type: ignore[method-assign]
+        world.step = step_and_watch
         drop_block(pilot, layout, (1, 1))
         assert dragged and max(dragged) < 0.001, f"the block was dragged {1000 * max(dragged):.1f} mm"
         assert world.block_cells() == [(1, 2)]
