@@ -65,7 +65,7 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     tag_gap_m: float = 0.01
     """Gap between the grid's edge and a tag."""
     supply_slots: int = 15
-    supply_pitch_m: float = 0.01905
+    supply_pitch_m: float = 0.03
     supply_x_m: float = -0.09
     """The supply row runs along y at this x, centred on the pad's middle row."""
     home_m: Vec3 = (-0.16, 0.095, 0.0)

@@ -54,6 +54,10 @@ at about 1.5 Hz."""
 STRING_TWIST_DAMPING = 3e-6
 HELD_SPIN_DAMPING = 0.95
 """pybullet's angular damping of a held block (its default is 0.04)."""
+TRAY_RADIUS_M = 0.03
+TRAY_RIM_M = 0.02
+"""A block lowered to within the tray's rim comes off the drone's magnet, on the floor or on the
+blocks left before it."""
 SCRIPTED_DRIFT_M_S = 0.05
 """How fast --misplace's estimate error comes and goes: a cell in about 0.4 s."""
 SUPPLY_CLEARANCE_M = 0.005
@@ -600,10 +604,11 @@ class World:
         drone.scripted_error_m = np.zeros(3)
 
     def _over_tray(self, block: Block) -> bool:
-        """Whether a block has come down onto the tray, a flat magnet stronger than the drone's."""
+        """Whether a block has come down into the tray, a magnet stronger than the drone's in a
+        bin whose rim stands TRAY_RIM_M high: onto its floor, or onto a block left there before."""
         wx, wy, z = self.position(block)
-        tx, ty, _ = self.layout.tray_m
-        return math.hypot(wx - tx, wy - ty) < 0.03 and z - self.layout.block_m / 2 < DETACH_GAP_M
+        tx, ty, tz = self.layout.tray_m
+        return math.hypot(wx - tx, wy - ty) < TRAY_RADIUS_M and z - self.layout.block_m / 2 - tz < TRAY_RIM_M
 
     def _pulled_off(self, block: Block) -> bool:
         """On a flat pad: whether a held block has come down onto a magnet that is stronger than

@@ -119,28 +119,50 @@ def last_truth(router: str, site: str) -> m.SimTruth:
     return got[-1]
 
 
+def heights(truth: m.SimTruth) -> dict[tuple[int, int], int]:
+    """Blocks per cell in the sim's truth, from the levels they rest at."""
+    tops: dict[tuple[int, int], int] = {}
+    for block in truth.blocks:
+        if block.cell is not None:
+            tops[block.cell] = max(tops.get(block.cell, 0), block.level + 1)
+    return tops
+
+
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("preset", ["ideal", "lab", "windy"])
-def test_a_build_flies_through_cflib_in_each_error_preset(tmp_path, site, preset):
+@pytest.mark.parametrize(
+    ("preset", "seed", "request_text"),
+    [
+        ("ideal", 2, "a 2 by 1 rectangle"),
+        ("lab", 2, "a 2 by 1 rectangle"),
+        ("lab", 3, "a 3 by 1 rectangle"),
+        ("lab", 4, "a 2 by 2 square"),
+        ("windy", 2, "a 2 by 1 rectangle"),
+    ],
+)
+def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold(
+    tmp_path, site, preset, seed, request_text
+):
+    """Blocks side by side under each preset, through cflib: a build may stop with a clear
+    reason, but one that ends ok holds exactly its reported pad, level by level."""
     mcap = tmp_path / "build.mcap"
-    args = ("--grid", "4", "--preset", preset, "--seed", "2", "--record", str(mcap))
+    args = ("--grid", "4", "--preset", preset, "--seed", str(seed), "--record", str(mcap))
     endpoint = free_endpoint()
     with llmdrone_up(endpoint, site, tmp_path / "logs", *args):
-        result = build(endpoint, site, "a 2 by 1 rectangle", timeout_s=240)
+        result = build(endpoint, site, request_text, timeout_s=240)
         truth = last_truth(endpoint, site)
-    if preset != "ideal" and not result.ok:
-        # With the lab's and the draught's errors the hanging magnet can miss its block three
-        # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), or a block
-        # lowered between two misplaced neighbours can come down on an edge, twice: the build must
-        # then stop, clearly.
-        clear_stops = ("caught no block at supply slot", "the pad's magnet did not take it")
-        assert any(stop in result.error for stop in clear_stops), result.error
-    else:
-        assert result.ok, result.error
-    assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
     if preset == "ideal":
+        assert result.ok, result.error
         assert result.misplaced == 0 and result.iou_final == 1.0
-        assert truth.blocks_on_pad == result.final_cells, "vision sees what the sim holds"
+    if result.ok:
+        assert {c.cell: c.height for c in result.final_pad} == heights(truth), "reported done but wrong"
+        assert "agreed with" in result.final_check, result.final_check
+    else:
+        # With the lab's and the draught's errors the hanging magnet can miss its block three
+        # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), cells can be
+        # in the way, or vision can keep doubting the pad: the build must then stop, clearly.
+        clear_stops = ("caught no block at supply slot", "were blocked", "is not what the build placed")
+        assert any(stop in result.error for stop in clear_stops), result.error
+    assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
     drone_log = (tmp_path / "logs" / "drone.log").read_text()
     assert "connected to the Crazyflie at udp://127.0.0.1:" in drone_log
 

@@ -15,6 +15,7 @@ from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import scene_boxes
+from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Renderer
 from llmdrone.sim.world import Faults, World
 from tests.fakes import FakeBus
@@ -254,5 +255,61 @@ def test_a_scripted_misplacement_leaves_the_supply_alone_and_flies_the_block_a_c
         drop_block(pilot, layout, (1, 1))
         assert dragged and max(dragged) < 0.001, f"the block was dragged {1000 * max(dragged):.1f} mm"
         assert world.block_cells() == [(1, 2)]
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("surface", ["humps", "flat"])
+def test_the_tray_takes_block_after_block_and_the_drone_knows_when_it_did_not(surface, tmp_path):
+    """A block left in the tray lands on the ones before it. The tray took only the first one
+    (the third time in a lab flight, the drone flew on holding its block and took the loaded
+    thrust for its empty one, so that it never caught another); the drone tries again elsewhere
+    in the tray, and says so if the block is still under it."""
+    layout = PadLayout(cells=6, surface=surface)
+    world = World(layout, errors=PRESETS["lab"], seed=0)
+    try:
+        pilot = Drone(
+            FakeBus("drone"),
+            DirectLink(world, world.drones[0]),
+            layout,
+            FlightRecord(tmp_path / "drone.sqlite"),
+            PROFILES["fast"],
+        )
+        pilot.ready()
+        pilot.refill(m.SupplyRefill())
+        pilot._takeoff()
+        for slot in range(4):
+            pilot._pick(slot)
+            assert world.drones[0].held is not None
+            assert pilot._leave_in_tray(), f"block {slot + 1}: the drone says the tray took it"
+            assert world.drones[0].held is None, f"block {slot + 1} is still under the drone"
+        assert not pilot._leave_in_tray(), "nothing was under the drone"
+    finally:
+        world.close()
+
+
+def test_with_the_labs_errors_a_pick_catches_its_own_slots_block_not_a_neighbours(tmp_path):
+    """The supply's slots are far enough apart for the lab's errors. At 19.05 mm (3 mm between
+    blocks) a drone a centimetre off caught the next slot's block, one pick after another, until
+    it came to a slot already emptied and failed the build."""
+    layout = PadLayout(cells=6)
+    world = World(layout, errors=PRESETS["lab"], seed=1)
+    try:
+        pilot = Drone(
+            FakeBus("drone"),
+            DirectLink(world, world.drones[0]),
+            layout,
+            FlightRecord(tmp_path / "drone.sqlite"),
+            PROFILES["fast"],
+        )
+        pilot.ready()
+        pilot.refill(m.SupplyRefill())
+        pilot._takeoff()
+        for slot in range(8):
+            waiting = {b.body: b.slot for b in world.blocks}
+            pilot._pick(slot)
+            held = world.drones[0].held
+            assert held is not None and waiting[held.body] == slot, f"the pick at slot {slot}"
+            assert pilot._leave_in_tray()
     finally:
         world.close()

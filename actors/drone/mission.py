@@ -39,6 +39,8 @@ DRONE_MASS_KG = 0.0297
 """A Crazyflie 2.1 with its Lighthouse deck, as sim/flight.py takes it."""
 FIRMWARE_THRUST_BASE = 36000
 """posCtlPid.thrustBase of a Crazyflie 2.1: the firmware's default, for 29 g."""
+TRAY_SPOTS_M = (0.0, 0.015, -0.015)
+"""Where in the tray, along y from its middle, the drone lowers a block, one try after another."""
 LINK_LOST = "the link to the vehicle"
 """Every link failure's message starts so; the planner sends such an action again."""
 
@@ -312,23 +314,41 @@ class Drone:
         """Whether a block hangs under the drone, from the thrust it takes to hover."""
         return self._held(self.link.mean_thrust(self.profile.hold_check_s))
 
-    def _held(self, thrust: float) -> bool:
+    def _held(self, thrust: float, empty: float | None = None) -> bool:
         """Whether this thrust to hover is the empty drone's plus at least half a block's."""
-        empty = self._empty_thrust or thrust
+        empty = empty or self._empty_thrust or thrust
         extra = self.layout.block_kg / DRONE_MASS_KG
         return thrust > empty * (1 + extra / 2)
 
     def _leave_in_tray(self) -> bool:
         """Let whatever hangs under the drone go in the tray; whether something did, from the
-        thrust to hover before and after."""
+        thrust to hover before and after. A block that stays under the drone (it came down on
+        the blocks left before it) is lowered again beside them; one that stays after
+        TRAY_SPOTS is an error, since the drone cannot fly on with it."""
         p = self.profile
         tx, ty, tz = self.layout.tray_m
-        self._fly_to((tx, ty, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
-        before = self.link.mean_thrust(p.hold_check_s)
-        self._descend((tx, ty, tz + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m))
-        self._fly_to((tx, ty, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
-        self._empty_thrust = self.link.mean_thrust(p.hold_check_s)
-        return self._held(before)
+        known_empty = self._empty_thrust
+        for attempt, dy in enumerate(TRAY_SPOTS_M, 1):
+            self._fly_to((tx, ty + dy, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
+            before = self.link.mean_thrust(p.hold_check_s)
+            self._descend((tx, ty + dy, tz + self.layout.block_m + self.layout.tether_m + p.drop_clearance_m))
+            self._fly_to(
+                (tx, ty + dy, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m
+            )
+            after = self.link.mean_thrust(p.hold_check_s)
+            if self._held(before, after):
+                self._empty_thrust = after
+                return True
+            if known_empty is None or not self._held(after, known_empty):
+                self._empty_thrust = known_empty or after
+                return False
+            self.actor.log(
+                "warning", f"the tray did not take the block (try {attempt} of {len(TRAY_SPOTS_M)})"
+            )
+        raise FlightError(
+            f"the tray did not take the block in {len(TRAY_SPOTS_M)} tries, and it is still under the "
+            "drone: land the drone, take the block off its magnet and empty the tray"
+        )
 
     def _takeoff(self) -> None:
         p = self.profile
