@@ -37,7 +37,7 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
-from llmdrone.actors.drone.cflink import CflibLink, stop_pings
+from llmdrone.actors.drone.cflink import MIN_THRUST_SAMPLES, CflibLink, stop_pings
 from llmdrone.actors.drone.link import LinkError
 from llmdrone.sim.crtp import FIRST_PORT, Packet, Port, UdpLink
 from tests.radio import Radio
@@ -142,7 +142,7 @@ def tail(path: Path, lines: int = 30) -> str:
 
 @contextmanager
 def sim_process(
-    router: str, site: str, log: Path, first_port: int, drones: int = 1
+    router: str, site: str, log: Path, first_port: int, drones: int = 1, speed: float = 1.0
 ) -> Iterator[subprocess.Popen[bytes]]:
     """`llmdrone actor sim` in its own process with no camera; yields once every drone's port
     answers a null packet. Terminated (SIGTERM, as a supervisor stops it) when the block ends."""
@@ -162,6 +162,8 @@ def sim_process(
         str(first_port),
         "--fps",
         "0",
+        "--speed",
+        str(speed),
     ]
     with log.open("wb") as output:
         process = subprocess.Popen(
@@ -609,6 +611,21 @@ def test_the_drone_closes_its_link_once_cflibs_pings_have_stopped(router, site, 
         driver.close = close_watched
         link.close()
     assert pinging_at_close and not any(pinging_at_close)
+
+
+def test_the_thrust_is_averaged_over_enough_samples_when_the_sim_runs_fast(router, site, tmp_path):
+    """At 8 times real time, 0.3 s of the vehicle's clock is two packets of telemetry: whether a
+    block hangs under the drone was judged on them. The mean goes on until it has enough."""
+    port = free_udp_ports(1)
+    with sim_process(router, site, tmp_path / "sim.log", port, speed=8):
+        link = CflibLink(f"udp://{HOST}:{port}", tmp_path / "cache", connect_timeout_s=20)
+        try:
+            bounded(30, "connecting the drone's link", link.connect)
+            start = link._clock.now_s
+            link.mean_thrust(0.3)
+            assert len(link._thrust_since(start)) >= MIN_THRUST_SAMPLES
+        finally:
+            link.close()
 
 
 @pytest.mark.timeout(90)

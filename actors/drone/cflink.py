@@ -26,6 +26,8 @@ TELEMETRY = (
 )
 """Two log blocks: a block's values fit in 26 bytes."""
 TELEMETRY_PERIOD_MS = 20
+MIN_THRUST_SAMPLES = 10
+MAX_THRUST_WINDOWS = 8
 LOW_POWER = 3
 """pm.state when the firmware has seen the battery below its low voltage for 5 s."""
 ARMED_BIT, FLYING_BIT = 1, 4
@@ -332,13 +334,23 @@ class CflibLink:
             raise PreflightError(f"the firmware cannot set {name}: {exc}") from exc
 
     def mean_thrust(self, window_s: float) -> float:
+        """The mean thrust over the next window_s of the vehicle's clock, and on until at least
+        MIN_THRUST_SAMPLES have come (a sim run faster than real time, or a busy link, packs a
+        window into a few packets), up to MAX_THRUST_WINDOWS windows."""
         start = self._clock.now_s
         self._wait(window_s)
-        with self._data:
-            values = [thrust for at, thrust in self._thrust if at >= start]
+        for _ in range(MAX_THRUST_WINDOWS - 1):
+            if len(self._thrust_since(start)) >= MIN_THRUST_SAMPLES:
+                break
+            self._wait(window_s)
+        values = self._thrust_since(start)
         if not values:
             raise LinkError(f"no thrust telemetry from {self.uri}")
         return sum(values) / len(values)
+
+    def _thrust_since(self, start_s: float) -> list[float]:
+        with self._data:
+            return [thrust for at, thrust in self._thrust if at >= start_s]
 
     def state(self) -> VehicleState:
         with self._data:
