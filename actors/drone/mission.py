@@ -75,6 +75,8 @@ class Drone:
         self.magnet = magnet
         self._lock = threading.RLock()
         self._empty_thrust: float | None = None
+        self._hover_thrust = 0.0
+        """The thrust to hover that the last hold check measured."""
         self._idle_since = time.monotonic()
         self._grounded = ""
         """Why the drone will not fly again until its battery is replaced."""
@@ -262,7 +264,8 @@ class Drone:
                 return
             self.actor.log(
                 "warning",
-                f"the pad did not take the block at {_fmt(target.drop_m)} (try {attempt} of {p.drop_tries})",
+                f"the pad did not take the block at {_fmt(target.drop_m)} (try {attempt} of {p.drop_tries}; "
+                f"{self._thrust_seen()})",
             )
         left = self._leave_in_tray()
         where = "left it in the tray" if left else "found no block under the drone at the tray"
@@ -296,7 +299,9 @@ class Drone:
             if self._holding():
                 return
             self.actor.log(
-                "warning", f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries})"
+                "warning",
+                f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries}; "
+                f"{self._thrust_seen()})",
             )
         raise FlightError(
             f"the drone caught no block at supply slot {slot} in {p.pickup_tries} tries: check that the "
@@ -312,7 +317,12 @@ class Drone:
 
     def _holding(self) -> bool:
         """Whether a block hangs under the drone, from the thrust it takes to hover."""
-        return self._held(self.link.mean_thrust(self.profile.hold_check_s))
+        self._hover_thrust = self.link.mean_thrust(self.profile.hold_check_s)
+        return self._held(self._hover_thrust)
+
+    def _thrust_seen(self) -> str:
+        """What the last hold check judged from, for a warning."""
+        return f"hover thrust {self._hover_thrust:.0f}, empty {self._empty_thrust or 0:.0f}"
 
     def _held(self, thrust: float, empty: float | None = None) -> bool:
         """Whether this thrust to hover is the empty drone's plus at least half a block's."""
