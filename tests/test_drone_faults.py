@@ -251,4 +251,4 @@ def test_a_missed_pickup_is_tried_again_and_the_build_succeeds(router, site, tmp
         drone_log = p.log("drone")
     assert result.ok, result.error
     assert result.final_cells == [(2, 2)]
-    assert "no block caught at supply slot 0 (try 1 of 3)" in drone_log
+    assert "no block caught at supply slot 0 (try 1 of 3; hover thrust" in drone_log

@@ -77,7 +77,8 @@ def test_a_target_outside_the_flight_volume_is_refused_and_nothing_flies(tmp_pat
 def test_a_missed_catch_is_retried_and_a_block_that_never_comes_fails_clearly(tmp_path):
     drone, _link, network = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, misses=1))
     assert drone.place(target()).ok
-    assert ("drone", "warning", "no block caught at supply slot 0 (try 1 of 3)") in network.logs
+    warning = "no block caught at supply slot 0 (try 1 of 3; hover thrust 36000, empty 36000)"
+    assert ("drone", "warning", warning) in network.logs
     other = tmp_path / "other"
     other.mkdir()
     stubborn, _, _ = drone_with(other, FakeDroneLink(layout=LAYOUT, misses=9))
