@@ -65,9 +65,14 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     tag_gap_m: float = 0.01
     """Gap between the grid's edge and a tag."""
     supply_slots: int = 15
+    supply_columns: int = 2
+    """The supply's slots stand in columns along y, centred on the pad's middle row; slot 0 is at
+    the low-y end of the column nearest the pad."""
     supply_pitch_m: float = 0.03
+    """Between neighbouring slots, along a column and across: 14 mm between blocks, so that a
+    drone a centimetre off never catches a neighbour's block (at 19.05 mm it did)."""
     supply_x_m: float = -0.09
-    """The supply row runs along y at this x, centred on the pad's middle row."""
+    """x of the column nearest the pad; the others stand a pitch further each."""
     home_m: Vec3 = (-0.16, 0.095, 0.0)
     """Where the drone takes off and lands."""
     tray_m: Vec3 = (-0.16, 0.0, 0.0)
@@ -115,8 +120,10 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                     f"a hump of {self.hump_base_m} m by {self.hump_height_m} m, with its clearance and "
                     f"the bevel, leaves no wall in a block of {self.block_m} m"
                 )
-        if self.supply_slots < 1 or self.supply_pitch_m < self.block_m:
-            raise PadFileError("the supply needs at least one slot, each wider than a block")
+        if self.supply_slots < 1 or self.supply_columns < 1 or self.supply_pitch_m < self.block_m:
+            raise PadFileError(
+                "the supply needs at least one slot and one column, each slot wider than a block"
+            )
         if self.origin_tag_id in self.tag_centres_m():
             raise PadFileError(f"the origin tag's id {self.origin_tag_id} is one of the pad's tags, 0 to 3")
         if self.origin_tag_size_m <= 0:
@@ -155,21 +162,19 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         return (x, self.size_m / 2, 0.0)
 
     def supply_slot_m(self, slot: int) -> Vec3:
-        """Where a slot's block rests, on the floor; slots count from 0 at the row's low-y end."""
+        """Where a slot's block rests, on the floor (see supply_columns)."""
         if not 0 <= slot < self.supply_slots:
             raise ValueError(f"slot {slot} is not one of the {self.supply_slots} supply slots")
-        first = self.size_m / 2 - (self.supply_slots - 1) / 2 * self.supply_pitch_m
-        return (self.supply_x_m, first + slot * self.supply_pitch_m, 0.0)
-
-    def supply_position_m(self) -> Vec3:
-        """The middle of the supply row."""
-        return (self.supply_x_m, self.size_m / 2, 0.0)
+        per_column = -(-self.supply_slots // self.supply_columns)
+        column, row = divmod(slot, per_column)
+        first = self.size_m / 2 - (per_column - 1) / 2 * self.supply_pitch_m
+        return (self.supply_x_m - column * self.supply_pitch_m, first + row * self.supply_pitch_m, 0.0)
 
     def flight_volume_m(self) -> tuple[Vec3, Vec3]:
         """The box the drone may fly in, lowest corner first: the pad, the supply, home and the
         tray, with FLIGHT_MARGIN_M around them, from the floor up to FLIGHT_CEILING_M."""
         points = [(0.0, 0.0), (self.size_m, self.size_m), self.home_m[:2], self.tray_m[:2]]
-        points += [self.supply_slot_m(i)[:2] for i in (0, self.supply_slots - 1)]
+        points += [self.supply_slot_m(i)[:2] for i in range(self.supply_slots)]
         xs, ys = [p[0] for p in points], [p[1] for p in points]
         low = (min(xs) - FLIGHT_MARGIN_M, min(ys) - FLIGHT_MARGIN_M, 0.0)
         high = (max(xs) + FLIGHT_MARGIN_M, max(ys) + FLIGHT_MARGIN_M, FLIGHT_CEILING_M)

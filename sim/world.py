@@ -1,4 +1,4 @@
-"""The pybullet world: ground, the printed pad with its AprilTags and magnets, a row of supply
+"""The pybullet world: ground, the printed pad with its AprilTags and magnets, the supply
 slots with blocks, and the drones, each with a magnet hanging under it.
 
 Blocks are rigid bodies: they rest, stack, swing and can be knocked. The drones fly by their own

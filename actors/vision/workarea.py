@@ -25,13 +25,13 @@ MARGIN_PX = 24
 
 
 def work_area_points_m(layout: PadLayout, height_m: float | None = None) -> npt.NDArray[np.float64]:
-    """Points that outline the work area: the printed pad and the supply row, from the floor up
+    """Points that outline the work area: the printed pad and the supply, from the floor up
     to height_m (default: two blocks high)."""
     top = 2 * layout.block_m if height_m is None else height_m
     lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
     half = layout.block_m / 2
     xy = [(lo, lo), (hi, lo), (hi, hi), (lo, hi)]
-    for slot in (0, layout.supply_slots - 1):
+    for slot in range(layout.supply_slots):
         x, y, _ = layout.supply_slot_m(slot)
         xy += [(x - half, y - half), (x - half, y + half), (x + half, y - half), (x + half, y + half)]
     return np.array([(x, y, z) for x, y in xy for z in (0.0, top)], np.float64)
