@@ -4,7 +4,8 @@ Each build is a fresh system (`up`'s actors with their own router, site and stat
 design request through the offline planner, then the sim's truth read level by level once the
 build has ended. A build:
 
-- ended right: it reported ok, and the sim holds exactly the reported cells, each at level 0;
+- ended right: it reported ok, and the sim holds exactly the reported pad, cell by cell and level
+  by level;
 - failed with a clear reason: it reported not ok, and said why;
 - reported done but wrong: it reported ok, and the sim holds something else. This must be 0.
 
@@ -110,7 +111,7 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     finally:
         supervisor.stop()
     held = sorted((b.cell[0], b.cell[1], b.level) for b in (truth.blocks if truth else []) if b.cell)
-    reported = sorted((x, y, 0) for x, y in result.final_cells)
+    reported = sorted((*c.cell, level) for c in result.final_pad for level in range(c.height))
     verdict = "failed" if not result.ok else "right" if truth is not None and held == reported else "wrong"
     error = result.error.splitlines()[0] if result.error else ""
     sim_s = result.elapsed_s * speed
