@@ -1,5 +1,5 @@
 """Frames per second of the sim camera: sim/render.py's projective renderer against pybullet's
-ER_TINY_RENDERER, on the same scene in the same run. The scene is World's (its supply row and its
+ER_TINY_RENDERER, on the same scene in the same run. The scene is World's (its supply and its
 drone) with 20 more blocks on the pad, some tumbled, and a second drone flying one on a tether.
 
 Each frame is encoded to JPEG (quality 90), as the sim publishes it, except in the row that says

@@ -77,7 +77,7 @@ def main() -> None:
     # The origin tag sits clear of the pad at any of these poses, in both cameras' views.
     layout = PadLayout(origin_tag_m=(0.36, 0.03, 0.0))
     world = World(layout)
-    boxes = scene_boxes(world)  # the supply row and the drone at home: they stay put in the world
+    boxes = scene_boxes(world)  # the supply and the drone at home: they stay put in the world
     world.close()
     rng = np.random.default_rng(args.seed)
     origin = OriginTag.of(layout)
@@ -89,7 +89,7 @@ def main() -> None:
     views = cameras(layout)
     centre = np.array([layout.size_m / 2, layout.size_m / 2, 0.0])
     for i in range(args.renders):
-        # Turned about its own centre, so that its corner tags stay clear of the supply row.
+        # Turned about its own centre, so that its corner tags stay clear of the supply.
         shift = np.array([*rng.uniform(-args.shift, args.shift, 2), 0.0])
         yaw = float(rng.uniform(-args.turn, args.turn))
         corner = centre + shift - T.rot_z(yaw) @ centre

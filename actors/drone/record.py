@@ -13,7 +13,7 @@ from llmdrone.schemas.messages import PlaceResult
 
 class FlightRecord:
     """Each action key's flight goes flying, then releasing just before the block is let go, then
-    done (or failed, or aborted by a restart). The supply row is a counter of slots used."""
+    done (or failed, or aborted by a restart). The supply is a counter of slots used."""
 
     def __init__(self, path: Path) -> None:
         self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)

@@ -2,7 +2,7 @@
 
 DIR/images/{train,val,test}/*.jpg, DIR/labels/{train,val,test}/*.txt (one line per block:
 class 0, then the box's centre x, centre y, width and height, each a fraction of the image) and
-DIR/data.yaml. Each image is the work area of one sim frame (the printed pad and the supply row,
+DIR/data.yaml. Each image is the work area of one sim frame (the printed pad and the supply,
 with a random margin), cropped from a 1280 x 720 frame as the detector sees it at run time.
 
 Every few images the camera moves around SimCamera.over's pose (distance x0.85 to x1.2, tilt

@@ -1,7 +1,7 @@
 """The block detector: YOLOv8n run through onnxruntime, or a classical fallback by colour.
 
 Neither needs torch nor ultralytics. Both take a BGR frame and, optionally, a region of interest
-(workarea.work_area_roi: the printed pad and the supply row), and give boxes in the frame's
+(workarea.work_area_roi: the printed pad and the supply), and give boxes in the frame's
 pixels. The shipped model (models/blocks.onnx, see models/README.md) was trained on work-area
 crops: give it the work area for blocks at the size it learnt them, from the pad's homography as
 `work_area_roi(layout, homography_projector(pose.image_to_pad), (width, height))`. A tighter

@@ -1,4 +1,4 @@
-"""The work area: the part of a frame where blocks can be, the printed pad and the supply row.
+"""The work area: the part of a frame where blocks can be, the printed pad and the supply.
 
 The block detector looks at this crop of the frame rather than the whole frame: from the sim's
 camera the work area is about 560 x 480 pixels of a 1280 x 720 frame, so letterboxed to the
