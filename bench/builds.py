@@ -14,7 +14,8 @@ an L. Blocks misplaced per build is what the build itself counted; time per bloc
 seconds (wall seconds times --speed).
 
 Run: `python bench/builds.py [--presets ideal,lab,windy] [--seeds 10] [--jobs 2] [--speed 2]`.
-Every build's record goes to bench/out/builds.jsonl, and the table to stdout.
+Every build's record goes to bench/out/builds.jsonl, and the table to stdout. A build reported
+done but wrong keeps its recording and the truth's blocks (truth.json) beside its actors' logs.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import msgspec
 
 from llmdrone.actors.runtime import Actor, zenoh_config
 from llmdrone.cli import build_parser
@@ -91,7 +94,9 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     os.environ["LLMDRONE_STATE_DIR"] = tempfile.mkdtemp(prefix="llmdrone-bench-state-")
     up = ["up", "--grid", str(grid), "--preset", preset, "--seed", str(seed), "--profile", profile]
     up += ["--speed", str(speed), "--crtp-port", str(free_port(socket.SOCK_DGRAM))]
-    up += ["--listen-router", endpoint, "--site", site, "--log-dir", str(logs / f"{preset}-{seed}-{design}")]
+    folder = logs / f"{preset}-{seed}-{design}"
+    up += ["--listen-router", endpoint, "--site", site, "--log-dir", str(folder)]
+    up += ["--record", str(folder / "build.mcap")]
     args = build_parser().parse_args(up)
     supervisor = Supervisor(deployment_specs(args, None), listen=endpoint, site=site, log_dir=args.log_dir)
     fresh_sim_state(supervisor.specs, site)
@@ -113,6 +118,11 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     held = sorted((b.cell[0], b.cell[1], b.level) for b in (truth.blocks if truth else []) if b.cell)
     reported = sorted((*c.cell, level) for c in result.final_pad for level in range(c.height))
     verdict = "failed" if not result.ok else "right" if truth is not None and held == reported else "wrong"
+    if verdict == "wrong" and truth is not None:
+        # Where each block rests, to stage the scene again; the recording has vision's frames.
+        (folder / "truth.json").write_bytes(msgspec.json.encode(truth))
+    else:
+        (folder / "build.mcap").unlink(missing_ok=True)
     error = result.error.splitlines()[0] if result.error else ""
     sim_s = result.elapsed_s * speed
     return Outcome(
