@@ -169,6 +169,58 @@ def test_a_stacked_block_is_not_taken_for_a_block_in_the_next_cell(layout, size_
         world.close()
 
 
+@pytest.mark.parametrize("size_px", [(640, 480), (1280, 720)])
+@pytest.mark.parametrize(
+    ("cells", "pad", "believed", "doubted"),
+    [
+        pytest.param(
+            7,
+            {(3, 0): (0.0, 0.0), (3, 1): (0.0, 0.0), (3, 2): (0.0, 0.0), (2, 1): (0.0, 0.0)},
+            {(3, 0): 1, (3, 1): 2, (3, 2): 1, (2, 1): 1},
+            {(3, 1)},
+            id="a stack's top over the block behind it",
+        ),
+        pytest.param(
+            6,
+            {(0, 0): (0.0, 0.0), (2, 0): (-0.006, 0.0), (3, 0): (0.0, 0.0)},
+            {(0, 0): 1, (1, 0): 1, (2, 0): 1, (3, 0): 1},
+            {(1, 0)},
+            id="one block near a border taken for two",
+        ),
+    ],
+)
+def test_the_whole_pad_check_does_not_confirm_what_one_view_cannot_settle(
+    cells, pad, believed, doubted, size_px
+):
+    """Two builds of touching blocks in bench/builds.py reported done on a pad the sim did not
+    hold: a block that landed in front of (3, 1) was taken for a second one on it, and a block
+    knocked towards (1, 0) stood for a block there as well. From one camera each belief
+    fits the image about as well as the truth, so the check must not call it agreed."""
+    from llmdrone.actors.vision.verify import verify
+    from llmdrone.sim.scenes import set_down
+
+    layout = PadLayout(cells=cells)
+    world = World(layout)
+    try:
+        for cell, (dx, dy) in pad.items():
+            x, y = layout.cell_centre_m(cell)
+            set_down(world, x + dx, y + dy)
+        over = SimCamera.over(layout, *size_px)
+        rotation, translation = over.extrinsics()
+        camera = PadCamera(over.intrinsics(), np.zeros(0), rotation, translation)
+        image = decode_jpeg(Renderer(layout, over).render_jpeg(scene_boxes(world)))
+        assert image is not None
+        truth: dict = {}
+        for t in world.truth():
+            if t.cell is not None:
+                truth[t.cell] = truth.get(t.cell, 0) + 1
+        assert truth != believed
+        assert verify(image, camera, layout, truth) == [], "the truth itself is agreed"
+        assert {d.cell for d in verify(image, camera, layout, believed)} == doubted
+    finally:
+        world.close()
+
+
 @pytest.mark.parametrize("layout", [PadLayout(cells=6, surface="flat")], ids=["flat pad"])
 def test_a_block_that_meets_something_over_its_cell_goes_to_the_tray_and_says_why(world, layout, pilot):
     """A block left leaning over the edge of (2, 2) keeps the drone's block off the pad: the

@@ -46,6 +46,11 @@ are a block not believed."""
 HEIGHT_GAIN = 0.25
 """A stack of another height is seen when it fits the image better by this share of a block's
 image."""
+CONFIRMED_FROM = 0.08
+"""A cell's top block is confirmed only when it fits the image better than one block fewer by
+this share of a block's image. Staged in the sim, a true stack of two alone fits better by 0.06
+to 0.23, and one with neighbours on every side by 0.0 to 0.07; a believed stack of two that is
+one block, with neighbours, by -0.08 to 0.03: from one view the second kind is not settled."""
 
 Key = tuple[Cell, int]
 
@@ -178,11 +183,15 @@ def _heights(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
         wrong = {
             h: int(((others | scene.stack(cell, h)) ^ scene.observed).sum())
             for h in (height - 1, height, height + 1)
-            if h >= 1
+            if h >= 0
         }
-        best = min(wrong, key=lambda h: wrong[h])
+        best = min((h for h in wrong if h >= 1), key=lambda h: wrong[h])
         if best != height and wrong[height] - wrong[best] > HEIGHT_GAIN * lone_px:
-            doubts.append(
-                CellDoubt(cell=cell, believed=height, seen=best, why=f"a stack {best} high fits best")
-            )
+            why = f"a stack {best} high fits best"
+            doubts.append(CellDoubt(cell=cell, believed=height, seen=best, why=why))
+        elif wrong[height - 1] - wrong[height] < CONFIRMED_FROM * lone_px:
+            # Its top block explains next to nothing that one fewer would not: in this view it
+            # may as well not be there (a stack's top over a neighbour along the line of sight).
+            why = f"this view cannot tell it from {height - 1} block(s) there"
+            doubts.append(CellDoubt(cell=cell, believed=height, seen=height - 1, why=why))
     return doubts
