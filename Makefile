@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 INSTALLED_TRAIN := $(VENV)/.installed-train
 
-.PHONY: demo test test-fast test-stress test-random lint typecheck format bench clean
+.PHONY: demo test test-fast test-stress test-random lint typecheck format bench bench-builds clean
 
 $(INSTALLED): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "make: needs Python 3.11, 3.12 or 3.13 on PATH (or PYTHON=...)"; exit 2; }
@@ -68,6 +68,10 @@ bench: $(INSTALLED)
 	$(BIN)/python bench/vision_pickup.py
 	$(BIN)/python bench/vision_sync.py
 	$(BIN)/python bench/vision_detector.py
+
+# Whole builds under the lab preset, 40 fresh systems: about 40 minutes here.
+bench-builds: $(INSTALLED)
+	$(BIN)/python bench/builds.py --presets lab --seeds 10 --profile fast --speed 3 --jobs 2
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache .typecheck
