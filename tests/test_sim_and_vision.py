@@ -1,5 +1,7 @@
 """Real pybullet renders read by the real vision pipeline."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -41,6 +43,14 @@ def pilot(world, layout, tmp_path):
     """The drone actor's own flight code, flying the sim's vehicle in this process."""
     link = DirectLink(world, world.drones[0])
     return Drone(FakeBus("drone"), link, layout, FlightRecord(tmp_path / "drone.sqlite"), PROFILES["paper"])
+
+
+def fast_pilot(world: World, tmp_path: Path) -> Drone:
+    """The drone actor's own flight code with the fast profile, flying this world's vehicle."""
+    link = DirectLink(world, world.drones[0])
+    return Drone(
+        FakeBus("drone"), link, world.layout, FlightRecord(tmp_path / "drone.sqlite"), PROFILES["fast"]
+    )
 
 
 def drop_block(pilot: Drone, layout: PadLayout, cell, action: int = 0) -> None:
@@ -284,13 +294,7 @@ def test_a_scripted_misplacement_leaves_the_supply_alone_and_flies_the_block_a_c
     dragged the block across the slot (a build in CI could then neither drop it nor catch again)."""
     world = World(layout, faults=Faults(misplace_block=1, misplace_by_m=(0.0, layout.cell_m)))
     try:
-        pilot = Drone(
-            FakeBus("drone"),
-            DirectLink(world, world.drones[0]),
-            layout,
-            FlightRecord(tmp_path / "drone.sqlite"),
-            PROFILES["fast"],
-        )
+        pilot = fast_pilot(world, tmp_path)
         slot = np.asarray(layout.supply_slot_m(0)[:2])
         dragged: list[float] = []
         step = world.step
@@ -320,13 +324,7 @@ def test_the_tray_takes_block_after_block_and_the_drone_knows_when_it_did_not(su
     layout = PadLayout(cells=6, surface=surface)
     world = World(layout, errors=PRESETS["lab"], seed=0)
     try:
-        pilot = Drone(
-            FakeBus("drone"),
-            DirectLink(world, world.drones[0]),
-            layout,
-            FlightRecord(tmp_path / "drone.sqlite"),
-            PROFILES["fast"],
-        )
+        pilot = fast_pilot(world, tmp_path)
         pilot.ready()
         pilot.refill(m.SupplyRefill())
         pilot._takeoff()
@@ -347,13 +345,7 @@ def test_with_the_labs_errors_a_pick_catches_its_own_slots_block_not_a_neighbour
     layout = PadLayout(cells=6)
     world = World(layout, errors=PRESETS["lab"], seed=1)
     try:
-        pilot = Drone(
-            FakeBus("drone"),
-            DirectLink(world, world.drones[0]),
-            layout,
-            FlightRecord(tmp_path / "drone.sqlite"),
-            PROFILES["fast"],
-        )
+        pilot = fast_pilot(world, tmp_path)
         pilot.ready()
         pilot.refill(m.SupplyRefill())
         pilot._takeoff()

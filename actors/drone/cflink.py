@@ -338,12 +338,12 @@ class CflibLink:
         MIN_THRUST_SAMPLES have come (a sim run faster than real time, or a busy link, packs a
         window into a few packets), up to MAX_THRUST_WINDOWS windows."""
         start = self._clock.now_s
-        self._wait(window_s)
-        for _ in range(MAX_THRUST_WINDOWS - 1):
-            if len(self._thrust_since(start)) >= MIN_THRUST_SAMPLES:
-                break
+        values: list[float] = []
+        for _ in range(MAX_THRUST_WINDOWS):
             self._wait(window_s)
-        values = self._thrust_since(start)
+            values = self._thrust_since(start)
+            if len(values) >= MIN_THRUST_SAMPLES:
+                break
         if not values:
             raise LinkError(f"no thrust telemetry from {self.uri}")
         return sum(values) / len(values)
