@@ -148,7 +148,7 @@ def connect_cycles(cycles: int = 100, timeout_s: float = 10.0) -> ConnectTimes:
     cflib.crtp.init_drivers()
     world = World(PadLayout())
     firmware = Crazyflie(world.drones[0].vehicle, magnet_params(world.drones[0]))
-    link = UdpLink("127.0.0.1", 0, firmware.handle, firmware.tick)
+    link = UdpLink("127.0.0.1", 0, firmware.handle, firmware.tick, firmware.on_air)
     stop = threading.Event()
     stepper = threading.Thread(target=_step_in_real_time, args=(world, stop), name="sim", daemon=True)
     link.start()

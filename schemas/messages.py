@@ -211,9 +211,11 @@ class DroneTarget(Message, frozen=True):
     drop_m: Vec3
 
 
-FailureKind = Literal["", "in_the_way"]
+FailureKind = Literal["", "in_the_way", "battery"]
 """Why an action failed, for the planner to act on: "in_the_way", the block met something over
-its cell (a misplaced neighbour, a block left leaning) and the drone left it in the tray."""
+its cell (a misplaced neighbour, a block left leaning) and the drone left it in the tray;
+"battery", the drone is on the ground waiting for a fresh battery, and the same action may be
+sent again once it has one."""
 
 
 class PlaceResult(Message, frozen=True):

@@ -49,6 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=250.0,
         help="battery capacity; the stock 250 mAh hovers about 7 minutes (default 250)",
     )
+    crazyflie.add_argument(
+        "--battery-swap",
+        type=float,
+        default=20.0,
+        metavar="SECONDS",
+        help="the sim's operator swaps the battery of a drone that has sat landed on a low one this "
+        "long, in sim seconds; the vehicle reboots, as a real one does (default 20; 0: nobody does)",
+    )
     parser.add_argument(
         "--pad-pose",
         type=parse_pad_pose,

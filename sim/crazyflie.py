@@ -114,14 +114,28 @@ class Crazyflie:
 
     def __init__(self, vehicle: Vehicle, extra_params: list[Variable] | None = None) -> None:
         self.vehicle = vehicle
+        self.extra_params = extra_params or []
         self.log_toc = Toc(self._log_variables(), lambda v: LOG_TYPES[v.ctype][0])
+        self.params_written: list[str] = []
+        self._boot()
+
+    def _boot(self) -> None:
+        """What a power-on starts from: no log blocks, every param at its default."""
+        self.booted = self.vehicle.boots
         self.param_toc = Toc(
-            self._param_variables() + (extra_params or []),
+            self._param_variables() + self.extra_params,
             lambda v: PARAM_TYPES[v.ctype][0] | (0 if v.write else PARAM_READ_ONLY),
         )
         self.blocks: dict[int, LogBlock] = {}
         self.group_mask = 0
-        self.params_written: list[str] = []
+
+    def on_air(self) -> bool:
+        """Whether the radio answers: not while the vehicle boots. A boot forgets what was set."""
+        if not self.vehicle.on_air:
+            return False
+        if self.booted != self.vehicle.boots:
+            self._boot()
+        return True
 
     # --- tables ----------------------------------------------------------------------------------
 
@@ -196,7 +210,7 @@ class Crazyflie:
             Port.GENERIC_SETPOINT: self._generic_setpoint,
         }
         handler = handlers.get(Port(packet.port)) if packet.port in Port._value2member_map_ else None
-        if handler is None or (not packet.data and packet.port not in (Port.LINK,)):
+        if handler is None or not self.on_air() or (not packet.data and packet.port not in (Port.LINK,)):
             return []
         try:
             return handler(packet)
@@ -205,7 +219,9 @@ class Crazyflie:
 
     def tick(self, now_s: float) -> list[Packet]:
         """The log blocks that are due, timed by the wall clock, stamped with the vehicle's clock."""
-        out = []
+        out: list[Packet] = []
+        if not self.on_air():
+            return out
         stamp_ms = int(self.vehicle.t_s * 1000) & 0xFFFFFF
         with self.vehicle.lock:
             for block_id, block in self.blocks.items():

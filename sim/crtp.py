@@ -71,7 +71,15 @@ class UdpLink:
     ``tick_s`` at least, with the monotonic time, and returns what to stream.
     """
 
-    def __init__(self, host: str, port: int, handle: Handler, tick: Tick, tick_s: float = 0.002) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        handle: Handler,
+        tick: Tick,
+        on_air: Callable[[], bool] = lambda: True,
+        tick_s: float = 0.002,
+    ) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((host, port))
@@ -82,6 +90,7 @@ class UdpLink:
         self.address = self._sock.getsockname()
         self._handle = handle
         self._tick = tick
+        self._on_air = on_air
         self._peer: tuple[str, int] | None = None
         self._stopping = threading.Event()
         self.packets_in = 0
@@ -120,6 +129,8 @@ class UdpLink:
         if packet is None:
             return
         self.packets_in += 1
+        if not self._on_air():
+            return  # booting, or powered off: nothing answers, not even the radio's ack
         if packet.is_null:
             # A scan probe or keep-alive: answer with an empty packet, as the radio's ack would.
             self._send(Packet(Port.LINK, 3), sender)

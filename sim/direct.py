@@ -23,13 +23,18 @@ class DirectLink:
         self.vehicle = drone.vehicle
         self.firmware = Crazyflie(drone.vehicle, magnet_params(drone))
         self._connected = False
+        self._boots = drone.vehicle.boots
 
     def connect(self) -> None:
+        while not self.vehicle.on_air:  # booting: cflib would try again until it answers
+            self.world.step()
         self.vehicle.reset_estimator()
         self._connected = self.vehicle.arm(True)
+        self._boots = self.vehicle.boots
 
     def connected(self) -> bool:
-        return self._connected
+        """Until the vehicle reboots, as a battery swap makes it."""
+        return self._connected and self.vehicle.boots == self._boots
 
     def takeoff(self, height_m: float, duration_s: float) -> None:
         self.vehicle.takeoff(height_m, None, duration_s)

@@ -49,6 +49,7 @@ class Sim:
             battery_charge=args.battery,
             battery_ah=args.battery_mah / 1000,
             pad_pose=pad_pose,
+            battery_swap_s=args.battery_swap,
         )
         self.renderer = Renderer(
             layout,
@@ -64,7 +65,8 @@ class Sim:
 
     def _serve(self, index: int, drone: Drone) -> UdpLink:
         firmware = Crazyflie(drone.vehicle, magnet_params(drone))
-        return UdpLink(self.args.crtp_host, self.args.crtp_port + index, firmware.handle, firmware.tick)
+        port = self.args.crtp_port + index
+        return UdpLink(self.args.crtp_host, port, firmware.handle, firmware.tick, firmware.on_air)
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="sim", daemon=True)
@@ -101,12 +103,17 @@ class Sim:
         steps = seq = 0
         start = time.monotonic()
         next_frame = next_truth = 0.0
+        boots = [drone.vehicle.boots for drone in world.drones]
         while not self.actor.stopping:
             now = time.monotonic() - start
             due = min(int(now * speed * PHYSICS_HZ) - steps, PHYSICS_HZ // 4)
             for _ in range(max(due, 0)):
                 steps += 1
                 world.step()
+            for i, drone in enumerate(world.drones):
+                if drone.vehicle.boots != boots[i]:
+                    boots[i] = drone.vehicle.boots
+                    self.actor.log("info", f"the operator put a fresh battery in drone {i}; it reboots")
             if self._refills:
                 added = world.refill()
                 self._refills = 0

@@ -34,6 +34,8 @@ import numpy as np
 
 G = 9.81
 THRUST_UNITS_MAX = 65535
+BOOT_S = 2.0
+"""From power-on to a radio that answers; our estimate of a Crazyflie 2.1's bootloader wait."""
 
 
 @dataclass(frozen=True)
@@ -228,6 +230,10 @@ class Vehicle:
     """The setpoint (x, y, z, yaw) held after a segment ends."""
     scripted_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """An estimate error a test sets on purpose (see sim/engine.py's --misplace)."""
+    boots: int = 1
+    """How many times the vehicle has been powered on: its firmware forgets all it was told."""
+    on_air_from_s: float = 0.0
+    """While booting, the radio answers nothing."""
 
     def __post_init__(self) -> None:
         self.lock = threading.RLock()
@@ -261,6 +267,10 @@ class Vehicle:
     @property
     def flying(self) -> bool:
         return self.motors_on and self.position_m[2] > self.ground_z_m + 0.01
+
+    @property
+    def on_air(self) -> bool:
+        return self.t_s >= self.on_air_from_s
 
     # --- commands (from CRTP) --------------------------------------------------------------------
 
@@ -343,6 +353,20 @@ class Vehicle:
         then_stop: bool = False,
     ) -> None:
         self.segment = Segment(start, end, self.t_s, duration_s, linear=linear, then_stop=then_stop)
+
+    # --- from the operator -----------------------------------------------------------------------
+
+    def swap_battery(self) -> None:
+        """A fresh battery, put in by hand: the vehicle powers off and boots again, disarmed,
+        with its estimator restarted and its params at their defaults."""
+        with self.lock:
+            self.battery = Battery(capacity_ah=self.battery.capacity_ah)
+            self.supervisor = Supervisor()
+            self.thrust_base_units = Vehicle.thrust_base_units
+            self.motors_on, self.segment, self.hold = False, None, None
+            self._reset_at_s = self.t_s + BOOT_S
+            self.on_air_from_s = self.t_s + BOOT_S
+            self.boots += 1
 
     # --- physics (from the sim thread) -----------------------------------------------------------
 

@@ -62,6 +62,9 @@ SCRIPTED_DRIFT_M_S = 0.05
 """How fast --misplace's estimate error comes and goes: a cell in about 0.4 s."""
 SUPPLY_CLEARANCE_M = 0.005
 """How far over the supply's blocks a caught block's bottom is before that error comes in."""
+SWAP_BELOW_V = 3.7
+"""The operator swaps a battery that reads below this, the drone actor's lowest take-off voltage
+(FlightProfile.min_takeoff_v), or that the firmware calls low."""
 PULL_FOR_S = 3.0
 """A block let go is pulled by the magnets near it for this long, by when it has settled; after
 that, gravity and the humps hold it, and the sim spends no time on it until it is knocked."""
@@ -188,6 +191,8 @@ class Drone:
     """The held block is --misplace's: the estimate error comes in once it clears the supply."""
     scripted_error_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """Where the vehicle's scripted estimate error drifts to."""
+    landed_low_since_s: float | None = None
+    """Since when it has sat landed on a low battery, for the operator who swaps it."""
 
     @property
     def position_m(self) -> Vec3:
@@ -234,8 +239,12 @@ class World:
         battery_charge: float = 1.0,
         battery_ah: float = 0.25,
         pad_pose: PadPlacement | None = None,
+        battery_swap_s: float = 0.0,
     ) -> None:
+        """battery_swap_s: an operator puts a fresh battery in a drone that has sat landed on a
+        low one this long (seconds of sim time); 0, nobody does."""
         self.layout = layout
+        self.battery_swap_s = battery_swap_s
         self.pad_pose = pad_pose or PadPlacement()
         self.faults = faults or Faults()
         self.client = p.connect(p.DIRECT)
@@ -401,6 +410,7 @@ class World:
         for drone in self.drones:
             self._drift_scripted_error(drone, dt)
             drone.vehicle.step(dt, self._string(drone))
+            self._swap_flat_battery(drone)
         pulls = self._pull_magnets() if self.layout.surface == "humps" else {}
         p.stepSimulation(physicsClientId=self.client)
         self.t_s += dt
@@ -409,6 +419,17 @@ class World:
                 block.on_magnet = pulls[block.body] > MAGNET_HOLD_N or self._over_tray(block)
         for drone in self.drones:
             self._magnet(drone, pulls)
+
+    def _swap_flat_battery(self, drone: Drone) -> None:
+        vehicle = drone.vehicle
+        flat = vehicle.battery.low or vehicle.battery.voltage < SWAP_BELOW_V
+        if not self.battery_swap_s or not flat or vehicle.motors_on or drone.held:
+            drone.landed_low_since_s = None
+        elif drone.landed_low_since_s is None:
+            drone.landed_low_since_s = self.t_s
+        elif self.t_s - drone.landed_low_since_s >= self.battery_swap_s:
+            vehicle.swap_battery()
+            drone.landed_low_since_s = None
 
     def _pull_magnets(self) -> dict[int, float]:
         """Apply the magnets' pulls on every block that is held or was let go in the last

@@ -44,11 +44,13 @@ def world(
     existing: Sequence[m.Cell] = (),
     pad: Counter[m.Cell] | None = None,
     in_the_way: Sequence[m.Cell] = (),
+    flat_battery_answers: int = 0,
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
     judges the whole pad by where the blocks are (pad, when given, is that pad). A block for a
-    cell of in_the_way meets something there, and goes to the tray."""
+    cell of in_the_way meets something there, and goes to the tray. The first
+    flat_battery_answers requests find the drone waiting on the ground for a fresh battery."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -58,6 +60,17 @@ def world(
 
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
+        if len(asked) <= flat_battery_answers:
+            error = (
+                "the battery is low (3.15 V): the drone stays on the ground at home; put in a fresh battery"
+            )
+            return m.PlaceResult(
+                build_id=request.build_id,
+                action_id=request.action_id,
+                ok=False,
+                error=error,
+                failure="battery",
+            )
         if request.cell in in_the_way:
             error = "the block is still under the drone after 2 drop-offs: left it in the tray"
             return m.PlaceResult(
@@ -596,6 +609,25 @@ def test_a_plan_is_flown_so_that_no_block_goes_between_two_placed_ones_unless_th
 
     assert flown(PlannerConfig()) == [(1, 0), (3, 0), (2, 1), (2, 0)]
     assert flown(PlannerConfig(prompt="paper")) == order, "the paper's prompt keeps the model's order"
+
+
+def test_a_drone_waiting_for_a_fresh_battery_pauses_the_build_which_then_goes_on(monkeypatch):
+    monkeypatch.setattr("llmdrone.actors.planner.loop.BATTERY_POLL_S", 0.01)
+    result, network, asked = build("a 3 by 1 rectangle", 4, flat_battery_answers=7)
+    assert result.ok, result.error
+    assert [r.cell for r in asked] == [(0, 1)] * 8 + [(1, 1), (2, 1)], "the same action, until it flies"
+    assert len({r.action_id for r in asked}) == 3, "each cell is one action: it flew once"
+    texts = [p.text for p in network.of(keys.PLANNER_PROGRESS)]
+    assert sum(t.startswith("paused: the battery is low") for t in texts) == 1, "said once, not per ask"
+    assert any("waiting for a fresh battery" in t for t in texts)
+
+
+def test_a_drone_that_never_gets_a_fresh_battery_fails_the_build_after_the_pause_limit(monkeypatch):
+    monkeypatch.setattr("llmdrone.actors.planner.loop.BATTERY_POLL_S", 0.01)
+    monkeypatch.setattr("llmdrone.actors.planner.loop.PAUSE_LIMIT_S", 0.2)
+    result, _, asked = build("a 3 by 1 rectangle", 4, flat_battery_answers=10_000)
+    assert not result.ok and "no fresh battery in 0 s" in result.error and "battery is low" in result.error
+    assert 5 < len(asked) < 1000 and result.final_cells == []
 
 
 def test_a_cell_with_something_in_the_way_is_planned_around_and_the_build_goes_on():

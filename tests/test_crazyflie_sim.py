@@ -766,3 +766,44 @@ def test_garbage_on_the_wire_loses_nothing(router, site, tmp_path):
             time.sleep(1.0)
             stream.settle((x, y, 0.0), timeout_s=4)
         assert process.poll() is None
+
+
+def test_a_battery_swap_reboots_the_vehicle_silent_while_it_boots_and_forgetting_what_it_was_told():
+    from llmdrone.schemas.pad import PadLayout
+    from llmdrone.sim.crazyflie import Crazyflie as Firmware
+    from llmdrone.sim.crazyflie import LogBlock
+    from llmdrone.sim.flight import BOOT_S
+    from llmdrone.sim.world import PHYSICS_HZ, World
+
+    def run(world: World, seconds: float) -> None:
+        for _ in range(round(seconds * PHYSICS_HZ)):
+            world.step()
+
+    source = Packet(Port.LINK, 1, b"")
+    world = World(PadLayout(cells=4), battery_charge=0.06, battery_swap_s=1.0)
+    try:
+        vehicle = world.drones[0].vehicle
+        firmware = Firmware(vehicle)
+        firmware.blocks[1] = LogBlock(period_s=0.01)
+        vehicle.thrust_base_units = 41000.0
+        assert vehicle.arm(True) and firmware.handle(source), "answers before the swap"
+        run(world, 0.9)
+        assert vehicle.boots == 1, "not before the operator's delay"
+        run(world, 0.2)
+        assert vehicle.boots == 2 and not vehicle.supervisor.armed and vehicle.battery.voltage > 4.1
+        assert firmware.handle(source) == [] and firmware.tick(1e9) == [], "silent while booting"
+        run(world, BOOT_S)
+        assert firmware.handle(source), "booted: the radio answers again"
+        assert firmware.blocks == {} and vehicle.thrust_base_units == 36000.0, (
+            "forgot its log blocks and params"
+        )
+        run(world, 3.0)
+        assert vehicle.boots == 2, "a fresh battery is not swapped again"
+    finally:
+        world.close()
+    nobody = World(PadLayout(cells=4), battery_charge=0.06)
+    try:
+        run(nobody, 2.0)
+        assert nobody.drones[0].vehicle.boots == 1, "with no operator, the battery stays flat"
+    finally:
+        nobody.close()

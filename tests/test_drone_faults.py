@@ -213,15 +213,20 @@ def test_a_plan_that_asks_for_a_point_outside_the_flight_volume_is_refused(route
     assert truth.drone_m[2] < 0.01 and truth.supply_left == 15, "the drone never took off"
 
 
-@pytest.mark.timeout(180)
-def test_a_flat_battery_keeps_the_drone_on_the_ground_and_says_why(router, site, tmp_path):
-    with system(router, site, tmp_path / "logs", sim=("--battery", "0.06")) as p:
-        result = build(router, site, "a 1 by 1 square at (1, 1)", timeout_s=120)
+@pytest.mark.timeout(240)
+def test_a_flat_battery_pauses_the_build_until_a_fresh_one_is_in_and_the_rebooted_drone_flies_on(
+    router, site, tmp_path
+):
+    sim = ("--battery", "0.06", "--battery-swap", "15")
+    with system(router, site, tmp_path / "logs", sim=sim) as p:
+        result = build(router, site, "a 2 by 1 rectangle at (1, 1)", timeout_s=180)
         truth = last_truth(router, site)
-        drone_log = p.log("drone")
-    assert not result.ok and "battery" in result.error and "charge or replace it" in result.error
-    assert truth.drone_m[2] < 0.01 and truth.blocks_on_pad == []
-    assert "the battery is at 3." in drone_log
+        drone_log, sim_log = p.log("drone"), p.log("sim")
+    assert result.ok, result.error
+    assert sorted(truth.blocks_on_pad) == [(1, 1), (2, 1)]
+    assert "the battery is low (3." in drone_log and "put in a fresh battery" in drone_log
+    assert "the operator put a fresh battery in drone 0" in sim_log
+    assert "a fresh battery (4." in drone_log, "the rebooted vehicle's link came back, and it flew on"
 
 
 @pytest.mark.timeout(240)

@@ -109,16 +109,18 @@ def test_a_link_failure_fails_the_action_with_a_message_the_planner_sends_again(
     assert drone.record.state("b/0")[0] == "failed"
 
 
-def test_a_low_battery_refuses_to_take_off(tmp_path):
+def test_a_low_battery_keeps_the_drone_on_the_ground_until_a_fresh_one_is_in(tmp_path):
     drone, link, _ = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, battery_v=3.5))
     result = drone.place(target())
-    assert (
-        not result.ok and "battery is low (3.50 V)" in result.error and "replace the battery" in result.error
-    )
+    assert not result.ok and result.failure == "battery", "the planner waits, and sends it again"
+    assert "battery is low (3.50 V)" in result.error and "put in a fresh battery" in result.error
     assert "takeoff" not in [c[0] for c in link.calls]
+    assert not drone.place(target()).ok, "still the old battery"
+    link.battery_v = 4.2
+    assert drone.place(target()).ok, "the same action flies once the battery is fresh"
 
 
-def test_a_battery_that_runs_low_in_flight_lands_and_starts_nothing_new(tmp_path):
+def test_a_battery_that_runs_low_in_flight_lands_and_waits_for_a_fresh_one(tmp_path):
     link = FakeDroneLink(layout=LAYOUT)
     drone, _, network = drone_with(tmp_path, link)
     link_state = link.state
@@ -130,9 +132,14 @@ def test_a_battery_that_runs_low_in_flight_lands_and_starts_nothing_new(tmp_path
     link.state = low_after_takeoff
     assert drone.place(target()).ok, "the action under way finishes"
     assert not link.flying and link.calls[-1][0] == "land"
+    flown = len(link.calls)
     refused = drone.place(target(1, (2, 2)))
-    assert not refused.ok and "battery is low" in refused.error
-    assert any(level == "error" and "battery is low" in text for _, level, text in network.logs)
+    assert not refused.ok and refused.failure == "battery" and "battery is low" in refused.error
+    assert "takeoff" not in [c[0] for c in link.calls[flown:]]
+    assert any(level == "warning" and "landing at home" in text for _, level, text in network.logs)
+    link.state, link.battery_low, link.battery_v = link_state, False, 4.2
+    assert drone.place(target(1, (2, 2))).ok, "a swap, and the build goes on"
+    assert any("a fresh battery (4.20 V)" in text for _, _, text in network.logs)
 
 
 def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_path):

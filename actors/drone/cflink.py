@@ -17,7 +17,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from llmdrone.actors.drone.link import LinkError, PreflightError, VehicleState
+from llmdrone.actors.drone.link import BatteryLow, LinkError, PreflightError, VehicleState
 from llmdrone.schemas.messages import Vec3
 
 TELEMETRY = (
@@ -192,7 +192,7 @@ class CflibLink:
         self._reset_estimator()
         volts = self.state().battery_v
         if volts < 3.7:
-            raise PreflightError(f"the battery is at {volts:.2f} V: charge or replace it before flying")
+            raise BatteryLow.at(volts)
         cf.supervisor.send_arming_request(True)
         deadline = time.monotonic() + 2.0
         while not int(self._latest.get("supervisor.info", 0)) >> ARMED_BIT & 1:

@@ -18,6 +18,17 @@ class PreflightError(LlmDroneError):
     """The vehicle answers but must not fly: no positioning, a flat battery, not armed."""
 
 
+class BatteryLow(PreflightError):
+    """The battery is too low to fly on: the vehicle waits on the ground for a fresh one."""
+
+    @classmethod
+    def at(cls, volts: float) -> BatteryLow:
+        return cls(
+            f"the battery is low ({volts:.2f} V): the drone stays on the ground at home; put in a "
+            "fresh battery, and it flies on"
+        )
+
+
 @dataclass(frozen=True)
 class VehicleState:
     position_m: Vec3

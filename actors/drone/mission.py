@@ -18,7 +18,7 @@ from typing import Literal
 
 import msgspec
 
-from llmdrone.actors.drone.link import DroneLink, LinkError, PreflightError
+from llmdrone.actors.drone.link import BatteryLow, DroneLink, LinkError, PreflightError
 from llmdrone.actors.drone.profile import FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.runtime import Bus
@@ -78,8 +78,8 @@ class Drone:
         self._hover_thrust = 0.0
         """The thrust to hover that the last hold check measured."""
         self._idle_since = time.monotonic()
-        self._grounded = ""
-        """Why the drone will not fly again until its battery is replaced."""
+        self._low_battery = ""
+        """Why the drone waits on the ground for a fresh battery; empty when it has one."""
 
     # --- the actor's queries ---------------------------------------------------------------------
 
@@ -97,8 +97,8 @@ class Drone:
             return msgspec.structs.replace(recorded, from_record=True)
         if not self.layout.in_flight_volume(target.drop_m):
             return self._refuse(target, self._outside(target.drop_m))
-        if self._grounded:
-            return self._refuse(target, self._grounded)
+        if self._low_battery and not self._fresh_battery():
+            return self._refuse(target, self._low_battery, "battery", quiet=True)
         if self.record.slots_used() >= self.layout.supply_slots:
             return self._refuse(
                 target,
@@ -112,6 +112,10 @@ class Drone:
             except LinkError as exc:
                 self.record.mark(key, "failed")
                 return self._refuse(target, _link_message(exc))
+            except BatteryLow as exc:
+                self.record.mark(key, "failed")
+                self._wait_for_battery(exc)
+                return self._refuse(target, str(exc), "battery", quiet=True)
             except (FlightError, PreflightError) as exc:
                 self.record.mark(key, "failed")
                 return self._refuse(target, str(exc), "in_the_way" if isinstance(exc, InTheWay) else "")
@@ -364,7 +368,7 @@ class Drone:
         p = self.profile
         state = self.link.state()
         if state.battery_low or state.battery_v < p.min_takeoff_v:
-            raise self._ground(f"the battery is low ({state.battery_v:.2f} V)")
+            raise BatteryLow.at(state.battery_v)
         home = self.layout.home_m
         if math.dist(state.position_m[:2], home[:2]) > 0.05:
             self.actor.log("warning", f"the drone takes off at {_fmt(state.position_m)}, away from its home")
@@ -379,18 +383,28 @@ class Drone:
     def _land_if_battery_low(self) -> None:
         state = self.link.state()
         if state.battery_low:
-            self.actor.log(
-                "error", f"the battery is low ({state.battery_v:.2f} V): landing; nothing new starts"
-            )
+            self.actor.log("warning", f"the battery is low ({state.battery_v:.2f} V): landing at home")
             self._land()
-            self._ground(f"the battery is low ({state.battery_v:.2f} V)")
+            self._wait_for_battery(BatteryLow.at(state.battery_v))
 
-    def _ground(self, why: str) -> FlightError:
-        self._grounded = (
-            f"{why}: the drone has landed and flies nothing new; "
-            "replace the battery and restart the drone actor"
-        )
-        return FlightError(self._grounded)
+    def _wait_for_battery(self, why: BatteryLow) -> None:
+        if str(why) != self._low_battery:
+            self._low_battery = str(why)
+            self.actor.log("warning", self._low_battery)
+
+    def _fresh_battery(self) -> bool:
+        """Whether the battery waited for is in. A swap powers the vehicle off, so the link drops
+        and comes back with a full battery's voltage."""
+        try:
+            self.ready()
+        except (LinkError, PreflightError):
+            return False  # still booting, or the old battery is back in
+        state = self.link.state()
+        if state.battery_low or state.battery_v < self.profile.min_takeoff_v:
+            return False
+        self.actor.log("info", f"a fresh battery ({state.battery_v:.2f} V): flying on")
+        self._low_battery = ""
+        return True
 
     # --- flying, inside the fence ----------------------------------------------------------------
 
@@ -426,8 +440,11 @@ class Drone:
         low, high = self.layout.flight_volume_m()
         return f"the setpoint {_fmt(point)} is outside the flight volume {_fmt(low)} to {_fmt(high)}"
 
-    def _refuse(self, target: DroneTarget, error: str, failure: FailureKind = "") -> PlaceResult:
-        self.actor.log("error", f"action {target.action_id} failed: {error}")
+    def _refuse(
+        self, target: DroneTarget, error: str, failure: FailureKind = "", quiet: bool = False
+    ) -> PlaceResult:
+        if not quiet:
+            self.actor.log("error", f"action {target.action_id} failed: {error}")
         return PlaceResult(
             build_id=target.build_id, action_id=target.action_id, ok=False, error=error, failure=failure
         )
