@@ -83,11 +83,20 @@ def test_a_missed_catch_is_retried_and_a_block_that_never_comes_fails_clearly(tm
     other.mkdir()
     stubborn, _, _ = drone_with(other, FakeDroneLink(layout=LAYOUT, misses=9))
     failed = stubborn.place(target(5))
-    assert (
-        not failed.ok
-        and "caught no block at supply slot" in failed.error
-        and "llmdrone drone refill" in failed.error
-    )
+    assert not failed.ok and "caught no block at supply slots 0 and 1, 3 tries each" in failed.error
+    assert "llmdrone drone refill" in failed.error
+    assert stubborn.supply().next_slot == 2, "both slots tried count as used"
+
+
+def test_a_slot_whose_block_is_never_caught_is_taken_for_empty_and_the_next_slot_is_tried(tmp_path):
+    drone, link, network = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, misses=3))
+    assert drone.place(target()).ok, "caught at slot 1"
+    assert ("drone", "warning", "no block caught at supply slot 0: trying slot 1") in network.logs
+    slot_1 = LAYOUT.supply_slot_m(1)
+    assert any(p[:2] == slot_1[:2] for p in points(link)), "went to slot 1"
+    (picked,) = [e for e in network.of(keys.DRONE_EVENT) if e.phase == "picked"]
+    assert picked.position_m[:2] == slot_1[:2], "vision is told the block came from slot 1"
+    assert drone.supply().next_slot == 2
 
 
 def test_an_empty_supply_refuses_with_how_to_refill_and_a_refill_goes_on(tmp_path):

@@ -100,11 +100,7 @@ class Drone:
         if self._low_battery and not self._fresh_battery():
             return self._refuse(target, self._low_battery, "battery", quiet=True)
         if self.record.slots_used() >= self.layout.supply_slots:
-            return self._refuse(
-                target,
-                f"the supply is empty: all {self.layout.supply_slots} pickup slots are used. Put a block "
-                "back in each slot, run `llmdrone drone refill`, then send the build again",
-            )
+            return self._refuse(target, self._empty_supply())
         with self._lock:
             self.record.mark(key, "flying")
             try:
@@ -232,11 +228,7 @@ class Drone:
         p = self.profile
         if not self.link.state().flying:
             self._takeoff()
-        slot = self.record.slots_used()
-        # The slot counts as used from the moment the drone goes for its block: if this actor
-        # dies now, the block may be under the drone, and a restart leaves it in the tray.
-        self.record.use_slot()
-        self._pick(slot)
+        slot = self._pick_from_supply()
         above_slot = self._above(self.layout.supply_slot_m(slot))
         self._event(target, "picked", above_slot)
 
@@ -278,9 +270,39 @@ class Drone:
             f"the pad's magnet did not take it, so something is in the way; {where}"
         )
 
-    def _pick(self, slot: int) -> None:
+    def _pick_from_supply(self) -> int:
+        """Catch the next slot's block; the slot it came from. A slot whose block is not caught
+        in pickup_tries is taken for empty (a pick beside it may have knocked its block off), and
+        the next one is tried, up to pickup_slots of them."""
+        tried: list[int] = []
+        while len(tried) < self.profile.pickup_slots:
+            slot = self.record.slots_used()
+            if slot >= self.layout.supply_slots:
+                raise FlightError(self._empty_supply())
+            # The slot counts as used from the moment the drone goes for its block: if this
+            # actor dies now, the block may be under the drone, and a restart leaves it in the tray.
+            self.record.use_slot()
+            if self._pick(slot):
+                return slot
+            tried.append(slot)
+            if len(tried) < self.profile.pickup_slots:
+                self.actor.log("warning", f"no block caught at supply slot {slot}: trying slot {slot + 1}")
+        slots = " and ".join(str(s) for s in tried)
+        raise FlightError(
+            f"the drone caught no block at supply slot{'s' if len(tried) > 1 else ''} {slots}, "
+            f"{self.profile.pickup_tries} tries each: check that the slots hold blocks, and the "
+            "magnet; then `llmdrone drone refill` and send the build again"
+        )
+
+    def _empty_supply(self) -> str:
+        return (
+            f"the supply is empty: all {self.layout.supply_slots} pickup slots are used. Put a block "
+            "back in each slot, run `llmdrone drone refill`, then send the build again"
+        )
+
+    def _pick(self, slot: int) -> bool:
         """Come down on the slot's block until the magnet catches it; try a bounded number of
-        times, as the paper's operator did."""
+        times, as the paper's operator did. Whether it caught."""
         p = self.profile
         sx, sy, sz = self.layout.supply_slot_m(slot)
         pick_z = sz + self.layout.block_m + self.layout.tether_m + p.pick_clearance_m
@@ -301,16 +323,13 @@ class Drone:
                 tolerance_m=p.settle_tolerance_m,
             )
             if self._holding():
-                return
+                return True
             self.actor.log(
                 "warning",
                 f"no block caught at supply slot {slot} (try {attempt} of {p.pickup_tries}; "
                 f"{self._thrust_seen()})",
             )
-        raise FlightError(
-            f"the drone caught no block at supply slot {slot} in {p.pickup_tries} tries: check that the "
-            "slot holds a block, and the magnet; then `llmdrone drone refill` and send the build again"
-        )
+        return False
 
     def _set_thrust_base(self) -> None:
         """posCtlPid.thrustBase for the drone with half a block: as the firmware's comment says,

@@ -52,6 +52,8 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     hold_check_s: float = 0.4
     """How long the thrust is averaged over to tell whether a block hangs under the drone."""
     pickup_tries: int = 3
+    pickup_slots: int = 2
+    """Slots tried, pickup_tries each, before a pickup fails: a slot may have lost its block."""
     drop_tries: int = 2
     idle_land_s: float = 10.0
     """Land at home after this long with nothing to fly."""
