@@ -24,6 +24,7 @@ import argparse
 import io
 import json
 import os
+import shutil
 import socket
 import tempfile
 import time
@@ -91,7 +92,8 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     request, grid = DESIGNS[design]
     site = "bb" + uuid.uuid4().hex[:8]
     endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
-    os.environ["LLMDRONE_STATE_DIR"] = tempfile.mkdtemp(prefix="llmdrone-bench-state-")
+    state = tempfile.mkdtemp(prefix="llmdrone-bench-state-")
+    os.environ["LLMDRONE_STATE_DIR"] = state
     up = ["up", "--grid", str(grid), "--preset", preset, "--seed", str(seed), "--profile", profile]
     up += ["--speed", str(speed), "--crtp-port", str(free_port(socket.SOCK_DGRAM))]
     folder = logs / f"{preset}-{seed}-{design}"
@@ -115,6 +117,7 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
             truth = truth_after(cli, truths, time.time_ns())
     finally:
         supervisor.stop()
+        shutil.rmtree(state, ignore_errors=True)
     held = sorted((b.cell[0], b.cell[1], b.level) for b in (truth.blocks if truth else []) if b.cell)
     reported = sorted((*c.cell, level) for c in result.final_pad for level in range(c.height))
     verdict = "failed" if not result.ok else "right" if truth is not None and held == reported else "wrong"
