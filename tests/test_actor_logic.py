@@ -60,25 +60,19 @@ def world(
 
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
-        if len(asked) <= flat_battery_answers:
-            error = (
-                "the battery is low (3.15 V): the drone stays on the ground at home; put in a fresh battery"
-            )
+
+        def refused(error: str, failure: m.FailureKind) -> m.PlaceResult:
             return m.PlaceResult(
-                build_id=request.build_id,
-                action_id=request.action_id,
-                ok=False,
-                error=error,
-                failure="battery",
+                build_id=request.build_id, action_id=request.action_id, ok=False, error=error, failure=failure
+            )
+
+        if len(asked) <= flat_battery_answers:
+            return refused(
+                "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one", "battery"
             )
         if request.cell in in_the_way:
-            error = "the block is still under the drone after 2 drop-offs: left it in the tray"
-            return m.PlaceResult(
-                build_id=request.build_id,
-                action_id=request.action_id,
-                ok=False,
-                error=error,
-                failure="in_the_way",
+            return refused(
+                "the block is still under the drone after 2 drop-offs: left it in the tray", "in_the_way"
             )
         if ok:
             picked = picks(request.action_id)
