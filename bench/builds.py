@@ -27,6 +27,7 @@ import os
 import shutil
 import socket
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -38,7 +39,7 @@ import msgspec
 
 from llmdrone.actors.runtime import Actor, zenoh_config
 from llmdrone.cli import build_parser
-from llmdrone.client import BuildError, follow_build
+from llmdrone.client import BuildError, follow_build, refill_supply
 from llmdrone.deployment import deployment_specs, fresh_sim_state
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
@@ -88,6 +89,13 @@ def truth_after(cli: Actor, truths: list[m.SimTruth], since_ns: int) -> m.SimTru
     return None
 
 
+def _operator(cli: Actor, progress: m.BuildProgress) -> None:
+    """What the person beside the pad does when the build waits on them: refill the supply.
+    (The sim's own operator swaps flat batteries.)"""
+    if progress.text.startswith("paused: the supply is empty"):
+        threading.Thread(target=refill_supply, args=(cli,), name="bench-operator", daemon=True).start()
+
+
 def one_build(preset: str, seed: int, design: str, profile: str, speed: float, logs: Path) -> Outcome:
     request, grid = DESIGNS[design]
     site = "bb" + uuid.uuid4().hex[:8]
@@ -107,6 +115,7 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     try:
         with Actor("cli", zenoh_config(connect=[local_endpoint(endpoint)]), site) as cli:
             cli.subscribe(keys.SIM_TRUTH, truths.append)
+            cli.subscribe(keys.PLANNER_PROGRESS, lambda progress: _operator(cli, progress))
             missing = cli.wait_for([spec.name for spec in supervisor.specs], 120)
             try:
                 if missing:

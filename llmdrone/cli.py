@@ -236,18 +236,14 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def cmd_drone_refill(args: argparse.Namespace) -> int:
     from llmdrone.actors.runtime import QueryError
-    from llmdrone.schemas.messages import SupplyRefill
+    from llmdrone.client import refill_supply
 
-    request = SupplyRefill()
     with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
         try:
-            supply = actor.query(keys.DRONE_REFILL, request, timeout_s=10)
+            supply = refill_supply(actor)
         except QueryError as exc:
             print(f"drone refill: {exc}", file=sys.stderr)
             return 2
-        if actor.alive("sim"):
-            # A simulated supply refills itself when told; a real one is refilled by hand.
-            actor.query(keys.SIM_REFILL, request, timeout_s=10)
     print(f"the drone counts {supply.left} of {supply.slots} supply slots as full")
     return 0
 

@@ -1,4 +1,5 @@
-"""`llmdrone build`: submit a design request to a running system and follow it to the end."""
+"""`llmdrone build`: submit a design request to a running system and follow it to the end; and
+`llmdrone drone refill`, the operator's word that the supply is full again."""
 
 from __future__ import annotations
 
@@ -13,7 +14,15 @@ from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.errors import LlmDroneError
 from llmdrone.progress import ProgressLine
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import BuildProgress, BuildResult, DesignRequest, Plan, StatusRequest
+from llmdrone.schemas.messages import (
+    BuildProgress,
+    BuildResult,
+    DesignRequest,
+    Plan,
+    StatusRequest,
+    SupplyRefill,
+    SupplyState,
+)
 
 ACCEPT_TIMEOUT_S = 10.0
 PLANNER_WAIT_S = 30.0
@@ -177,3 +186,13 @@ def summarise(result: BuildResult) -> str:
     if not result.ok:
         lines.append(f"build FAILED: {result.error}")
     return "\n".join(lines)
+
+
+def refill_supply(actor: Actor) -> SupplyState:
+    """Tell the drone that every supply slot holds a block again. A simulated supply refills
+    itself when told; a real one is refilled by hand, before this."""
+    request = SupplyRefill()
+    supply = actor.query(keys.DRONE_REFILL, request, timeout_s=10)
+    if actor.alive("sim"):
+        actor.query(keys.SIM_REFILL, request, timeout_s=10)
+    return supply

@@ -211,11 +211,11 @@ class DroneTarget(Message, frozen=True):
     drop_m: Vec3
 
 
-FailureKind = Literal["", "in_the_way", "battery"]
+FailureKind = Literal["", "in_the_way", "battery", "supply"]
 """Why an action failed, for the planner to act on: "in_the_way", the block met something over
 its cell (a misplaced neighbour, a block left leaning) and the drone left it in the tray;
-"battery", the drone is on the ground waiting for a fresh battery, and the same action may be
-sent again once it has one."""
+"battery", the drone waits on the ground for a fresh battery; "supply", every supply slot is
+used, and the drone waits for a refill. After those two the same action may be sent again."""
 
 
 class PlaceResult(Message, frozen=True):

@@ -27,6 +27,10 @@ from llmdrone.supervisor import Supervisor, _Child
 from tests.fakes import FakeBus, FakeNetwork, judged_scene
 from tests.foxglove_client import decode_view
 
+WAITING = {
+    "battery": "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one",
+    "supply": "the supply is empty: all 15 pickup slots are used; refill it",
+}
 Lands = Callable[[int, m.Cell], m.Cell | None]
 """Where the block of an action that was meant for a cell lands (None: vision sees nothing)."""
 
@@ -44,13 +48,14 @@ def world(
     existing: Sequence[m.Cell] = (),
     pad: Counter[m.Cell] | None = None,
     in_the_way: Sequence[m.Cell] = (),
-    flat_battery_answers: int = 0,
+    operator_answers: tuple[m.FailureKind, int] = ("", 0),
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
     judges the whole pad by where the blocks are (pad, when given, is that pad). A block for a
     cell of in_the_way meets something there, and goes to the tray. The first
-    flat_battery_answers requests find the drone waiting on the ground for a fresh battery."""
+    operator_answers: (kind, n), the first n requests find the drone waiting for the operator, for a
+    fresh battery or a refilled supply."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -66,10 +71,9 @@ def world(
                 build_id=request.build_id, action_id=request.action_id, ok=False, error=error, failure=failure
             )
 
-        if len(asked) <= flat_battery_answers:
-            return refused(
-                "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one", "battery"
-            )
+        waiting, answers = operator_answers
+        if len(asked) <= answers:
+            return refused(WAITING[waiting], waiting)
         if request.cell in in_the_way:
             return refused(
                 "the block is still under the drone after 2 drop-offs: left it in the tray", "in_the_way"
@@ -605,22 +609,23 @@ def test_a_plan_is_flown_so_that_no_block_goes_between_two_placed_ones_unless_th
     assert flown(PlannerConfig(prompt="paper")) == order, "the paper's prompt keeps the model's order"
 
 
-def test_a_drone_waiting_for_a_fresh_battery_pauses_the_build_which_then_goes_on(monkeypatch):
-    monkeypatch.setattr("llmdrone.actors.planner.loop.BATTERY_POLL_S", 0.01)
-    result, network, asked = build("a 3 by 1 rectangle", 4, flat_battery_answers=7)
+@pytest.mark.parametrize("waiting", ["battery", "supply"])
+def test_a_drone_waiting_for_the_operator_pauses_the_build_which_then_goes_on(monkeypatch, waiting):
+    monkeypatch.setattr("llmdrone.actors.planner.loop.OPERATOR_POLL_S", 0.01)
+    result, network, asked = build("a 3 by 1 rectangle", 4, operator_answers=(waiting, 7))
     assert result.ok, result.error
     assert [r.cell for r in asked] == [(0, 1)] * 8 + [(1, 1), (2, 1)], "the same action, until it flies"
     assert len({r.action_id for r in asked}) == 3, "each cell is one action: it flew once"
     texts = [p.text for p in network.of(keys.PLANNER_PROGRESS)]
-    assert sum(t.startswith("paused: the battery is low") for t in texts) == 1, "said once, not per ask"
-    assert any("waiting for a fresh battery" in t for t in texts)
+    assert sum(t == f"paused: {WAITING[waiting]}" for t in texts) == 1, "said once, not per ask"
+    assert any("waiting for the operator" in t for t in texts)
 
 
 def test_a_drone_that_never_gets_a_fresh_battery_fails_the_build_after_the_pause_limit(monkeypatch):
-    monkeypatch.setattr("llmdrone.actors.planner.loop.BATTERY_POLL_S", 0.01)
+    monkeypatch.setattr("llmdrone.actors.planner.loop.OPERATOR_POLL_S", 0.01)
     monkeypatch.setattr("llmdrone.actors.planner.loop.PAUSE_LIMIT_S", 0.2)
-    result, _, asked = build("a 3 by 1 rectangle", 4, flat_battery_answers=10_000)
-    assert not result.ok and "no fresh battery in 0 s" in result.error and "battery is low" in result.error
+    result, _, asked = build("a 3 by 1 rectangle", 4, operator_answers=("battery", 10_000))
+    assert not result.ok and "waited 0 s, and is still waiting: the battery is low" in result.error
     assert 5 < len(asked) < 1000 and result.final_cells == []
 
 

@@ -229,24 +229,33 @@ def test_a_flat_battery_pauses_the_build_until_a_fresh_one_is_in_and_the_reboote
     assert "a fresh battery (4." in drone_log, "the rebooted vehicle's link came back, and it flew on"
 
 
-@pytest.mark.timeout(240)
-def test_an_empty_supply_stops_the_build_and_says_how_to_refill(router, site, tmp_path):
+@pytest.mark.timeout(300)
+def test_an_empty_supply_pauses_the_build_until_the_operator_refills_it(router, site, tmp_path):
     pad = tmp_path / "pad.toml"
     pad.write_text("supply_slots = 2\n")
     pad_args = ("--pad", str(pad))
     with system(router, site, tmp_path / "logs", sim=pad_args, drone=pad_args):
-        result = build(router, site, "a 3 by 1 rectangle")
-        assert (
-            not result.ok
-            and "the supply is empty" in result.error
-            and "llmdrone drone refill" in result.error
-        )
-        assert result.placed == 2
-        assert last_truth(router, site).supply_left == 0
-        refill = llmdrone("drone", "refill", "--connect", router, "--site", site, timeout=60)
-        assert refill.returncode == 0, refill.stderr
-        assert "2 of 2 supply slots" in refill.stdout
-        assert last_truth(router, site).supply_left == 2, "the sim's slots were refilled too"
+        progress: list[m.BuildProgress] = []
+        results: list[m.BuildResult] = []
+        with actor("probe", router, site) as probe:
+            probe.subscribe(keys.PLANNER_PROGRESS, progress.append)
+            builder = threading.Thread(
+                target=lambda: results.append(build(router, site, "a 3 by 1 rectangle"))
+            )
+            builder.start()
+
+            def paused() -> list[str]:
+                return [p.text for p in progress if p.text.startswith("paused: the supply is empty")]
+
+            assert wait_until(paused, 150), "the build pauses when the supply runs out"
+            assert "llmdrone drone refill" in paused()[0]
+            assert last_truth(router, site).supply_left == 0
+            refill = llmdrone("drone", "refill", "--connect", router, "--site", site, timeout=60)
+            assert refill.returncode == 0, refill.stderr
+            assert "2 of 2 supply slots" in refill.stdout
+            builder.join(150)
+    assert results and results[0].ok, results and results[0].error
+    assert results[0].placed == 3, "the third block came from the refilled supply"
 
 
 @pytest.mark.timeout(180)

@@ -105,7 +105,8 @@ def test_an_empty_supply_refuses_with_how_to_refill_and_a_refill_goes_on(tmp_pat
     assert drone.place(target(0, (0, 0))).ok and drone.place(target(1, (1, 1))).ok
     flown = len(link.calls)
     empty = drone.place(target(2, (2, 2)))
-    assert not empty.ok and "the supply is empty" in empty.error and "llmdrone drone refill" in empty.error
+    assert not empty.ok and empty.failure == "supply", "the planner waits for a refill"
+    assert "the supply is empty" in empty.error and "llmdrone drone refill" in empty.error
     assert len(link.calls) == flown, "nothing flew"
     assert drone.refill(m.SupplyRefill()).left == 2
     assert drone.place(target(2, (2, 2))).ok

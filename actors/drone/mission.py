@@ -57,6 +57,10 @@ class InTheWay(FlightError):
     """The block met something over its cell, and is in the tray now."""
 
 
+class SupplyEmpty(FlightError):
+    """Every slot of the supply is used: the operator refills it, and the drone goes on."""
+
+
 class Drone:
     def __init__(
         self,
@@ -100,7 +104,7 @@ class Drone:
         if self._low_battery and not self._fresh_battery():
             return self._refuse(target, self._low_battery, "battery", quiet=True)
         if self.record.slots_used() >= self.layout.supply_slots:
-            return self._refuse(target, self._empty_supply())
+            return self._refuse(target, self._empty_supply(), "supply", quiet=True)
         with self._lock:
             self.record.mark(key, "flying")
             try:
@@ -112,6 +116,9 @@ class Drone:
                 self.record.mark(key, "failed")
                 self._wait_for_battery(exc)
                 return self._refuse(target, str(exc), "battery", quiet=True)
+            except SupplyEmpty as exc:
+                self.record.mark(key, "failed")
+                return self._refuse(target, str(exc), "supply")
             except (FlightError, PreflightError) as exc:
                 self.record.mark(key, "failed")
                 return self._refuse(target, str(exc), "in_the_way" if isinstance(exc, InTheWay) else "")
@@ -278,7 +285,7 @@ class Drone:
         while len(tried) < self.profile.pickup_slots:
             slot = self.record.slots_used()
             if slot >= self.layout.supply_slots:
-                raise FlightError(self._empty_supply())
+                raise SupplyEmpty(self._empty_supply())
             # The slot counts as used from the moment the drone goes for its block: if this
             # actor dies now, the block may be under the drone, and a restart leaves it in the tray.
             self.record.use_slot()
@@ -297,7 +304,7 @@ class Drone:
     def _empty_supply(self) -> str:
         return (
             f"the supply is empty: all {self.layout.supply_slots} pickup slots are used. Put a block "
-            "back in each slot, run `llmdrone drone refill`, then send the build again"
+            "back in each slot and run `llmdrone drone refill`, and the drone goes on"
         )
 
     def _pick(self, slot: int) -> bool:

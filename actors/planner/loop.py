@@ -54,7 +54,7 @@ PICKUP_WAIT_S = 2.0
 """Vision judges a pickup when the drone flies on from the supply, long before the drop-off
 ends: its verdict is there when the placement returns, or soon after."""
 PAUSE_LIMIT_S = 600.0
-BATTERY_POLL_S = 2.0
+OPERATOR_POLL_S = 2.0
 
 
 def _transient(error: str) -> bool:
@@ -448,7 +448,7 @@ class Build:
         when the drone answered from its record (it had flown the action before)."""
         request = PlaceRequest(build_id=self.request.build_id, action_id=action, cell=cell)
         attempt = 0
-        battery_wait_since: float | None = None
+        waiting_since: float | None = None
         while attempt < PLACE_ATTEMPTS:
             attempt += 1
             try:
@@ -463,14 +463,14 @@ class Build:
                 self._wait_reachable()
                 continue
             if result.ok:
-                if battery_wait_since is not None:
-                    waited = time.monotonic() - battery_wait_since
-                    self._progress("placing", f"placed after {waited:.0f} s waiting for a fresh battery")
+                if waiting_since is not None:
+                    waited = time.monotonic() - waiting_since
+                    self._progress("placing", f"placed after {waited:.0f} s waiting for the operator")
                 return bool(result.from_record)
             if result.failure == "in_the_way":
                 raise CellBlocked(result.error)
-            if result.failure == "battery":
-                battery_wait_since = self._wait_for_battery(result.error, battery_wait_since)
+            if result.failure in ("battery", "supply"):
+                waiting_since = self._wait_for_operator(result.error, waiting_since)
                 attempt -= 1  # the drone flew nothing: waiting is not a failed try
                 continue
             if attempt < PLACE_ATTEMPTS and _transient(result.error):
@@ -480,15 +480,15 @@ class Build:
             raise BuildFailed(f"placing a block at {cell} failed: {result.error}")
         raise AssertionError("unreachable: the last attempt returns or raises")
 
-    def _wait_for_battery(self, why: str, since: float | None) -> float:
-        """The drone waits on the ground for a fresh battery: so does the build, up to
-        PAUSE_LIMIT_S, asking again every BATTERY_POLL_S. Returns when the wait began."""
+    def _wait_for_operator(self, why: str, since: float | None) -> float:
+        """The drone waits for a fresh battery or a refilled supply: so does the build, up to
+        PAUSE_LIMIT_S, asking again every OPERATOR_POLL_S. Returns when the wait began."""
         now = time.monotonic()
         if since is None:
             self._progress("paused", f"paused: {why}")
         elif now - since > PAUSE_LIMIT_S:
-            raise BuildFailed(f"no fresh battery in {PAUSE_LIMIT_S:.0f} s: {why}")
-        time.sleep(BATTERY_POLL_S)
+            raise BuildFailed(f"the drone waited {PAUSE_LIMIT_S:.0f} s, and is still waiting: {why}")
+        time.sleep(OPERATOR_POLL_S)
         return now if since is None else since
 
     def _plan(self, ctx: PlanningContext, cause: str) -> None:
