@@ -108,7 +108,8 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     up += ["--listen-router", endpoint, "--site", site, "--log-dir", str(folder)]
     up += ["--record", str(folder / "build.mcap")]
     args = build_parser().parse_args(up)
-    supervisor = Supervisor(deployment_specs(args, None), listen=endpoint, site=site, log_dir=args.log_dir)
+    specs = deployment_specs(args, args.record)
+    supervisor = Supervisor(specs, listen=endpoint, site=site, log_dir=args.log_dir)
     fresh_sim_state(supervisor.specs, site)
     supervisor.start()
     truths: list[m.SimTruth] = []
