@@ -68,6 +68,11 @@ def module_leaves_nothing_behind(request: pytest.FixtureRequest) -> Iterator[Non
     yield from _leaves_nothing(request)
 
 
+def log_tails(log_dir: Path, chars: int = 3000) -> str:
+    """The end of every actor log under a folder, for a failed assertion's message."""
+    return "\n".join(f"--- {p}\n{p.read_text()[-chars:]}" for p in sorted(log_dir.rglob("*.log")))
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

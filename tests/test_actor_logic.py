@@ -49,13 +49,15 @@ def world(
     pad: Counter[m.Cell] | None = None,
     in_the_way: Sequence[m.Cell] = (),
     operator_answers: tuple[m.FailureKind, int] = ("", 0),
+    unseen_drop_offs: Sequence[int] = (),
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
     judges the whole pad by where the blocks are (pad, when given, is that pad). A block for a
     cell of in_the_way meets something there, and goes to the tray. The first
     operator_answers: (kind, n), the first n requests find the drone waiting for the operator, for a
-    fresh battery or a refilled supply."""
+    fresh battery or a refilled supply. The drop-offs of unseen_drop_offs (action ids) land, but
+    vision's observation of them finds nothing, as when the camera was re-synced meanwhile."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -92,14 +94,16 @@ def world(
             cell = lands(request.action_id, request.cell)
             if cell is not None:
                 blocks[cell] += 1
+            seen = cell if request.action_id not in unseen_drop_offs else None
             observed = m.Observation(
                 build_id=request.build_id,
                 action_id=request.action_id,
                 stamp_ns=time.time_ns(),
                 pad_found=True,
-                cell=cell,
-                changed_px=400 if cell else 0,
+                cell=seen,
+                changed_px=400 if seen else 0,
                 level=stacks(request.action_id),
+                reason="" if seen else "nothing changed",
             )
             vision.publish(keys.VISION_OBSERVATION, observed)
         error = "" if ok else "the drone is out of blocks"
@@ -222,8 +226,20 @@ def test_a_block_that_landed_counts_whatever_the_pickup_watch_said():
 def test_a_block_vision_never_sees_fails_the_build_clearly(monkeypatch):
     monkeypatch.setattr("llmdrone.actors.planner.loop.OBSERVATION_TIMEOUT_S", 0.01)
     result, network, _ = build("a 3 by 1 rectangle", 4, lambda a, c: None)
-    assert not result.ok and result.error == "vision did not see block 1 land"
+    assert not result.ok
+    assert result.error == (
+        "vision did not see block 1 land: vision found it nowhere (nothing changed), and its view"
+        " of the pad shows no new block in 3 looks"
+    )
     assert network.of(keys.PLANNER_PROGRESS)[-1].phase == "failed"
+
+
+def test_a_block_the_drop_off_frames_missed_is_found_in_the_whole_pad():
+    result, network, asked = build("a 3 by 1 rectangle", 4, unseen_drop_offs=[1])
+    assert result.ok and len(asked) == 3 and result.misplaced == 0, result.error
+    assert any(
+        "found it nowhere (nothing changed); its view of the pad shows" in text for _, _, text in network.logs
+    )
 
 
 def test_a_failed_placement_ends_the_build_with_its_reason():

@@ -19,7 +19,7 @@ import pytest
 from llmdrone.recorder.mcapfile import RecordingError, read_messages
 from llmdrone.recorder.recover import recover
 from llmdrone.schemas import messages as m
-from tests.conftest import actor_pid
+from tests.conftest import actor_pid, log_tails
 from tests.netns import Hosts, needs_netns
 from tests.test_multihost import HOSTS, deployment_for, probe
 
@@ -136,7 +136,7 @@ def test_a_build_survives_kills_and_a_cut_link(tmp_path):
     }
     (tmp_path / "chaos.json").write_text(json.dumps(report))
     print("chaos:", json.dumps(report))
-    assert storm["code"] == 0, storm["output"] + _tails(storm["folder"])
+    assert storm["code"] == 0, storm["output"] + log_tails(storm["folder"] / "logs")
     assert sorted(storm["kills"]) == sorted(VICTIMS), "every actor but the sim was killed once"
     cells = final_cells(storm["output"])
     assert len(cells) == BLOCKS and sorted(storm["truth"]) == sorted(cells), "nothing lost, nothing doubled"
@@ -147,7 +147,3 @@ def test_a_build_survives_kills_and_a_cut_link(tmp_path):
     placed = {json.loads(r.request)["action_id"] for r in found["places"]}
     assert len(placed) >= BLOCKS, f"every placement command and its reply is recorded ({len(placed)})"
     assert found["results"] and found["results"][-1].ok
-
-
-def _tails(folder: Path) -> str:
-    return "\n".join(f"--- {p}\n{p.read_text()[-2500:]}" for p in sorted((folder / "logs").rglob("*.log")))

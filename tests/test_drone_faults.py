@@ -30,6 +30,7 @@ from tests.conftest import (
     free_udp_port,
     llmdrone,
     llmdrone_up,
+    log_tails,
     wait_until,
 )
 from tests.radio import Radio
@@ -159,10 +160,18 @@ def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold
     else:
         # With the lab's and the draught's errors the hanging magnet can miss its block three
         # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), cells can be
-        # in the way, or vision can keep doubting the pad: the build must then stop, clearly.
-        clear_stops = ("caught no block at supply slot", "were blocked", "is not what the build placed")
-        assert any(stop in result.error for stop in clear_stops), result.error
-    assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled"
+        # in the way, vision can keep doubting the pad, or find a block nowhere (one CI run: block
+        # 2 of the 3 by 1, cause unknown then): the build must then stop, clearly.
+        clear_stops = (
+            "caught no block at supply slot",
+            "were blocked",
+            "is not what the build placed",
+            "vision did not see block",
+        )
+        assert any(stop in result.error for stop in clear_stops), result.error + log_tails(tmp_path / "logs")
+    assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled" + log_tails(
+        tmp_path / "logs"
+    )
     drone_log = (tmp_path / "logs" / "drone.log").read_text()
     assert "connected to the Crazyflie at udp://127.0.0.1:" in drone_log
 

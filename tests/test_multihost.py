@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from llmdrone import deployment
+from tests.conftest import log_tails
 from tests.netns import Hosts, needs_netns
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -87,7 +88,7 @@ def build(hosts: Hosts, file: Path, request: str = "a 3 by 1 rectangle", timeout
 def test_a_build_across_three_hosts_over_tls(site, tmp_path):
     hosts, file = site
     result = build(hosts, file)
-    assert result.returncode == 0, result.stdout + result.stderr + _logs(tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr + log_tails(tmp_path / "logs")
     assert "final IoU: 1.000" in result.stdout
     d = deployment.load(file)
     assert d.security == "tls" and d.hosts["gpu"].actors == ["vision"]
@@ -104,7 +105,3 @@ def test_what_the_access_control_refuses(site):
     assert probe(hosts, file, "laptop", "planner", "fly")["answers"] == [], "only coordsync sends the drone"
     assert probe(hosts, file, "laptop", "coordsync", "forge")["seen"] == 0, "a forged observation is dropped"
     assert probe(hosts, file, "gpu", "vision", "forge")["seen"] == 1, "vision's own observation passes"
-
-
-def _logs(tmp_path: Path) -> str:
-    return "\n".join(f"--- {p}\n{p.read_text()[-3000:]}" for p in sorted((tmp_path / "logs").rglob("*.log")))

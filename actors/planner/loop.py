@@ -215,12 +215,12 @@ class Build:
         pickup = (
             None if flown_before else self.observations.pickup(self.request.build_id, action, PICKUP_WAIT_S)
         )
-        landed, level = self._landed(action, flown_before)
+        landed, level, unseen = self._landed(action, flown_before)
         if landed is None and pickup is not None and pickup.picked is False:
             self._pickup_failed(action, cell, pickup, pickup_try)
             return
         if landed is None:
-            raise BuildFailed(f"vision did not see block {len(self.placed) + 1} land")
+            raise BuildFailed(f"vision did not see block {len(self.placed) + 1} land: {unseen}")
         self.placed.append(landed)
         if self.journal is not None:
             self.journal.landed(self.request.build_id, action, landed)
@@ -340,27 +340,30 @@ class Build:
         self.next_action += 1
         self._finish_action(retry, cell, pickup_try + 1)
 
-    def _landed(self, action: int, flown_before: bool) -> tuple[Cell | None, int]:
+    def _landed(self, action: int, flown_before: bool) -> tuple[Cell | None, int, str]:
         """Where an action's block landed, and its level (0 on the pad, 1 on another block):
-        vision's observation of it, or, when there is none (vision or the planner restarted, or
-        the drone answered from its record), the one new block in vision's view of the pad."""
+        vision's observation of it, or, when there is none or it found nothing (vision or the
+        planner restarted, the drone answered from its record, the drop-off frames were no use),
+        the one new block in vision's view of the pad; with no cell, why none was found."""
         wait = RECORDED_OBSERVATION_WAIT_S if flown_before else OBSERVATION_TIMEOUT_S
         observation = self.observations.wait(self.request.build_id, action, wait)
         if observation is not None and observation.cell is not None:
-            return observation.cell, observation.level
+            return observation.cell, observation.level, ""
+        said = (
+            f"vision found it nowhere ({observation.reason})" if observation else "vision sent no observation"
+        )
         for _ in range(SCENE_ATTEMPTS):
             self._wait_reachable()
             new = self._unknown_blocks()
-            if new is None:
+            if new is None or not new:
                 continue
-            if len(new) == 1:
-                self.actor.log(
-                    "warning",
-                    f"action {action}: no observation; vision's view of the pad shows it at {new[0]}",
-                )
-                return new[0], 0
-            return None, 0
-        return None, 0
+            if len(new) > 1:
+                return None, 0, f"{said}, and its view of the pad shows {len(new)} unknown blocks: {new}"
+            self.actor.log(
+                "warning", f"action {action}: {said}; its view of the pad shows the block at {new[0]}"
+            )
+            return new[0], 0, ""
+        return None, 0, f"{said}, and its view of the pad shows no new block in {SCENE_ATTEMPTS} looks"
 
     def _unknown_blocks(self) -> list[Cell] | None:
         """Blocks vision sees on the build area that the build does not know of; None when vision
