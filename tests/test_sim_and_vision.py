@@ -16,9 +16,9 @@ from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.direct import DirectLink
-from llmdrone.sim.engine import scene_boxes
+from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.presets import PRESETS
-from llmdrone.sim.render import Renderer
+from llmdrone.sim.render import Box, Renderer
 from llmdrone.sim.world import Faults, World
 from tests.fakes import FakeBus
 
@@ -229,6 +229,36 @@ def test_the_whole_pad_check_does_not_confirm_what_one_view_cannot_settle(
         assert {d.cell for d in verify(image, camera, layout, believed)} == doubted
     finally:
         world.close()
+
+
+HOLLOW_SQUARE = [(i, j) for i in (2, 3, 4) for j in (1, 2, 3) if (i, j) != (3, 2)]
+LEANING_PAIR = [
+    ((0.0766, 0.0473, 0.0098), (-0.0046, -0.4684, -0.0087, 0.8835)),
+    ((0.0636, 0.0476, 0.0191), (-0.0023, -0.4682, -0.0132, 0.8835)),
+]
+"""A windy build in bench/builds.py reported this hollow square done: the block of (4, 2) and
+one more stood tipped against each other over the hollow (3, 2), as the sim's truth put them."""
+
+
+@pytest.mark.parametrize("leaning", [True, False], ids=["two blocks leaning into the hollow", "flat control"])
+def test_the_whole_pad_check_sees_a_block_in_a_cell_believed_empty_between_neighbours(leaning):
+    """Between two believed neighbours that stand off towards it, a block in a cell believed
+    empty adds little area beyond theirs: the check must still see it there."""
+    from llmdrone.actors.vision.verify import verify
+
+    layout = PadLayout(cells=8)
+    b = layout.block_m
+    flat = (0.0, 0.0, 0.0, 1.0)
+    poses = [((*layout.cell_centre_m(c), b / 2), flat) for c in HOLLOW_SQUARE if c != (4, 2)]
+    poses += LEANING_PAIR if leaning else [((*layout.cell_centre_m((4, 2)), b / 2), flat)]
+    boxes = [Box(centre, xyzw, (b, b, b), BLOCK_RGB) for centre, xyzw in poses]
+    over = SimCamera.over(layout)
+    rotation, translation = over.extrinsics()
+    camera = PadCamera(over.intrinsics(), np.zeros(0), rotation, translation)
+    image = decode_jpeg(Renderer(layout, over).render_jpeg(boxes))
+    assert image is not None
+    doubts = verify(image, camera, layout, dict.fromkeys(HOLLOW_SQUARE, 1))
+    assert [d.cell for d in doubts] == ([(3, 2)] if leaning else []), doubts
 
 
 @pytest.mark.parametrize("layout", [PadLayout(cells=6, surface="flat")], ids=["flat pad"])

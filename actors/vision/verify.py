@@ -8,6 +8,9 @@ where its image best fits the block-coloured pixels. Then three things are looke
   covers, too little shows a block's colour;
 - a block that is not believed: block-coloured pixels farther than TOLERANCE_M from every
   believed block's image, as many as a good share of a block's image;
+- a block in a cell believed empty: of the image a block square in that cell would have, the
+  part no believed block covers mostly shows a block's colour (between two believed neighbours
+  that stand off towards it, such a block adds too little area beyond theirs to be seen above);
 - a stack of another height: a cell whose image fits one block more, or one fewer, clearly
   better. A block's top one level up lies farther from the point under the camera and shows
   more of its sides.
@@ -128,6 +131,8 @@ def verify(
     doubts = _missing(scene, believed, lone_px)
     doubts += _extra(scene, believed, lone_px)
     doubted = {d.cell for d in doubts}
+    doubts += [d for d in _unbelieved(scene, believed, lone_px) if d.cell not in doubted]
+    doubted = {d.cell for d in doubts}
     # Heights are judged on blocks square in their cells: a block moved to fit takes up much of
     # the difference a level makes.
     square = _Scene(observed, camera, layout, 0.0)
@@ -170,6 +175,24 @@ def _extra(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[Ce
             count = believed.get(under, 0)
             why = "a block not believed" if not count else "more blocks than believed"
             doubts.append(CellDoubt(cell=under, believed=count, seen=count + 1, why=why))
+    return doubts
+
+
+def _unbelieved(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[CellDoubt]:
+    """Cells believed empty whose own part of a square block's image mostly shows a block's
+    colour, beyond every believed block's fitted image."""
+    covered = np.zeros(scene.observed.shape, bool)
+    for cell, height in believed.items():
+        covered |= scene.stack(cell, height)
+    doubts = []
+    n = scene.layout.cells
+    for cell in ((i, j) for i in range(n) for j in range(n) if not believed.get((i, j), 0)):
+        own = block_mask(
+            scene.camera, scene.layout, Block(*scene.layout.cell_centre_m(cell), 0), covered.shape
+        )
+        own &= ~covered
+        if own.sum() >= JUDGED_FROM * lone_px and scene.observed[own].mean() >= SHOWN_AT_LEAST:
+            doubts.append(CellDoubt(cell=cell, believed=0, seen=1, why="a block where none is believed"))
     return doubts
 
 
