@@ -159,7 +159,10 @@ class _Feed:
     never take the GIL for it.
 
     zenoh-python cannot undeclare a subscriber while a thread waits in its recv(), so close()
-    first sends the worker a stop sample, local to this session, behind everything queued."""
+    first sends the worker a stop sample, local to this session, behind everything queued. Another
+    feed of the session whose key covers this one's gets that sample too, and drops it."""
+
+    _STOP = b"llmdrone/feed-stop/"
 
     def __init__(
         self,
@@ -174,7 +177,7 @@ class _Feed:
         self._session = session
         self._key = key
         self._handler = handler
-        self._stop_token = uuid.uuid4().bytes
+        self._stop_token = self._STOP + uuid.uuid4().bytes
         self._subscriber: Any
         channel: Any = zenoh.handlers.FifoChannel(size) if lossless else zenoh.handlers.RingChannel(size)
         if history:
@@ -198,13 +201,14 @@ class _Feed:
                 return
             # Take what else is waiting without blocking: one wake-up for a burst of samples.
             while sample is not None:
-                attachment = sample.attachment
-                if attachment is not None and attachment.to_bytes() == self._stop_token:
+                attachment = sample.attachment.to_bytes() if sample.attachment is not None else b""
+                if attachment == self._stop_token:
                     return
-                try:  # what a handler raises is logged, and the worker lives on
-                    self._handler(sample)
-                except Exception:
-                    log.exception("%s: a handler failed; the message is dropped", self._thread.name)
+                if not attachment.startswith(self._STOP):
+                    try:  # what a handler raises is logged, and the worker lives on
+                        self._handler(sample)
+                    except Exception:
+                        log.exception("%s: a handler failed; the message is dropped", self._thread.name)
                 try:
                     sample = self._subscriber.try_recv()
                 except zenoh.ZError:

@@ -1,4 +1,5 @@
-"""The sim's fixed camera: a pinhole looking down at the pad from above one edge.
+"""The sim's fixed cameras: a pinhole looking down at the pad from above one edge, and an oblique
+one that sees the blocks' sides.
 
 pybullet gives the camera as OpenGL view and projection matrices. ``intrinsics()`` and
 ``extrinsics()`` give the same camera in OpenCV's convention (x right, y down, z forward, pixel
@@ -32,6 +33,8 @@ class SimCamera:
     target_m: Vec3
     fov_deg: float = 60.0
     """Vertical field of view."""
+    up_m: Vec3 = (0.0, 1.0, 0.0)
+    """The world direction that is up in the image."""
 
     @classmethod
     def over(cls, layout: PadLayout, width_px: int = 1280, height_px: int = 720) -> SimCamera:
@@ -46,8 +49,39 @@ class SimCamera:
             (centre - 0.05, centre, 0.0),
         )
 
+    @classmethod
+    def oblique(
+        cls,
+        layout: PadLayout,
+        azimuth_deg: float,
+        elevation_deg: float,
+        width_px: int = 1280,
+        height_px: int = 720,
+    ) -> SimCamera:
+        """A camera that looks at the pad's centre from a direction (azimuth from the pad's x axis,
+        elevation above it), as near as it can while the pad and its tags stay in the frame."""
+        if not 10.0 <= elevation_deg <= 80.0:
+            raise ValueError(f"an oblique camera's elevation is 10 to 80 degrees, not {elevation_deg:g}")
+        centre = layout.size_m / 2
+        az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
+        direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        target = (centre, centre, 0.0)
+        edge = layout.size_m + layout.margin_m
+        corners = [(x, y, 0.0) for x in (-layout.margin_m, edge) for y in (-layout.margin_m, edge)]
+        distance = layout.size_m
+        while True:
+            eye = tuple(float(v) for v in np.asarray(target) + distance * direction)
+            camera = cls(width_px, height_px, eye, target, up_m=(0.0, 0.0, 1.0))  # type: ignore[arg-type]
+            seen = camera.project(corners)
+            inside = (seen > 0.05 * np.array([width_px, height_px])) & (
+                seen < 0.95 * np.array([width_px, height_px])
+            )
+            if np.all(inside) or distance > 20 * layout.size_m:
+                return camera
+            distance *= 1.05
+
     def view(self) -> list[float]:
-        return p.computeViewMatrix(self.eye_m, self.target_m, [0, 1, 0])
+        return p.computeViewMatrix(self.eye_m, self.target_m, self.up_m)
 
     def projection(self) -> list[float]:
         return p.computeProjectionMatrixFOV(self.fov_deg, self.width_px / self.height_px, NEAR_M, FAR_M)

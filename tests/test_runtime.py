@@ -7,7 +7,7 @@ import time
 import pytest
 
 from llmdrone.actors.runtime import QueryError
-from llmdrone.schemas import keys
+from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import ROUTE_TIMEOUT_S, actor, wait_heard, wait_served, wait_until
 
@@ -40,6 +40,24 @@ def test_topics_arrive_in_order_on_one_subscription(router, site):
             pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
         assert wait_until(lambda: len(got) == 100, ROUTE_TIMEOUT_S)
     assert got == ["Plan", "BuildProgress"] * 50
+
+
+def test_ending_one_subscription_sends_nothing_to_another_that_covers_its_key(router, site):
+    """A feed's stop sample travels on its own key: bench/builds.py's client, which follows a
+    build on planner/* and watches planner/progress for the operator, logged "dropped a message
+    on …/planner/progress: Input data was truncated" as it closed, and the live view forwarded
+    that empty sample to its clients."""
+    narrow, wide = keys.PLANNER_PROGRESS.key(site), f"llmdrone/{site}/planner/**"
+    seen: list[tuple[str, bytes]] = []
+    with actor("planner", router, site) as pub, actor("viewer", router, site) as sub:
+        sub.subscribe_raw(wide, seen.append)
+        sub.subscribe_raw(narrow, lambda sample: None)
+        sub.unsubscribe_raw(narrow)
+        wait_heard(pub, narrow)
+        pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
+        assert wait_until(lambda: seen, ROUTE_TIMEOUT_S), "the covering subscription still hears"
+        time.sleep(0.2)  # nothing else is on its way: the stop sample was sent before the publish
+    assert [payload for _, payload in seen] == [codec.encode(PROGRESS)], seen
 
 
 def test_sites_do_not_hear_each_other(router, site):
