@@ -314,10 +314,16 @@ class Observation(Message, frozen=True):
     cell: Cell | None
     """The cell the new block landed in, or None when no change was found."""
     changed_px: int
-    """Area of the changed region in the rectified pad image."""
+    """Area of the changed region in the camera's image."""
     tags_seen: list[int] = msgspec.field(default_factory=list)
     level: int = 0
     """0 when the block sits on the pad, 1 when it came to rest on top of another, and so on."""
+    block_px: int = 0
+    """The image area of one block resting in that cell at that level; 0 when not known."""
+    disturbed: bool = False
+    """The change is much larger than the block's own image: the drop-off moved a block that was
+    already there, or left blocks leaning on each other, which a view from above cannot tell from
+    a block seated in its cell."""
     blocks_before: int = -1
     """How many blocks the detector counted on the pad before the drop-off; -1 when it did not run."""
     blocks_after: int = -1

@@ -50,6 +50,7 @@ def world(
     in_the_way: Sequence[m.Cell] = (),
     operator_answers: tuple[m.FailureKind, int] = ("", 0),
     unseen_drop_offs: Sequence[int] = (),
+    disturbing_drop_offs: Sequence[int] = (),
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
@@ -57,7 +58,8 @@ def world(
     cell of in_the_way meets something there, and goes to the tray. The first
     operator_answers: (kind, n), the first n requests find the drone waiting for the operator, for a
     fresh battery or a refilled supply. The drop-offs of unseen_drop_offs (action ids) land, but
-    vision's observation of them finds nothing, as when the camera was re-synced meanwhile."""
+    vision's observation of them finds nothing, as when the camera was re-synced meanwhile; those
+    of disturbing_drop_offs change half as much again as their block's image."""
     bus = FakeBus("coordsync", network)
     vision = FakeBus("vision", network)
     FakeBus("drone", network)
@@ -101,9 +103,11 @@ def world(
                 stamp_ns=time.time_ns(),
                 pad_found=True,
                 cell=seen,
-                changed_px=400 if seen else 0,
+                changed_px=(600 if request.action_id in disturbing_drop_offs else 400) if seen else 0,
                 level=stacks(request.action_id),
                 reason="" if seen else "nothing changed",
+                block_px=400 if seen else 0,
+                disturbed=request.action_id in disturbing_drop_offs,
             )
             vision.publish(keys.VISION_OBSERVATION, observed)
         error = "" if ok else "the drone is out of blocks"
@@ -240,6 +244,17 @@ def test_a_block_the_drop_off_frames_missed_is_found_in_the_whole_pad():
     assert any(
         "found it nowhere (nothing changed); its view of the pad shows" in text for _, _, text in network.logs
     )
+
+
+def test_a_drop_off_that_disturbed_the_pad_stops_the_build_and_says_where_to_look():
+    """A block seated beside a knocked or leaning one looks from above like two seated blocks:
+    the build must not go on to report such a pad done."""
+    result, _, asked = build("a 3 by 1 rectangle", 4, disturbing_drop_offs=[1])
+    assert not result.ok and len(asked) == 2 and result.placed == 2
+    assert result.error.startswith("block 2, meant for (1, 1), changed 1.5 times a block's image"), (
+        result.error
+    )
+    assert "Look at (1, 1) and the cells beside it" in result.error
 
 
 def test_a_failed_placement_ends_the_build_with_its_reason():

@@ -20,11 +20,12 @@ from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
-from llmdrone.sim.engine import scene_boxes
+from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.render import Box, Renderer
 from llmdrone.sim.scenes import set_down
 from llmdrone.sim.world import World
 from tests.fakes import FakeBus, FakeNetwork
+from tests.test_sim_and_vision import LEANING_PAIR
 
 pytestmark = pytest.mark.integration
 
@@ -70,10 +71,14 @@ class Scene:
         return stamp
 
     def event(
-        self, phase: Literal["picked", "released", "clear"], action: int, at: m.Vec3 = (0.0, 0.0, 0.1)
+        self,
+        phase: Literal["picked", "released", "clear"],
+        action: int,
+        at: m.Vec3 = (0.0, 0.0, 0.1),
+        extra: Sequence[Box] = (),
     ) -> None:
         stamp = time.time_ns()
-        self.frame()
+        self.frame(extra=extra)
         event = m.DroneEvent(build_id="b", action_id=action, stamp_ns=stamp - 1, phase=phase, position_m=at)
         self.vision.on_drone_event(event)
 
@@ -108,6 +113,7 @@ def scene(request):
 def test_a_drop_off_gives_its_cell_and_a_block_set_on_another_its_level(scene):
     first = scene.drop(0, *LAYOUT.cell_centre_m((3, 4)))
     assert (first.cell, first.level) == ((3, 4), 0)
+    assert first.block_px > 0 and not first.disturbed, "a block alone changes about its own image"
     assert first.blocks_after == first.blocks_before + 1, "the detector counted the new block"
     second = scene.drop(1, *LAYOUT.cell_centre_m((3, 4)))
     assert (second.cell, second.level) == ((3, 4), 1), second
@@ -116,6 +122,20 @@ def test_a_drop_off_gives_its_cell_and_a_block_set_on_another_its_level(scene):
     drawn = {o.kind: o for o in scene.network.of(keys.VISION_OVERLAY)}
     assert len(drawn["pad"].outlines) == 5, "the grid's edge and its four tags"
     assert any(o.label == "cell (3, 4), level 1" for o in drawn["drop-off"].outlines)
+
+
+def test_a_drop_off_that_leaves_two_blocks_leaning_on_each_other_is_reported_disturbed(scene):
+    """A windy L in bench/builds.py was reported done with its last block and a neighbour tipped
+    against each other: from above that pair looks like two seated blocks, but the drop-off
+    changed 1.47 times a block's image."""
+    b = LAYOUT.block_m
+    seated = Box((*LAYOUT.cell_centre_m((4, 2)), b / 2), (0.0, 0.0, 0.0, 1.0), (b, b, b), BLOCK_RGB)
+    leaning = [Box(centre, xyzw, (b, b, b), BLOCK_RGB) for centre, xyzw in LEANING_PAIR]
+    scene.event("picked", 0, extra=[seated])
+    scene.event("clear", 0, extra=leaning)
+    seen = scene.network.of(keys.VISION_OBSERVATION)[-1]
+    assert seen.cell in {(3, 2), (4, 2)} and seen.disturbed, seen
+    assert any("times its block's image" in text for text in scene.logs("warning"))
 
 
 def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):

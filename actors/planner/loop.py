@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from typing import NamedTuple
 
 import msgspec
 
@@ -64,6 +65,17 @@ def _transient(error: str) -> bool:
         phrase in error
         for phrase in ("no answer on", "actor is running", "went away", "the link to the vehicle")
     )
+
+
+class Landing(NamedTuple):
+    """Where an action's block came to rest, as vision saw it."""
+
+    cell: Cell | None
+    level: int = 0
+    unseen: str = ""
+    """With no cell: why vision found it nowhere."""
+    disturbed: str = ""
+    """What vision saw move besides the block, when it did."""
 
 
 class BuildFailed(LlmDroneError):
@@ -215,7 +227,7 @@ class Build:
         pickup = (
             None if flown_before else self.observations.pickup(self.request.build_id, action, PICKUP_WAIT_S)
         )
-        landed, level, unseen = self._landed(action, flown_before)
+        landed, level, unseen, disturbed = self._landed(action, flown_before)
         if landed is None and pickup is not None and pickup.picked is False:
             self._pickup_failed(action, cell, pickup, pickup_try)
             return
@@ -224,6 +236,12 @@ class Build:
         self.placed.append(landed)
         if self.journal is not None:
             self.journal.landed(self.request.build_id, action, landed)
+        if disturbed:
+            raise BuildFailed(
+                f"block {len(self.placed)}, meant for {cell}, {disturbed}: it knocked a block already there "
+                f"or left blocks leaning on each other, which the camera cannot tell from seated ones. "
+                f"Look at {landed} and the cells beside it, fix them, and send the build again"
+            )
         if landed == cell and level == 0:
             self._continue_plan(cell)
             return
@@ -340,15 +358,19 @@ class Build:
         self.next_action += 1
         self._finish_action(retry, cell, pickup_try + 1)
 
-    def _landed(self, action: int, flown_before: bool) -> tuple[Cell | None, int, str]:
+    def _landed(self, action: int, flown_before: bool) -> Landing:
         """Where an action's block landed, and its level (0 on the pad, 1 on another block):
         vision's observation of it, or, when there is none or it found nothing (vision or the
         planner restarted, the drone answered from its record, the drop-off frames were no use),
-        the one new block in vision's view of the pad; with no cell, why none was found."""
+        the one new block in vision's view of the pad."""
         wait = RECORDED_OBSERVATION_WAIT_S if flown_before else OBSERVATION_TIMEOUT_S
         observation = self.observations.wait(self.request.build_id, action, wait)
         if observation is not None and observation.cell is not None:
-            return observation.cell, observation.level, ""
+            disturbed = ""
+            if observation.disturbed:
+                times = observation.changed_px / max(observation.block_px, 1)
+                disturbed = f"changed {times:.1f} times a block's image as it landed in {observation.cell}"
+            return Landing(observation.cell, observation.level, disturbed=disturbed)
         said = (
             f"vision found it nowhere ({observation.reason})" if observation else "vision sent no observation"
         )
@@ -358,12 +380,16 @@ class Build:
             if new is None or not new:
                 continue
             if len(new) > 1:
-                return None, 0, f"{said}, and its view of the pad shows {len(new)} unknown blocks: {new}"
+                return Landing(
+                    None, unseen=f"{said}, and its view of the pad shows {len(new)} unknown blocks: {new}"
+                )
             self.actor.log(
                 "warning", f"action {action}: {said}; its view of the pad shows the block at {new[0]}"
             )
-            return new[0], 0, ""
-        return None, 0, f"{said}, and its view of the pad shows no new block in {SCENE_ATTEMPTS} looks"
+            return Landing(new[0])
+        return Landing(
+            None, unseen=f"{said}, and its view of the pad shows no new block in {SCENE_ATTEMPTS} looks"
+        )
 
     def _unknown_blocks(self) -> list[Cell] | None:
         """Blocks vision sees on the build area that the build does not know of; None when vision

@@ -53,6 +53,7 @@ from llmdrone.actors.vision.state import (
     Region,
     believed_blocks,
     block_area_px,
+    block_mask,
     by_homography,
     changed_regions,
     classify,
@@ -89,6 +90,10 @@ FEATURES_EVERY = 3
 CANDIDATE_REGIONS = 3
 """Changed regions tried, largest first, for the one on the grid."""
 WARN_EVERY_S = 10.0
+DISTURBED_FROM = 1.25
+"""A drop-off whose change is this many times its block's image moved more than its block. In
+bench/builds.py's windy builds a block alone changed 0.90 to 1.02 times its image (84 drop-offs);
+the two that left a pair of blocks leaning on each other, reported done as seated, 1.36 and 1.47."""
 """A bad frame is logged at most this often, with how many came since."""
 
 
@@ -290,13 +295,14 @@ class Vision:
 
     def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None) -> None:
         after = self._snapshot_after(event.stamp_ns)
-        reason, cell, level, area, region = "", None, 0, 0, None
+        reason, cell, level, area, region, lone_px = "", None, 0, 0, None, 0
         if before is None or after is None:
             reason = "no frame with the pad's tags from before and after the drop-off"
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
             cell, level, area, reason, region, block = self._locate(before, after)
+            lone_px = self._block_px(cell, level, after.image.shape) if cell is not None else 0
             if cell is not None and block is not None:
                 self.measured[(cell, level)] = block
         if cell is not None:
@@ -313,6 +319,8 @@ class Vision:
             blocks_before=before.blocks_on_pad if before else -1,
             blocks_after=after.blocks_on_pad if after else -1,
             reason=reason,
+            block_px=lone_px,
+            disturbed=bool(lone_px) and area > DISTURBED_FROM * lone_px,
         )
         self.actor.publish(keys.VISION_OBSERVATION, observation)
         if after is not None:
@@ -323,7 +331,15 @@ class Vision:
         where = (
             f"cell {cell}" + (f", stacked {level} high" if level else "") if cell else f"nowhere: {reason}"
         )
-        self.actor.log("info", f"action {event.action_id}: block seen in {where}", changed_px=area)
+        self.actor.log(
+            "info", f"action {event.action_id}: block seen in {where}", changed_px=area, block_px=lone_px
+        )
+        if observation.disturbed:
+            self.actor.log(
+                "warning",
+                f"action {event.action_id}: the drop-off changed {area / lone_px:.2f} times its block's "
+                "image: it moved more than its own block",
+            )
 
     def _locate(
         self, before: Snapshot, after: Snapshot
@@ -361,6 +377,16 @@ class Vision:
         return None, 0, regions[0].area_px, "the change is off the grid", regions[0], None
 
     # --- helpers -----------------------------------------------------------------------------------
+
+    def _block_px(self, cell: Cell, level: int, shape: tuple[int, ...]) -> int:
+        """The image area of one block resting in a cell at a level; 0 when the camera's pose on
+        the pad is not known."""
+        camera = self._pad_camera()
+        if camera is None:
+            return 0
+        return int(
+            block_mask(camera, self.layout, Block(*self.layout.cell_centre_m(cell), level), shape).sum()
+        )
 
     def _pad_camera(self) -> PadCamera | None:
         """The camera in the pad frame, from the last AprilTag sync and the calibration."""
