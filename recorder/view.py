@@ -44,8 +44,6 @@ from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 
 DEFAULT_PORT = 8765
-DEFAULT_CAMERAS = ("sim", "camera")
-"""The sim's camera, and the camera actor's default --name."""
 BACKLOG = 256
 """Messages foxglove-sdk holds for a client that falls behind, about 8 s of 30 fps frames; past
 that it drops the oldest."""
@@ -78,7 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="NAME",
-        help=f"a camera to show, by its frames' name (repeatable; default {' and '.join(DEFAULT_CAMERAS)})",
+        help="a camera to show, by its frames' name (repeatable; default "
+        f"{' and '.join(keys.DEFAULT_CAMERAS)})",
     )
     add_grid_argument(parser)
 
@@ -189,7 +188,7 @@ class LiveView(ServerListener):
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    live = LiveView(actor, pad_layout(args), args.camera or DEFAULT_CAMERAS)
+    live = LiveView(actor, pad_layout(args), args.camera or keys.DEFAULT_CAMERAS)
     try:
         server = foxglove.start_server(
             name=f"llmdrone {actor.site}",

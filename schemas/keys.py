@@ -46,6 +46,9 @@ KEEP = 1000
 """How many samples of a topic that must not be lost its publisher keeps."""
 
 CAMERA_FRAME = Topic("camera", "frame", m.Frame, also_from=("sim",))
+DEFAULT_CAMERAS = ("sim", "camera")
+"""Frames' camera names: the sim's overhead camera, and the camera actor's default --name. Every
+camera publishes on CAMERA_FRAME and CAMERA_INFO; the name in each message tells them apart."""
 CAMERA_INFO = Topic("camera", "info", m.CameraInfo, also_from=("sim",))
 PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted, askers=("operator",))
 PLANNER_PLAN = Topic("planner", "plan", m.Plan, keep=KEEP)

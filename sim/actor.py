@@ -103,6 +103,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     camera.add_argument("--light", type=float, default=0.6, help="ambient light, 0 to 1 (default 0.6)")
     camera.add_argument("--noise", type=float, default=0.0, help="sensor noise, grey levels (default 0)")
     camera.add_argument("--blur", type=float, default=0.0, help="blur, pixels of sigma (default 0)")
+    camera.add_argument(
+        "--oblique",
+        type=parse_direction,
+        metavar="AZIMUTH,ELEVATION",
+        help="also render a second camera, named oblique, that looks at the pad's centre from this "
+        "direction in degrees (azimuth from the pad's x axis, elevation above the pad, 10 to 80; "
+        "0,45 looks from the side away from the supply); default none",
+    )
+    camera.add_argument(
+        "--oblique-fps", type=float, default=5.0, help="the oblique camera's frames per second (default 5)"
+    )
     parser.add_argument(
         "--speed", type=float, default=1.0, help="sim seconds per wall-clock second (default 1)"
     )
@@ -116,6 +127,16 @@ def parse_offset(text: str) -> Cell:
     if (dx, dy) == (0, 0):
         raise argparse.ArgumentTypeError("a misplacement of 0,0 is no misplacement")
     return dx, dy
+
+
+def parse_direction(text: str) -> tuple[float, float]:
+    try:
+        azimuth, elevation = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected AZIMUTH,ELEVATION in degrees, got {text!r}") from None
+    if not 10.0 <= elevation <= 80.0:
+        raise argparse.ArgumentTypeError(f"the elevation is 10 to 80 degrees, not {elevation:g}")
+    return azimuth, elevation
 
 
 def parse_pad_pose(text: str) -> tuple[float, float, float]:

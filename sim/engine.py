@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,10 +22,23 @@ from llmdrone.sim.render import Box, Renderer, RenderOptions
 from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, PadPlacement, World, magnet_params
 
 CAMERA_NAME = "sim"
+OBLIQUE_NAME = "oblique"
 TRUTH_HZ = 5.0
 BLOCK_RGB = (217, 31, 26)
 DRONE_RGB = (38, 38, 46)
 TETHER_RGB = (90, 90, 90)
+
+
+@dataclass
+class View:
+    """One of the sim's cameras, with its renderer and frame rate."""
+
+    name: str
+    camera: SimCamera
+    renderer: Renderer
+    fps: float
+    seq: int = 0
+    next_frame_s: float = 0.0
 
 
 class Sim:
@@ -32,7 +46,6 @@ class Sim:
         self.actor = actor
         self.args = args
         self.layout = layout
-        self.camera = SimCamera.over(layout, args.width, args.height)
         pad_pose = PadPlacement(*getattr(args, "pad_pose", (0.0, 0.0, 0.0)))
         faults = Faults(
             misplace_block=args.misplace,
@@ -51,14 +64,19 @@ class Sim:
             pad_pose=pad_pose,
             battery_swap_s=args.battery_swap,
         )
-        self.renderer = Renderer(
-            layout,
-            self.camera,
-            RenderOptions(
-                noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed
-            ),
-            pad_pose=pad_pose,
+        options = RenderOptions(
+            noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed
         )
+        cameras = [(CAMERA_NAME, SimCamera.over(layout, args.width, args.height), args.fps)]
+        if getattr(args, "oblique", None):
+            azimuth, elevation = args.oblique
+            oblique = SimCamera.oblique(layout, azimuth, elevation, args.width, args.height)
+            cameras.append((OBLIQUE_NAME, oblique, args.oblique_fps))
+        self.views = [
+            View(name, camera, Renderer(layout, camera, options, pad_pose=pad_pose), fps)
+            for name, camera, fps in cameras
+            if fps > 0
+        ]
         self.links = [self._serve(i, drone) for i, drone in enumerate(self.world.drones)]
         self._refills = 0
         """Refills asked for by the queryable's thread, done by the sim's."""
@@ -100,9 +118,9 @@ class Sim:
 
     def _loop(self) -> None:
         world, speed = self.world, self.args.speed
-        steps = seq = 0
+        steps = 0
         start = time.monotonic()
-        next_frame = next_truth = 0.0
+        next_truth = 0.0
         boots = [drone.vehicle.boots for drone in world.drones]
         while not self.actor.stopping:
             now = time.monotonic() - start
@@ -118,10 +136,11 @@ class Sim:
                 added = world.refill()
                 self._refills = 0
                 self.actor.log("info", f"supply refilled: {added} blocks added")
-            if self.args.fps > 0 and now >= next_frame:
-                next_frame = max(next_frame + 1 / self.args.fps, now - 0.1)
-                seq += 1
-                self._publish_frame(seq)
+            for view in self.views:
+                if now >= view.next_frame_s:
+                    view.next_frame_s = max(view.next_frame_s + 1 / view.fps, now - 0.1)
+                    view.seq += 1
+                    self._publish_frame(view)
             if now >= next_truth:
                 next_truth = now + 1 / TRUTH_HZ
                 self._publish_truth()
@@ -136,24 +155,24 @@ class Sim:
         slots = self.layout.supply_slots
         return SupplyState(slots=slots, next_slot=0, left=self.world.supply_left())
 
-    def _publish_frame(self, seq: int) -> None:
-        cam = self.camera
-        jpeg = self.renderer.render_jpeg(scene_boxes(self.world), self.args.jpeg_quality)
+    def _publish_frame(self, view: View) -> None:
+        cam = view.camera
+        jpeg = view.renderer.render_jpeg(scene_boxes(self.world), self.args.jpeg_quality)
         stamp = time.time_ns()
         self.actor.publish(
             keys.CAMERA_FRAME,
             Frame(
                 stamp_ns=stamp,
-                camera=CAMERA_NAME,
-                seq=seq,
+                camera=view.name,
+                seq=view.seq,
                 format="jpeg",
                 width_px=cam.width_px,
                 height_px=cam.height_px,
                 data=memoryview(jpeg),
             ),
         )
-        if (seq - 1) % max(1, round(self.args.fps)) == 0:
-            self.actor.publish(keys.CAMERA_INFO, cam.info(stamp, CAMERA_NAME))
+        if (view.seq - 1) % max(1, round(view.fps)) == 0:
+            self.actor.publish(keys.CAMERA_INFO, cam.info(stamp, view.name))
 
     def _publish_truth(self) -> None:
         world = self.world

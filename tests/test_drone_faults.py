@@ -275,3 +275,31 @@ def test_a_missed_pickup_is_tried_again_and_the_build_succeeds(router, site, tmp
     assert result.ok, result.error
     assert result.final_cells == [(2, 2)]
     assert "no block caught at supply slot 0 (try 1 of 3; hover thrust" in drone_log
+
+
+@pytest.mark.timeout(240)
+def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_finds_the_pad(
+    router, site, tmp_path
+):
+    """The sim's oblique camera publishes on the same key as its overhead one: vision follows one
+    camera by name and leaves the other's frames alone, and the oblique view alone shows the pad's
+    four tags."""
+    from llmdrone.actors.vision.pad import PadFinder, decode_jpeg
+    from llmdrone.schemas.pad import PadLayout
+
+    frames: dict[str, m.Frame] = {}
+    infos: dict[str, m.CameraInfo] = {}
+    sim = ("--preset", "ideal", "--oblique", "0,45", "--oblique-fps", "2")
+    with system(router, site, tmp_path / "logs", sim=sim) as p, actor("probe", router, site) as probe:
+        probe.subscribe(keys.CAMERA_FRAME, lambda frame: frames.setdefault(frame.camera, frame), queue_size=4)
+        probe.subscribe(keys.CAMERA_INFO, lambda info: infos.setdefault(info.camera, info))
+        result = build(router, site, "a 2 by 1 rectangle")
+        assert wait_until(lambda: len(frames) == 2 and len(infos) == 2, ROUTE_TIMEOUT_S), (frames, infos)
+        vision_log = p.log("vision")
+    assert result.ok and result.misplaced == 0, result.error
+    assert "vision follows camera 'sim'" in vision_log
+    assert "frames of camera 'oblique' are left alone: vision follows 'sim' (--camera)" in vision_log
+    finder = PadFinder(PadLayout(cells=4))
+    for name in ("sim", "oblique"):
+        image = decode_jpeg(frames[name].data)
+        assert image is not None and finder.find(image) is not None, f"the {name} view shows the pad's tags"

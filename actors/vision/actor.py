@@ -117,8 +117,13 @@ class Snapshot:
 
 
 class Vision:
-    def __init__(self, actor: Bus, layout: PadLayout, sync: PadSync, detector: BlockDetector) -> None:
+    def __init__(
+        self, actor: Bus, layout: PadLayout, sync: PadSync, detector: BlockDetector, camera: str = ""
+    ) -> None:
         self.actor = actor
+        self.camera = camera
+        """The camera vision judges, by its frames' name; "" until one of keys.DEFAULT_CAMERAS is
+        heard."""
         self.layout = layout
         self.sync = sync
         self.detector = detector
@@ -147,9 +152,25 @@ class Vision:
     # --- frames ------------------------------------------------------------------------------------
 
     def on_camera_info(self, info: CameraInfo) -> None:
-        self._info = info
+        if self._follows(info.camera):
+            self._info = info
+
+    def _follows(self, camera: str) -> bool:
+        """Whether frames of this camera are the ones vision judges: those of --camera, or else of
+        the first of keys.DEFAULT_CAMERAS heard. Another camera's frames would mix two views."""
+        if not self.camera and camera in keys.DEFAULT_CAMERAS:
+            self.camera = camera
+            self.actor.log("info", f"vision follows camera {camera!r}")
+        if camera != self.camera:
+            followed = repr(self.camera) if self.camera else " or ".join(map(repr, keys.DEFAULT_CAMERAS))
+            self._warn(
+                "camera", f"frames of camera {camera!r} are left alone: vision follows {followed} (--camera)"
+            )
+        return camera == self.camera
 
     def on_frame(self, frame: Frame) -> None:
+        if not self._follows(frame.camera):
+            return
         info = self._info
         if info is not None and (frame.width_px, frame.height_px) != (info.width_px, info.height_px):
             self._warn(
@@ -506,6 +527,14 @@ def _cell_px(view: PadPose, layout: PadLayout) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
+    parser.add_argument(
+        "--camera",
+        default="",
+        metavar="NAME",
+        help="the camera to judge, by its frames' name (the sim's overhead one is sim, the camera "
+        "actor's its --name); frames of other cameras are left alone (default: the first of "
+        f"{' and '.join(keys.DEFAULT_CAMERAS)} heard)",
+    )
     add_sync_arguments(parser)
     add_detector_arguments(parser)
 
@@ -516,7 +545,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         detector = load_detector(args)
     except DetectorError as exc:
         raise SystemExit(f"vision: {exc}") from None
-    vision = Vision(actor, layout, PadSync(layout, args, actor.log), detector)
+    vision = Vision(actor, layout, PadSync(layout, args, actor.log), detector, args.camera)
     vision.start()
     actor.stop_on_signals()
     actor.log("info", f"vision ready: {detector.name} block detector, {args.sync} coordinate sync")
