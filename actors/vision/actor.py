@@ -53,7 +53,6 @@ from llmdrone.actors.vision.state import (
     Region,
     believed_blocks,
     block_area_px,
-    block_mask,
     by_homography,
     changed_regions,
     classify,
@@ -90,11 +89,11 @@ FEATURES_EVERY = 3
 CANDIDATE_REGIONS = 3
 """Changed regions tried, largest first, for the one on the grid."""
 WARN_EVERY_S = 10.0
+"""A bad frame is logged at most this often, with how many came since."""
 DISTURBED_FROM = 1.25
 """A drop-off whose change is this many times its block's image moved more than its block. In
 bench/builds.py's windy builds a block alone changed 0.90 to 1.02 times its image (84 drop-offs);
 the two that left a pair of blocks leaning on each other, reported done as seated, 1.36 and 1.47."""
-"""A bad frame is logged at most this often, with how many came since."""
 
 
 @dataclass(frozen=True)
@@ -403,11 +402,7 @@ class Vision:
         """The image area of one block resting in a cell at a level; 0 when the camera's pose on
         the pad is not known."""
         camera = self._pad_camera()
-        if camera is None:
-            return 0
-        return int(
-            block_mask(camera, self.layout, Block(*self.layout.cell_centre_m(cell), level), shape).sum()
-        )
+        return block_area_px(camera, self.layout, cell, shape, level) if camera is not None else 0
 
     def _pad_camera(self) -> PadCamera | None:
         """The camera in the pad frame, from the last AprilTag sync and the calibration."""

@@ -254,9 +254,11 @@ def height_corrected(point_m: tuple[float, float], camera_m: Floats, height_m: f
 # --- stacked or behind ----------------------------------------------------------------------------
 
 
-def block_area_px(camera: PadCamera, layout: PadLayout, cell: Cell, shape: tuple[int, ...]) -> int:
-    """The image area of a lone block resting in a cell."""
-    return int(block_mask(camera, layout, Block(*layout.cell_centre_m(cell), 0), shape).sum())
+def block_area_px(
+    camera: PadCamera, layout: PadLayout, cell: Cell, shape: tuple[int, ...], level: int = 0
+) -> int:
+    """The image area of a lone block resting in a cell, at a level."""
+    return int(block_mask(camera, layout, Block(*layout.cell_centre_m(cell), level), shape).sum())
 
 
 def paper_level(
