@@ -160,13 +160,16 @@ def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold
     else:
         # With the lab's and the draught's errors the hanging magnet can miss its block three
         # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), cells can be
-        # in the way, vision can keep doubting the pad, or find a block nowhere (one CI run: block
-        # 2 of the 3 by 1, cause unknown then): the build must then stop, clearly.
+        # in the way, vision can keep doubting the pad, find a block nowhere (one CI run: block 2
+        # of the 3 by 1, cause unknown then), or see a drop-off move more than its block (the next
+        # clean-clone run, the same build: its third drop-off changed 2.2 times its block's
+        # image): the build must then stop, clearly.
         clear_stops = (
             "caught no block at supply slot",
             "were blocked",
             "is not what the build placed",
             "vision did not see block",
+            "times a block's image",
         )
         assert any(stop in result.error for stop in clear_stops), result.error + log_tails(tmp_path / "logs")
     assert len(truth.blocks_on_pad) == result.placed, "nothing lost, nothing doubled" + log_tails(
