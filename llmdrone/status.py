@@ -180,6 +180,10 @@ def judge(status: Status, expected: list[Place] | None, timeout_s: float) -> str
     """What is wrong with a look, or "" when nothing is."""
     if status.missing:
         return "not up: " + ", ".join(f"{p.actor} on {p.host}" for p in status.missing)
+    wanted = {p.actor for p in expected or []}
+    silent = [s for s in status.silent if s.actor in wanted]
+    if silent:
+        return "not up: " + ", ".join(f"{s.actor} (silent: {s.reason})" for s in silent)
     if expected is not None or status.up or status.silent:
         return ""
     return (

@@ -102,6 +102,11 @@ def test_the_verdict():
     assert judge(empty, [], 3.0) == "", "a deployment whose actors are all up is fine"
     gone = Status(site="lab", via="x", up=[health("drone")], silent=[], missing=[Place("gpu", "vision")])
     assert judge(gone, [Place("gpu", "vision"), Place("this", "drone")], 3.0) == "not up: vision on gpu"
+    # A clean-clone run: coordsync held its token but had not answered yet, and the wait for the
+    # deployment ended on a look that did not list it.
+    mute = Status(site="lab", via="x", up=[], silent=[Silent("coordsync", "did not answer")], missing=[])
+    assert judge(mute, [Place("this", "coordsync")], 3.0) == "not up: coordsync (silent: did not answer)"
+    assert judge(mute, None, 3.0) == "", "without a file, a silent actor is still an actor there"
 
 
 # --- each actor's answer ---------------------------------------------------------------------------
