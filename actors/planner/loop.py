@@ -377,7 +377,7 @@ class Build:
         for _ in range(SCENE_ATTEMPTS):
             self._wait_reachable()
             new = self._unknown_blocks()
-            if new is None or not new:
+            if not new:
                 continue
             if len(new) > 1:
                 return Landing(

@@ -128,14 +128,17 @@ def verify(
     observed = block_pixels(image) & pad_roi(camera, layout, shape, levels)
     scene = _Scene(observed, camera, layout, TOLERANCE_M)
     lone_px = max(int(block_mask(camera, layout, Block(*layout.cell_centre_m((0, 0)), 0), shape).sum()), 1)
-    doubts = _missing(scene, believed, lone_px)
-    doubts += _extra(scene, believed, lone_px)
-    doubted = {d.cell for d in doubts}
-    doubts += [d for d in _unbelieved(scene, believed, lone_px) if d.cell not in doubted]
-    doubted = {d.cell for d in doubts}
-    # Heights are judged on blocks square in their cells: a block moved to fit takes up much of
-    # the difference a level makes.
+    # Heights, and empty cells, are judged on blocks square in their cells: a block moved to fit
+    # takes up much of the difference a level makes.
     square = _Scene(observed, camera, layout, 0.0)
+    covered = np.zeros(observed.shape, bool)
+    for cell, height in believed.items():
+        covered |= scene.stack(cell, height)
+    doubts = _missing(scene, believed, lone_px)
+    doubts += _extra(scene, believed, covered, lone_px)
+    doubted = {d.cell for d in doubts}
+    doubts += [d for d in _unbelieved(square, believed, covered, lone_px) if d.cell not in doubted]
+    doubted = {d.cell for d in doubts}
     doubts += [d for d in _heights(square, believed, lone_px) if d.cell not in doubted]
     return sorted(doubts, key=lambda d: d.cell)
 
@@ -155,10 +158,8 @@ def _missing(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
     return doubts
 
 
-def _extra(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[CellDoubt]:
-    covered = np.zeros(scene.observed.shape, bool)
-    for cell, height in believed.items():
-        covered |= scene.stack(cell, height)
+def _extra(scene: _Scene, believed: Mapping[Cell, int], covered: Mask, lone_px: int) -> list[CellDoubt]:
+    """covered: every believed block's fitted image."""
     reach_px = max(1, round(TOLERANCE_M / scene.layout.block_m * block_side_px(scene.camera, scene.layout)))
     allowed = cv2.dilate(covered.astype(np.uint8), np.ones((2 * reach_px + 1,) * 2, np.uint8)).astype(bool)
     count, _, stats, centroids = cv2.connectedComponentsWithStats(
@@ -178,20 +179,15 @@ def _extra(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[Ce
     return doubts
 
 
-def _unbelieved(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[CellDoubt]:
-    """Cells believed empty whose own part of a square block's image mostly shows a block's
-    colour, beyond every believed block's fitted image."""
-    covered = np.zeros(scene.observed.shape, bool)
-    for cell, height in believed.items():
-        covered |= scene.stack(cell, height)
+def _unbelieved(square: _Scene, believed: Mapping[Cell, int], covered: Mask, lone_px: int) -> list[CellDoubt]:
+    """Cells believed empty whose own part of a square block's image (square: a scene of blocks
+    square in their cells) mostly shows a block's colour, beyond every believed block's fitted
+    image (covered)."""
     doubts = []
-    n = scene.layout.cells
+    n = square.layout.cells
     for cell in ((i, j) for i in range(n) for j in range(n) if not believed.get((i, j), 0)):
-        own = block_mask(
-            scene.camera, scene.layout, Block(*scene.layout.cell_centre_m(cell), 0), covered.shape
-        )
-        own &= ~covered
-        if own.sum() >= JUDGED_FROM * lone_px and scene.observed[own].mean() >= SHOWN_AT_LEAST:
+        own = square.image(cell, 0) & ~covered
+        if own.sum() >= JUDGED_FROM * lone_px and square.observed[own].mean() >= SHOWN_AT_LEAST:
             doubts.append(CellDoubt(cell=cell, believed=0, seen=1, why="a block where none is believed"))
     return doubts
 
