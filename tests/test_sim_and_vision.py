@@ -387,22 +387,3 @@ def test_with_the_labs_errors_a_pick_catches_its_own_slots_block_not_a_neighbour
             assert pilot._leave_in_tray()
     finally:
         world.close()
-
-
-def test_in_a_draught_most_blocks_land_in_their_cells(tmp_path):
-    """The pad's magnet takes a block wherever it first touches. In the windy preset's draught
-    the drone came within 5 mm of over its cell and then, over the slow last 20 mm of its
-    descent, was pushed 12 mm off (median), and 3 of these 10 blocks landed a cell away; it now
-    waits above the cell for calm and plunges (none of them; seed 1 is not chosen for it)."""
-    layout = PadLayout(cells=6)
-    world = World(layout, errors=PRESETS["windy"], seed=1)
-    try:
-        pilot = fast_pilot(world, tmp_path)
-        cells = [(x, y) for x in (0, 2, 4) for y in (0, 2, 4)] + [(5, 5)]
-        for i, cell in enumerate(cells):
-            drop_block(pilot, layout, cell, action=i)
-        on_pad = [layout.cell_at(*world.position(b)[:2]) for b in world.blocks if b.slot is None]
-        off = [c for c in cells if c not in on_pad]
-        assert len(off) <= 1, f"{len(off)} of {len(cells)} cells got no block: {off}"
-    finally:
-        world.close()

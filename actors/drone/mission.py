@@ -258,7 +258,7 @@ class Drone:
             # lands ahead of the drone, where the swing carried it.
             self._fly_to((x, y, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
             self.link.hover(p.swing_settle_s)
-            self._lower_onto(point)
+            self._descend(point)
             if self.magnet == "switchable":
                 self.link.set_param("magnet.active", 0)
             # Settled, so that the thrust says what hangs under the drone and not how it climbs.
@@ -460,35 +460,6 @@ class Drone:
         self._fly_to((x, y, z + p.approach_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
         self._fly_to(
             point, speed=p.approach_speed_m_s, settle_s=p.touch_timeout_s, tolerance_m=p.touch_tolerance_m
-        )
-
-    def _lower_onto(self, point: Vec3) -> None:
-        """Down to a drop-off. The pad's magnet takes the block wherever it first touches, so the
-        drone waits plunge_m above until it has stayed over the cell for calm_hold_s, and then
-        comes down at once to just above the pad, and the last touch_m slowly: a draught that
-        pushes it about by a centimetre over a second (the windy preset) moves it little in
-        that time, where it carried a slow descent all the way down off its cell."""
-        p = self.profile
-        x, y, z = point
-        self._descend((x, y, z + p.plunge_m))
-        self._wait_for_calm((x, y))
-        self.link.go_to((x, y, z + p.touch_m), p.plunge_s, p.touch_tolerance_m, 0.0)
-        self.link.go_to(point, p.touch_m / p.approach_speed_m_s, p.touch_tolerance_m, p.touch_timeout_s)
-
-    def _wait_for_calm(self, over: tuple[float, float], poll_s: float = 0.02) -> None:
-        p = self.profile
-        calm_s = 0.0
-        for _ in range(round(p.calm_timeout_s / poll_s)):
-            off_m = math.dist(self.link.state().position_m[:2], over)
-            calm_s = calm_s + poll_s if off_m <= p.calm_tolerance_m else 0.0
-            if calm_s >= p.calm_hold_s:
-                return
-            self.link.hover(poll_s)
-        self.actor.log(
-            "warning",
-            f"the drone did not stay within {1000 * p.calm_tolerance_m:.0f} mm of its drop-off for "
-            f"{p.calm_hold_s:.1f} s in {p.calm_timeout_s:.0f} s (last {1000 * off_m:.1f} mm off): "
-            "lowering the block anyway",
         )
 
     def _outside(self, point: Vec3) -> str:

@@ -29,7 +29,7 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     """Mean speed of a go_to between supply and pad; the commander's path peaks at 2.2 times it."""
     vertical_speed_m_s: float = 0.1
     approach_m: float = 0.03
-    """The last stretch of each descent onto a block or the tray, flown slowly."""
+    """The last stretch of each descent, flown slowly."""
     approach_speed_m_s: float = 0.03
     pick_clearance_m: float = 0.001
     """How far above a block's top the hanging magnet aims; it catches within 6 mm."""
@@ -47,21 +47,6 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     settle_timeout_s: float = 3.0
     climb_timeout_s: float = 6.0
     """After a pickup: how long to wait for the drone, slowed by the block, to regain its height."""
-    plunge_m: float = 0.024
-    """Where a drop-off waits, above the point it aims for: the held block's bottom 4 mm above its
-    neighbours' tops, so that a draught pushing the drone there cannot knock them."""
-    calm_tolerance_m: float = 0.004
-    """How close to over its cell the drone's estimate must stay, for calm_hold_s, before the
-    plunge. A hump takes a block set within about 7 mm of its middle, and the estimate itself is
-    a few millimetres off."""
-    calm_hold_s: float = 0.1
-    calm_timeout_s: float = 10.0
-    """How long a drop-off waits for calm before it plunges anyway."""
-    plunge_s: float = 0.15
-    """The plunge from there to touch_m above that point: quicker than a draught moves the
-    drone a few millimetres."""
-    touch_m: float = 0.006
-    """The rest, flown at approach_speed_m_s, so that the block meets the pad gently."""
     swing_settle_s: float = 1.5
     """How long to hover over the target before coming down, for the block to stop swinging."""
     hold_check_s: float = 0.4
