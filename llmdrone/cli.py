@@ -147,12 +147,16 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    import tempfile
+
     from llmdrone.supervisor import Supervisor
 
     if args.deployment:
-        supervisor = _host_supervisor(args)
-    else:
-        supervisor = Supervisor(
+        # the actors read their Zenoh configs from here for as long as they run
+        with tempfile.TemporaryDirectory(prefix="llmdrone-zenoh-") as configs:
+            return _supervise(_host_supervisor(args, Path(configs)))
+    return _supervise(
+        Supervisor(
             deployment_specs(args, args.record),
             listen=args.listen_router,
             site=args.site,
@@ -160,15 +164,19 @@ def cmd_up(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             verbose=args.verbose,
         )
+    )
+
+
+def _supervise(supervisor: Supervisor) -> int:
     fresh_sim_state(supervisor.specs, supervisor.site)
     supervisor.start()
     return supervisor.run_until_stopped()
 
 
-def _host_supervisor(args: argparse.Namespace) -> Supervisor:
-    """The part of a deployment file that runs on this host."""
+def _host_supervisor(args: argparse.Namespace, config_dir: Path) -> Supervisor:
+    """The part of a deployment file that runs on this host, its actors' Zenoh configs written
+    in config_dir."""
     import json
-    import tempfile
 
     import zenoh
 
@@ -182,7 +190,7 @@ def _host_supervisor(args: argparse.Namespace) -> Supervisor:
         deployment.host_of(d, args.host)
         router = d.router_for(args.host) == args.host
         router_config = json.dumps(deployment.router_config(d, args.host)) if router else None
-        configs = deployment.write_configs(d, args.host, Path(tempfile.mkdtemp(prefix="llmdrone-zenoh-")))
+        configs = deployment.write_configs(d, args.host, config_dir)
     except LlmDroneError as exc:
         usage_error(f"up: {exc}")
     return Supervisor(

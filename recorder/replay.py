@@ -297,11 +297,13 @@ def run_replay(args: Any) -> int:
         return 2
     site = args.site or keys.split(items[0].key)[0]  # type: ignore[index]
     supervisor = None
+    state_dir = None
     if not args.connect:
         grid_args = ["--grid", str(grid)]
         specs = [ActorSpec(a, grid_args if registry.ACTORS[a].takes_grid else []) for a in args.replace]
         # Live actors keep their journals apart from any earlier run of the same site.
-        os.environ["LLMDRONE_STATE_DIR"] = tempfile.mkdtemp(prefix="llmdrone-replay-state-")
+        state_dir = tempfile.TemporaryDirectory(prefix="llmdrone-replay-state-")
+        os.environ["LLMDRONE_STATE_DIR"] = state_dir.name
         supervisor = Supervisor(specs, listen=args.listen_router, site=site, log_dir=args.log_dir)
         supervisor.start()
     answers = RecordedAnswers(items)
@@ -339,6 +341,8 @@ def run_replay(args: Any) -> int:
     finally:
         if supervisor is not None:
             supervisor.stop()
+        if state_dir is not None:
+            state_dir.cleanup()
     print(f"replay: published {count} messages")
     if not args.compare:
         return 0

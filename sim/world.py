@@ -250,13 +250,13 @@ class World:
         self.client = p.connect(p.DIRECT)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(1 / PHYSICS_HZ, physicsClientId=self.client)
-        self._tmp = tempfile.TemporaryDirectory(prefix="llmdrone-sim-")
-        self._block_shape = (
-            block_shape(self.client, layout, Path(self._tmp.name)) if layout.surface == "humps" else -1
-        )
-        self._ground()
-        self._pad()
-        self._origin_tag()
+        # pybullet reads meshes and textures as each is made: the files need not outlive this
+        with tempfile.TemporaryDirectory(prefix="llmdrone-sim-") as tmp:
+            files = Path(tmp)
+            self._block_shape = block_shape(self.client, layout, files) if layout.surface == "humps" else -1
+            self._ground()
+            self._pad(files)
+            self._origin_tag(files)
         self.blocks: list[Block] = []
         self.refill()
         self.drones = [
@@ -283,15 +283,17 @@ class World:
         body = p.createMultiBody(0, shape, visual, [0, 0, 0], physicsClientId=self.client)
         p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
 
-    def _pad(self) -> None:
+    def _pad(self, files: Path) -> None:
         """A textured quad lying on the ground at the pad's pose, a little above the ground so
         that it always draws on top."""
         layout = self.layout
         lo, hi = -layout.margin_m, layout.size_m + layout.margin_m
         pose = self.pad_pose
-        self._printed_quad("pad.png", pad_texture(layout), lo, hi, (pose.x_m, pose.y_m), pose.quaternion())
+        self._printed_quad(
+            files / "pad.png", pad_texture(layout), lo, hi, (pose.x_m, pose.y_m), pose.quaternion()
+        )
         if layout.surface == "humps":
-            shape = pad_humps_shape(self.client, layout, Path(self._tmp.name))
+            shape = pad_humps_shape(self.client, layout, files)
             body = p.createMultiBody(
                 0, shape, -1, [pose.x_m, pose.y_m, 0], pose.quaternion(), physicsClientId=self.client
             )
@@ -299,24 +301,23 @@ class World:
                 body, -1, lateralFriction=0.9, collisionMargin=MARGIN_M, physicsClientId=self.client
             )
 
-    def _origin_tag(self) -> None:
+    def _origin_tag(self, files: Path) -> None:
         """The world's origin tag, printed on the floor beside the pad."""
         layout = self.layout
         half = layout.origin_tag_size_m * ORIGIN_TAG_BORDER / 2
         x, y, _ = layout.origin_tag_centre_m()
         turn = PadPlacement(yaw_deg=layout.origin_tag_yaw_deg).quaternion()
-        self._printed_quad("origin-tag.png", origin_tag_texture(layout), -half, half, (x, y), turn)
+        self._printed_quad(files / "origin-tag.png", origin_tag_texture(layout), -half, half, (x, y), turn)
 
     def _printed_quad(
         self,
-        name: str,
+        path: Path,
         image: np.ndarray,
         lo: float,
         hi: float,
         at_m: tuple[float, float],
         orientation_xyzw: tuple[float, float, float, float],
     ) -> None:
-        path = Path(self._tmp.name) / name
         cv2.imwrite(str(path), image)
         z = 0.0005
         visual = p.createVisualShape(
@@ -709,4 +710,3 @@ class World:
 
     def close(self) -> None:
         p.disconnect(physicsClientId=self.client)
-        self._tmp.cleanup()

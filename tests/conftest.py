@@ -32,22 +32,36 @@ if "LLMDRONE_STATE_DIR" not in os.environ:
     RUN_STATE_DIR = Path(tempfile.mkdtemp(prefix="llmdrone-test-state-"))
     os.environ["LLMDRONE_STATE_DIR"] = str(RUN_STATE_DIR)
 
+# Temporary files of the code under test, in this process and the processes it starts, go to a
+# folder of this run, so that the leftovers check sees this run's and never another's. pytest's
+# own (tmp_path) stay where they would be.
+os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", tempfile.gettempdir())
+RUN_TMP_DIR = Path(tempfile.mkdtemp(prefix="llmdrone-test-tmp-"))
+os.environ["TMPDIR"] = str(RUN_TMP_DIR)
+tempfile.tempdir = str(RUN_TMP_DIR)
+# onnxruntime writes one session file, `.ses`, in the temporary folder as it is imported, the same
+# file in every process; importing it here puts that file there before the first snapshot.
+import onnxruntime  # noqa: E402, F401
 
+
+@pytest.hookimpl(trylast=True)  # after pytest's own, which tears down what -x left set up
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    """The run's state folder goes with the run; one the user named stays."""
+    """The run's folders go with the run; a state folder the user named stays."""
+    shutil.rmtree(RUN_TMP_DIR, ignore_errors=True)
     if RUN_STATE_DIR is not None:
         shutil.rmtree(RUN_STATE_DIR, ignore_errors=True)
 
 
 LEFTOVERS_GRACE_S = 20.0
-"""How long a test's processes, sockets and namespaces may take to go once it has ended."""
+"""How long a test's processes, sockets, namespaces and temporary files may take to go once it
+has ended."""
 
 
 def _leaves_nothing(request: pytest.FixtureRequest) -> Iterator[None]:
     before = leftovers.snapshot()
     yield
     left = leftovers.left_behind(before, LEFTOVERS_GRACE_S)
-    if left.processes or left.sockets or left.namespaces:
+    if not left.empty():
         leftovers.clean_up(left)
         pytest.fail(f"{request.node.nodeid} left these behind:\n{leftovers.describe(left)}", pytrace=False)
 
@@ -55,7 +69,7 @@ def _leaves_nothing(request: pytest.FixtureRequest) -> Iterator[None]:
 @pytest.fixture(autouse=True)
 def leaves_nothing_behind(request: pytest.FixtureRequest) -> Iterator[None]:
     """A multi-process test stops every process it started, closes every port its processes
-    listen on and removes the network namespaces it made, or it fails."""
+    listen on, and removes the network namespaces and temporary files it made, or it fails."""
     if request.node.get_closest_marker("integration") is None:
         yield
     else:

@@ -1,7 +1,7 @@
 """What a test leaves on the machine: the processes it started, the sockets its process tree
-listens on, and the network namespaces it made. conftest.py compares a snapshot taken before each
-multi-process test with one taken after, so that no test hands its processes, ports or hosts to
-the tests that come after it."""
+listens on, the network namespaces it made, and the temporary files and folders its code made.
+conftest.py compares a snapshot taken before each multi-process test with one taken after, so that
+no test hands its processes, ports, hosts or files to the tests that come after it."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import os
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,11 @@ class Snapshot:
     """Listening TCP sockets and bound UDP sockets of this process and its descendants."""
     namespaces: frozenset[str]
     """Network namespaces of this test run (tests/netns.py), never another's."""
+    temp_files: frozenset[str]
+    """What the temporary folder holds: conftest.py gives each run a folder of its own."""
+
+    def empty(self) -> bool:
+        return not (self.processes or self.sockets or self.namespaces or self.temp_files)
 
 
 def _stat(pid: int) -> tuple[str, int] | None:
@@ -112,7 +118,8 @@ def _namespaces() -> frozenset[str]:
 def snapshot() -> Snapshot:
     me = os.getpid()
     processes = _descendants(me)
-    return Snapshot(processes, _sockets([me, *processes]), _namespaces())
+    temp = frozenset(str(p) for p in Path(tempfile.gettempdir()).iterdir())
+    return Snapshot(processes, _sockets([me, *processes]), _namespaces(), temp)
 
 
 def left_behind(before: Snapshot, timeout_s: float) -> Snapshot:
@@ -124,8 +131,9 @@ def left_behind(before: Snapshot, timeout_s: float) -> Snapshot:
             {p: c for p, c in now.processes.items() if p not in before.processes},
             now.sockets - before.sockets,
             now.namespaces - before.namespaces,
+            now.temp_files - before.temp_files,
         )
-        if not (new.processes or new.sockets or new.namespaces) or time.monotonic() > deadline:
+        if new.empty() or time.monotonic() > deadline:
             return new
         time.sleep(0.1)
 
@@ -134,6 +142,7 @@ def describe(left: Snapshot) -> str:
     lines = [f"process {pid}: {command}" for pid, command in sorted(left.processes.items())]
     lines += [f"socket {s}" for s in sorted(left.sockets)]
     lines += [f"network namespace {n}" for n in sorted(left.namespaces)]
+    lines += [f"temporary file {t}" for t in sorted(left.temp_files)]
     return "\n".join(lines)
 
 
@@ -146,3 +155,8 @@ def clean_up(left: Snapshot) -> None:
             continue
     for name in left.namespaces:
         subprocess.run(["ip", "netns", "del", name], capture_output=True, check=False)
+    for path in map(Path, left.temp_files):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)

@@ -125,6 +125,7 @@ class OnnxDetector:
     ) -> None:
         import onnxruntime as ort
 
+        ort.disable_telemetry_events()  # on by default since 1.2x; a lab's vision sends nothing out
         self.path = Path(path)
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
