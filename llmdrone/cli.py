@@ -359,6 +359,18 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 # --- options shared by several commands ---------------------------------------------------------
 
+OBLIQUE = "90,65"
+"""The sim's second camera, from the pad's +y side: staged on touching rows with a stack of two, it
+settles what the view from above cannot tell and doubts a believed stack that is one block."""
+
+
+def _oblique(text: str) -> str:
+    if text != "off":
+        from llmdrone.sim.actor import parse_direction
+
+        parse_direction(text)
+    return text
+
 
 def _deployment_arguments(
     parser: argparse.ArgumentParser,
@@ -391,6 +403,15 @@ def _deployment_arguments(
         help=f"cells the sim misses by (default {misplace_by or '0,1'})",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sim's errors")
+    parser.add_argument(
+        "--oblique",
+        type=_oblique,
+        default=OBLIQUE,
+        metavar="AZIMUTH,ELEVATION|off",
+        help="the sim's second camera, looking at the pad's centre from this direction in degrees "
+        "(azimuth from the pad's x axis, elevation above it); vision asks it to settle what the view "
+        f"from above cannot tell, a stack's top over its neighbours; off for none (default {OBLIQUE})",
+    )
     parser.add_argument(
         "--preset",
         choices=["ideal", "lab", "windy"],

@@ -208,6 +208,8 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
             extra += ["--crtp-port", str(args.crtp_port), "--speed", str(args.speed)]
             if args.misplace_by:
                 extra += ["--misplace-by", args.misplace_by]
+            if args.oblique != "off":
+                extra += ["--oblique", args.oblique]
         if name == "drone":
             extra += ["--uri", f"udp://127.0.0.1:{args.crtp_port}", "--profile", args.profile]
         if name == "planner" and args.planner_config:

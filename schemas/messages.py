@@ -377,6 +377,9 @@ class CellDoubt(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """Blocks the image shows there."""
     why: str = ""
     """What in the image says so, in words."""
+    view_cannot_tell: bool = False
+    """The only doubt is that this view cannot tell the belief from seen: its top block explains
+    next to nothing that one fewer would not. Another camera's view may settle it."""
 
 
 class SceneState(Message, frozen=True):
@@ -392,6 +395,11 @@ class SceneState(Message, frozen=True):
     doubts: list[CellDoubt] | None = None
     """Where the image disagrees with the request's expect, cell by cell: empty when it agrees;
     None when nothing was expected."""
+    views: list[str] = msgspec.field(default_factory=list)
+    """The cameras whose frames judged the expect: the one vision follows first, then any other
+    that was asked to settle what the first view cannot tell."""
+    settled: list[CellDoubt] = msgspec.field(default_factory=list)
+    """Doubts of the first view that another camera's view settled: it saw the cell as believed."""
 
 
 # --- sim ground truth (never read by vision) --------------------------------------------------------

@@ -285,8 +285,8 @@ def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_fin
     router, site, tmp_path
 ):
     """The sim's oblique camera publishes on the same key as its overhead one: vision follows one
-    camera by name and leaves the other's frames alone, and the oblique view alone shows the pad's
-    four tags."""
+    camera by name and keeps the other's frames only for the whole-pad check, and the oblique view
+    alone shows the pad's four tags."""
     from llmdrone.actors.vision.pad import PadFinder, decode_jpeg
     from llmdrone.schemas.pad import PadLayout
 
@@ -301,7 +301,7 @@ def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_fin
         vision_log = p.log("vision")
     assert result.ok and result.misplaced == 0, result.error
     assert "vision follows camera 'sim'" in vision_log
-    assert "frames of camera 'oblique' are left alone: vision follows 'sim' (--camera)" in vision_log
+    assert "camera 'oblique' only settles what that view cannot tell in the whole-pad check" in vision_log
     finder = PadFinder(PadLayout(cells=4))
     for name in ("sim", "oblique"):
         image = decode_jpeg(frames[name].data)

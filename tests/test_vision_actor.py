@@ -394,3 +394,58 @@ def test_a_look_at_the_whole_pad_puts_no_phantom_block_into_visions_record(scene
     right = [m.CellState(cell=(4, 0), height=2)]
     agreed = scene.vision.scene(m.SceneRequest(stamp_ns=scene.last_frame_ns - 1, expect=right))
     assert agreed.doubts == [] and scene.vision.heights == {(4, 0): 2}
+
+
+def test_what_the_view_from_above_cannot_tell_another_camera_settles_and_a_false_stack_stays_in_doubt():
+    """A true stack of two among touching neighbours: from above, its top explains next to nothing
+    that one block would not, so that view alone cannot confirm it, and a build holding exactly
+    that pad failed. The sim's oblique camera sees the stack's sides: it settles the true stack,
+    and a believed stack that is one block stays in doubt."""
+    layout = PadLayout(cells=8)
+    s = Scene(ColourDetector(), layout)
+    oblique = SimCamera.oblique(layout, 90, 65)
+    oblique_render = Renderer(layout, oblique)
+    rows = [(i, 4) for i in range(1, 7)] + [(i, 5) for i in range(2, 5)]
+    belief = [m.CellState(cell=c, height=2 if c == (4, 4) else 1) for c in rows]
+
+    def judged(with_oblique: bool) -> m.SceneState:
+        stamp = time.time_ns()
+        s.frame()
+        s.vision.sync_once()
+        if with_oblique:
+            jpeg = oblique_render.render_jpeg(scene_boxes(s.world))
+            frame = m.Frame(
+                stamp_ns=time.time_ns(),
+                camera="oblique",
+                seq=s.seq,
+                format="jpeg",
+                width_px=1280,
+                height_px=720,
+                data=memoryview(jpeg),
+            )
+            s.vision.on_frame(frame)
+        return s.vision.scene(m.SceneRequest(stamp_ns=stamp, expect=belief))
+
+    try:
+        for cell in rows:
+            set_down(s.world, *layout.cell_centre_m(cell))
+        top = set_down(s.world, *layout.cell_centre_m((4, 4)))
+        assert (top.cell, top.level) == ((4, 4), 1)
+        alone = judged(with_oblique=False)
+        assert [(d.cell, d.view_cannot_tell) for d in alone.doubts] == [((4, 4), True)]
+        assert alone.views == ["sim"] and alone.settled == []
+
+        s.vision.on_camera_info(oblique.info(time.time_ns(), "oblique"))
+        both = judged(with_oblique=True)
+        assert both.doubts == [] and both.views == ["sim", "oblique"]
+        assert [d.cell for d in both.settled] == [(4, 4)]
+        assert "camera 'oblique' sees it as believed" in both.settled[0].why
+
+        stacked = next(b for b, t in zip(s.world.blocks, s.world.truth(), strict=True) if t.level == 1)
+        p.resetBasePositionAndOrientation(
+            stacked.body, [-1.0, -1.0, 0.01], [0, 0, 0, 1], physicsClientId=s.world.client
+        )
+        false = judged(with_oblique=True)
+        assert [d.cell for d in false.doubts] == [(4, 4)] and false.settled == []
+    finally:
+        s.world.close()

@@ -33,6 +33,7 @@ from llmdrone.schemas.messages import (
     PlaceRequest,
     Plan,
     SceneRequest,
+    SceneState,
 )
 
 PLACE_TIMEOUT_S = 180.0
@@ -283,19 +284,20 @@ class Build:
         trouble, doubt = "", ""
         for look in range(1, FINAL_LOOKS + 1):
             self._wait_reachable()
-            doubts, trouble = self._judge_pad()
-            if doubts is None:
+            scene, trouble = self._judge_pad()
+            if scene is None or scene.doubts is None:
                 continue
+            doubts = scene.doubts
             if not doubts:
                 self.final_check = (
                     f"vision's view of the whole pad agreed with the build's {blocks} block(s) in "
                     f"{len(pad)} cell(s), by cell and level (look {look} of {FINAL_LOOKS})"
-                )
+                ) + _views_said(scene)
                 return
             doubt = "; ".join(
                 f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen} ({d.why})"
                 for d in doubts
-            )
+            ) + _views_said(scene)
             self.actor.log("warning", f"final check, look {look} of {FINAL_LOOKS}: {doubt}")
         if not doubt:
             self.final_check = f"could not be made in {FINAL_LOOKS} looks: {trouble}"
@@ -436,14 +438,14 @@ class Build:
     def _doubts(self) -> list[CellDoubt] | None:
         """Where vision, judging a fresh frame, disagrees with the build's belief; None when it
         cannot be asked or cannot judge."""
-        doubts, trouble = self._judge_pad()
-        if doubts is None:
+        scene, trouble = self._judge_pad()
+        if scene is None:
             self.actor.log("warning", trouble)
-        return doubts
+        return scene.doubts if scene is not None else None
 
-    def _judge_pad(self) -> tuple[list[CellDoubt] | None, str]:
-        """Vision's judgement of the build's belief in a fresh frame: the cells in doubt (empty
-        when it agrees), or None and why it could not judge."""
+    def _judge_pad(self) -> tuple[SceneState | None, str]:
+        """Vision's judgement of the build's belief in fresh frames, its doubts set (empty when
+        it agrees), or None and why it could not judge."""
         expect = [CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())]
         try:
             scene = self.actor.query(
@@ -455,7 +457,7 @@ class Build:
             return None, f"vision could not be asked for the whole pad: {exc}"
         if not scene.pad_found or scene.doubts is None:
             return None, f"vision could not judge the pad: {scene.reason or 'no answer to the check'}"
-        return scene.doubts, ""
+        return scene, ""
 
     def _wait_reachable(self) -> None:
         """No action starts while an actor it needs is unreachable: the build pauses, and goes on
@@ -625,3 +627,13 @@ class Build:
             final_pad=[CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())],
             final_check=self.final_check,
         )
+
+
+def _views_said(scene: SceneState) -> str:
+    """Which cameras judged a whole-pad check, and what a second one settled, in words."""
+    if len(scene.views) < 2:
+        return ""
+    settled = "; ".join(f"{d.cell}, {d.believed} high ({d.why})" for d in scene.settled)
+    return f"; judged from cameras {', '.join(scene.views)}" + (
+        f", which settled {settled}" if settled else ""
+    )

@@ -9,7 +9,10 @@
   it was) with one from when the drone is clear again (the pad as it is): the block detector's
   count on the pad, and the changed region, which the current-state detector (state.py) turns
   into a cell and a level.
-- Asked for the whole pad, it answers with every occupied cell and its height.
+- Asked for the whole pad, it answers with every occupied cell and its height. Asked whether
+  the pad holds a belief, it judges the belief in a fresh frame (verify.py); what that view cannot
+  tell (a stack's top over a neighbour along its line of sight) it asks every other camera on the
+  bus to settle, each in a fresh frame of its own, posed on the pad by the pad's tags.
 
 Bad frames (not an image, another size than the camera's, no tags) are logged and skipped; the
 actor keeps running.
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import cv2
+import msgspec
 import numpy as np
 
 from llmdrone.actors.registry import add_grid_argument, pad_layout
@@ -59,12 +63,13 @@ from llmdrone.actors.vision.state import (
     pad_roi,
 )
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
-from llmdrone.actors.vision.tags import compose, from_pose, inverse
-from llmdrone.actors.vision.verify import verify
+from llmdrone.actors.vision.tags import compose, from_pose, inverse, to_pose
+from llmdrone.actors.vision.verify import settle, verify
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     CameraInfo,
     Cell,
+    CellDoubt,
     CellState,
     DroneEvent,
     Frame,
@@ -80,6 +85,9 @@ from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 RECENT_FRAMES = 32
+OTHER_FRAMES = 4
+"""Frames kept of each other camera: only the whole-pad check looks at them, in a frame taken
+after it was asked."""
 """Frames kept, so that an event handled late is judged on the first frame after it, not on the
 newest: a vision actor that falls behind (a busy machine, a replay at 4x) saw the block already
 down in its "before" frame, and so no change."""
@@ -135,6 +143,9 @@ class Vision:
         self._info: CameraInfo | None = None
         self._latest: Frame | None = None
         self._recent: deque[Frame] = deque(maxlen=RECENT_FRAMES)
+        self._others: dict[str, deque[Frame]] = {}
+        """Other cameras' latest frames, by camera name."""
+        self._others_info: dict[str, CameraInfo] = {}
         self._new_frame = threading.Condition()
         self._before: dict[tuple[str, int], Snapshot] = {}
         self._picked_at: dict[tuple[str, int], Vec3] = {}
@@ -153,6 +164,8 @@ class Vision:
     def on_camera_info(self, info: CameraInfo) -> None:
         if self._follows(info.camera):
             self._info = info
+        else:
+            self._others_info[info.camera] = info
 
     def _follows(self, camera: str) -> bool:
         """Whether frames of this camera are the ones vision judges: those of --camera, or else of
@@ -160,15 +173,22 @@ class Vision:
         if not self.camera and camera in keys.DEFAULT_CAMERAS:
             self.camera = camera
             self.actor.log("info", f"vision follows camera {camera!r}")
-        if camera != self.camera:
+        if camera != self.camera and camera not in self._others:
             followed = repr(self.camera) if self.camera else " or ".join(map(repr, keys.DEFAULT_CAMERAS))
-            self._warn(
-                "camera", f"frames of camera {camera!r} are left alone: vision follows {followed} (--camera)"
+            self.actor.log(
+                "info",
+                f"vision follows {followed} (--camera); camera {camera!r} only settles what that view "
+                "cannot tell in the whole-pad check",
             )
+            with self._new_frame:
+                self._others[camera] = deque(maxlen=OTHER_FRAMES)
         return camera == self.camera
 
     def on_frame(self, frame: Frame) -> None:
         if not self._follows(frame.camera):
+            with self._new_frame:
+                self._others[frame.camera].append(frame)
+                self._new_frame.notify_all()
             return
         info = self._info
         if info is not None and (frame.width_px, frame.height_px) != (info.width_px, info.height_px):
@@ -217,6 +237,8 @@ class Vision:
         view = shot.view
         camera = self._pad_camera()
         doubts = None
+        views: list[str] = []
+        settled: list[CellDoubt] = []
         if request.expect is not None:
             if camera is None:
                 return SceneState(
@@ -224,7 +246,9 @@ class Vision:
                     pad_found=False,
                     reason="the camera's pose on the pad is not known yet, so a belief cannot be checked",
                 )
-            doubts = verify(shot.image, camera, self.layout, {c.cell: c.height for c in request.expect})
+            believed = {c.cell: c.height for c in request.expect}
+            doubts = verify(shot.image, camera, self.layout, believed)
+            views, settled = self._settle(doubts, believed, request.stamp_ns)
         eye_m = None
         if camera is not None:
             # Blocks are looked for at the height of their tops: a block's top seen through the
@@ -243,8 +267,62 @@ class Vision:
             for c in seen
         ]
         return SceneState(
-            stamp_ns=time.time_ns(), pad_found=True, cells=seen, occupancy=occupancy, doubts=doubts
+            stamp_ns=time.time_ns(),
+            pad_found=True,
+            cells=seen,
+            occupancy=occupancy,
+            doubts=doubts,
+            views=views,
+            settled=settled,
         )
+
+    def _settle(
+        self, doubts: list[CellDoubt], believed: dict[Cell, int], stamp_ns: int
+    ) -> tuple[list[str], list[CellDoubt]]:
+        """Ask every other camera to settle what the followed one cannot tell. Takes the settled
+        doubts out of doubts; returns the cameras that judged, the followed one first, and the
+        doubts they settled."""
+        views, settled = [self.camera], []
+        with self._new_frame:
+            others = sorted(self._others)
+        for name in others:
+            if not any(d.view_cannot_tell for d in doubts):
+                break
+            other = self._other_doubts(name, believed, stamp_ns)
+            if isinstance(other, str):
+                self._warn(f"other-{name}", f"camera {name!r} could not settle the whole-pad check: {other}")
+                continue
+            views.append(name)
+            doubts[:], now = settle(doubts, other)
+            settled += [
+                msgspec.structs.replace(d, why=f"{d.why}; camera {name!r} sees it as believed") for d in now
+            ]
+        return views, settled
+
+    def _other_doubts(self, name: str, believed: dict[Cell, int], stamp_ns: int) -> list[CellDoubt] | str:
+        """Another camera's judgement of a belief, in its first frame after stamp_ns, or why there
+        is none."""
+        info = self._others_info.get(name)
+        if info is None:
+            return "no CameraInfo from it yet"
+        deadline = time.monotonic() + FRAME_WAIT_S
+        with self._new_frame:
+            frames = self._others[name]
+            while not frames or frames[-1].stamp_ns <= stamp_ns:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._new_frame.wait(left):
+                    return f"no frame of it in {FRAME_WAIT_S:g} s"
+            frame = next(f for f in frames if f.stamp_ns > stamp_ns)
+        image = self._decode(frame, cv2.IMREAD_COLOR)
+        if image is None:
+            return f"its frame {frame.seq} is not a valid image"
+        if (image.shape[1], image.shape[0]) != (info.width_px, info.height_px):
+            size = f"{image.shape[1]}x{image.shape[0]}"
+            return f"its frame is {size}, its calibration for {info.width_px}x{info.height_px}"
+        pose = self.sync.pad_in_camera(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), info)
+        if isinstance(pose, str):
+            return pose
+        return verify(image, PadCamera.from_pose(info, to_pose(pose)), self.layout, believed)
 
     # --- pickups and drop-offs ---------------------------------------------------------------------
 

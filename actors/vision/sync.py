@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 import numpy as np
@@ -30,6 +30,7 @@ import numpy.typing as npt
 from llmdrone.actors.coordsync import add_pad_pose_arguments, parse_point
 from llmdrone.actors.vision.tags import (
     Matrix,
+    Tag,
     TagDetector,
     camera_matrix,
     compose,
@@ -122,9 +123,7 @@ class TagSync:
         if self.origin.tag_id not in tags:
             return f"cannot see the origin tag {self.origin.tag_id}"
         k, distortion = camera_matrix(info)
-        pad_obj = np.concatenate([self._pad_points[i] for i in PAD_TAGS])
-        pad_img = np.concatenate([tags[i].corners_px for i in PAD_TAGS])
-        cam_pad, pad_rms = solve_planar(pad_obj, pad_img, k, distortion)
+        cam_pad, pad_rms = self._solve_pad(tags, k, distortion)
         origin_obj = tag_corners((0.0, 0.0), self.origin.size_m)
         origin_img = tags[self.origin.tag_id].corners_px
         if self.origin_plane == "pad":
@@ -140,6 +139,20 @@ class TagSync:
         world_pad = compose(self.origin.world_from_tag, inverse(cam_origin), cam_pad)
         rms = math.sqrt((16 * pad_rms**2 + 4 * origin_rms**2) / 20)
         return Estimate(cam_origin, cam_pad, world_pad, sorted([*PAD_TAGS, self.origin.tag_id]), rms)
+
+    def pad_in_camera(self, gray: npt.NDArray[Any], info: CameraInfo) -> Matrix | str:
+        """The pad's pose in the camera's frame from the pad's own tags, or why there is none:
+        enough to judge the pad in a second camera's view, which need not see the origin tag."""
+        tags = self.detector.detect(gray, want=set(PAD_TAGS))
+        missing = [i for i in PAD_TAGS if i not in tags]
+        if missing:
+            return f"cannot see the pad's tag(s) {missing}"
+        return self._solve_pad(tags, *camera_matrix(info))[0]
+
+    def _solve_pad(self, tags: Mapping[int, Tag], k: Matrix, distortion: Matrix) -> tuple[Matrix, float]:
+        pad_obj = np.concatenate([self._pad_points[i] for i in PAD_TAGS])
+        pad_img = np.concatenate([tags[i].corners_px for i in PAD_TAGS])
+        return solve_planar(pad_obj, pad_img, k, distortion)
 
 
 class PadSync:
@@ -180,9 +193,7 @@ class PadSync:
         if info is None:
             self._warn("no CameraInfo from the camera yet: cannot sync the pad's pose by its AprilTags")
             return None
-        if self._tags is None:
-            self._tags = TagSync(self.layout, self.origin_tag, self._detector, self.origin_plane)
-        estimate = self._tags.estimate(gray, info)
+        estimate = self._tag_sync().estimate(gray, info)
         if isinstance(estimate, str):
             self._warn(f"{estimate}: cannot sync the pad's pose by its AprilTags")
             return None
@@ -198,6 +209,15 @@ class PadSync:
             reprojection_px=estimate.reprojection_px,
         )
         return self.pose
+
+    def pad_in_camera(self, gray: npt.NDArray[Any], info: CameraInfo) -> Matrix | str:
+        """The pad's pose in another camera's frame, from the pad's tags (TagSync.pad_in_camera)."""
+        return self._tag_sync().pad_in_camera(gray, info)
+
+    def _tag_sync(self) -> TagSync:
+        if self._tags is None:
+            self._tags = TagSync(self.layout, self.origin_tag, self._detector, self.origin_plane)
+        return self._tags
 
     def moved_since(self, stamp_ns: int) -> bool:
         """Whether the camera (or the pad) moved after a frame taken at stamp_ns, as far as syncs

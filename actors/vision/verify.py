@@ -212,5 +212,17 @@ def _heights(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
             # Its top block explains next to nothing that one fewer would not: in this view it
             # may as well not be there (a stack's top over a neighbour along the line of sight).
             why = f"this view cannot tell it from {height - 1} block(s) there"
-            doubts.append(CellDoubt(cell=cell, believed=height, seen=height - 1, why=why))
+            doubts.append(
+                CellDoubt(cell=cell, believed=height, seen=height - 1, why=why, view_cannot_tell=True)
+            )
     return doubts
+
+
+def settle(doubts: list[CellDoubt], other: list[CellDoubt]) -> tuple[list[CellDoubt], list[CellDoubt]]:
+    """One view's doubts that still stand, and those that another view's judgement of the same
+    belief settles: a doubt only that the first view cannot tell, in a cell the other view has no
+    doubt of. Any other doubt stands whatever the other view says: from another angle the
+    thresholds tuned from above raise doubts of their own, so the other view only ever settles."""
+    doubted = {d.cell for d in other}
+    settled = [d for d in doubts if d.view_cannot_tell and d.cell not in doubted]
+    return [d for d in doubts if d not in settled], settled
