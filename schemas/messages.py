@@ -367,6 +367,9 @@ class SceneRequest(Message, frozen=True):
     """What the asker believes is on the pad, cell by cell with its height."""
 
 
+DoubtKind = Literal["missing", "extra", "unbelieved", "height", "cannot_tell", "unknown"]
+
+
 class CellDoubt(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A cell where the image and a belief about the pad disagree."""
 
@@ -377,9 +380,12 @@ class CellDoubt(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """Blocks the image shows there."""
     why: str = ""
     """What in the image says so, in words."""
-    view_cannot_tell: bool = False
-    """The only doubt is that this view cannot tell the belief from seen: its top block explains
-    next to nothing that one fewer would not. Another camera's view may settle it."""
+    kind: DoubtKind = "unknown"
+    """What disagrees: "missing", a believed block not there; "extra", a block not believed;
+    "unbelieved", a block in a cell believed empty; "height", a stack of another height fits
+    better; "cannot_tell", this view cannot tell the belief from seen (a stack's top explains
+    next to nothing that one block fewer would not), which another camera may settle;
+    "unknown" in answers recorded before doubts had kinds."""
 
 
 class SceneState(Message, frozen=True):

@@ -399,16 +399,18 @@ def test_a_look_at_the_whole_pad_puts_no_phantom_block_into_visions_record(scene
 def test_what_the_view_from_above_cannot_tell_another_camera_settles_and_a_false_stack_stays_in_doubt():
     """A true stack of two among touching neighbours: from above, its top explains next to nothing
     that one block would not, so that view alone cannot confirm it, and a build holding exactly
-    that pad failed. The sim's oblique camera sees the stack's sides: it settles the true stack,
-    and a believed stack that is one block stays in doubt."""
+    that pad failed; nor can it tell the stack from a belief of one block there, which it agreed
+    with. The sim's oblique camera sees the stack's sides: it settles the true stack, doubts the
+    belief one block short, and a believed stack that is one block stays in doubt."""
     layout = PadLayout(cells=8)
     s = Scene(ColourDetector(), layout)
     oblique = SimCamera.oblique(layout, 90, 65)
     oblique_render = Renderer(layout, oblique)
     rows = [(i, 4) for i in range(1, 7)] + [(i, 5) for i in range(2, 5)]
     belief = [m.CellState(cell=c, height=2 if c == (4, 4) else 1) for c in rows]
+    short = [m.CellState(cell=c, height=1) for c in rows]
 
-    def judged(with_oblique: bool) -> m.SceneState:
+    def judged(with_oblique: bool, belief: list[m.CellState] = belief) -> m.SceneState:
         stamp = time.time_ns()
         s.frame()
         s.vision.sync_once()
@@ -432,14 +434,18 @@ def test_what_the_view_from_above_cannot_tell_another_camera_settles_and_a_false
         top = set_down(s.world, *layout.cell_centre_m((4, 4)))
         assert (top.cell, top.level) == ((4, 4), 1)
         alone = judged(with_oblique=False)
-        assert [(d.cell, d.view_cannot_tell) for d in alone.doubts] == [((4, 4), True)]
+        assert [(d.cell, d.kind) for d in alone.doubts] == [((4, 4), "cannot_tell")]
         assert alone.views == ["sim"] and alone.settled == []
+        assert judged(with_oblique=False, belief=short).doubts == [], "from above, one block looks the same"
 
         s.vision.on_camera_info(oblique.info(time.time_ns(), "oblique"))
         both = judged(with_oblique=True)
         assert both.doubts == [] and both.views == ["sim", "oblique"]
         assert [d.cell for d in both.settled] == [(4, 4)]
         assert "camera 'oblique' sees it as believed" in both.settled[0].why
+        one_short = judged(with_oblique=True, belief=short)
+        assert [(d.cell, d.seen, d.kind) for d in one_short.doubts] == [((4, 4), 2, "height")]
+        assert one_short.doubts[0].why.startswith("camera 'oblique': a stack 2 high")
 
         stacked = next(b for b, t in zip(s.world.blocks, s.world.truth(), strict=True) if t.level == 1)
         p.resetBasePositionAndOrientation(

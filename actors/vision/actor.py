@@ -11,8 +11,9 @@
   into a cell and a level.
 - Asked for the whole pad, it answers with every occupied cell and its height. Asked whether
   the pad holds a belief, it judges the belief in a fresh frame (verify.py); what that view cannot
-  tell (a stack's top over a neighbour along its line of sight) it asks every other camera on the
-  bus to settle, each in a fresh frame of its own, posed on the pad by the pad's tags.
+  tell (a stack's top over a neighbour along its line of sight) every other camera on the bus may
+  settle, each in a fresh frame of its own, posed on the pad by the pad's tags; their doubts of a
+  stack's height stand beside its own.
 
 Bad frames (not an image, another size than the camera's, no tags) are logged and skipped; the
 actor keeps running.
@@ -279,21 +280,19 @@ class Vision:
     def _settle(
         self, doubts: list[CellDoubt], believed: dict[Cell, int], stamp_ns: int
     ) -> tuple[list[str], list[CellDoubt]]:
-        """Ask every other camera to settle what the followed one cannot tell. Takes the settled
-        doubts out of doubts; returns the cameras that judged, the followed one first, and the
-        doubts they settled."""
+        """Every other camera judges the belief too (verify.settle: what the followed view cannot
+        tell it settles, and its doubts of a stack's height stand). Changes doubts in place;
+        returns the cameras that judged, the followed one first, and the doubts they settled."""
         views, settled = [self.camera], []
         with self._new_frame:
             others = sorted(self._others)
         for name in others:
-            if not any(d.view_cannot_tell for d in doubts):
-                break
             other = self._other_doubts(name, believed, stamp_ns)
             if isinstance(other, str):
-                self._warn(f"other-{name}", f"camera {name!r} could not settle the whole-pad check: {other}")
+                self._warn(f"other-{name}", f"camera {name!r} could not judge the whole pad: {other}")
                 continue
             views.append(name)
-            doubts[:], now = settle(doubts, other)
+            doubts[:], now = settle(doubts, other, name)
             settled += [
                 msgspec.structs.replace(d, why=f"{d.why}; camera {name!r} sees it as believed") for d in now
             ]

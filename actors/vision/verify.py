@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import cv2
+import msgspec
 import numpy as np
 
 from llmdrone.actors.vision.pad import block_pixels
@@ -154,7 +155,7 @@ def _missing(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
         covered |= scene.image(cell, level)
         if own.sum() >= JUDGED_FROM * lone_px and scene.observed[own].mean() < SHOWN_AT_LEAST:
             why = "no block" if level == 0 else f"no block at level {level}"
-            doubts.append(CellDoubt(cell=cell, believed=believed[cell], seen=level, why=why))
+            doubts.append(CellDoubt(cell=cell, believed=believed[cell], seen=level, why=why, kind="missing"))
     return doubts
 
 
@@ -175,7 +176,7 @@ def _extra(scene: _Scene, believed: Mapping[Cell, int], covered: Mask, lone_px: 
         if under is not None:
             count = believed.get(under, 0)
             why = "a block not believed" if not count else "more blocks than believed"
-            doubts.append(CellDoubt(cell=under, believed=count, seen=count + 1, why=why))
+            doubts.append(CellDoubt(cell=under, believed=count, seen=count + 1, why=why, kind="extra"))
     return doubts
 
 
@@ -188,7 +189,8 @@ def _unbelieved(square: _Scene, believed: Mapping[Cell, int], covered: Mask, lon
     for cell in ((i, j) for i in range(n) for j in range(n) if not believed.get((i, j), 0)):
         own = square.image(cell, 0) & ~covered
         if own.sum() >= JUDGED_FROM * lone_px and square.observed[own].mean() >= SHOWN_AT_LEAST:
-            doubts.append(CellDoubt(cell=cell, believed=0, seen=1, why="a block where none is believed"))
+            why = "a block where none is believed"
+            doubts.append(CellDoubt(cell=cell, believed=0, seen=1, why=why, kind="unbelieved"))
     return doubts
 
 
@@ -207,22 +209,36 @@ def _heights(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[
         best = min((h for h in wrong if h >= 1), key=lambda h: wrong[h])
         if best != height and wrong[height] - wrong[best] > HEIGHT_GAIN * lone_px:
             why = f"a stack {best} high fits best"
-            doubts.append(CellDoubt(cell=cell, believed=height, seen=best, why=why))
+            doubts.append(CellDoubt(cell=cell, believed=height, seen=best, why=why, kind="height"))
         elif wrong[height - 1] - wrong[height] < CONFIRMED_FROM * lone_px:
             # Its top block explains next to nothing that one fewer would not: in this view it
             # may as well not be there (a stack's top over a neighbour along the line of sight).
             why = f"this view cannot tell it from {height - 1} block(s) there"
-            doubts.append(
-                CellDoubt(cell=cell, believed=height, seen=height - 1, why=why, view_cannot_tell=True)
-            )
+            doubts.append(CellDoubt(cell=cell, believed=height, seen=height - 1, why=why, kind="cannot_tell"))
     return doubts
 
 
-def settle(doubts: list[CellDoubt], other: list[CellDoubt]) -> tuple[list[CellDoubt], list[CellDoubt]]:
-    """One view's doubts that still stand, and those that another view's judgement of the same
-    belief settles: a doubt only that the first view cannot tell, in a cell the other view has no
-    doubt of. Any other doubt stands whatever the other view says: from another angle the
-    thresholds tuned from above raise doubts of their own, so the other view only ever settles."""
+def settle(
+    doubts: list[CellDoubt], other: list[CellDoubt], camera: str
+) -> tuple[list[CellDoubt], list[CellDoubt]]:
+    """The doubts that stand once another camera's view has judged the same belief, and those of
+    the first view that it settled.
+
+    - A doubt only that the first view cannot tell is settled where the other view has no doubt
+      of that cell.
+    - The other view's doubt of a stack's height stands beside the first view's: seen from the
+      side, a stack shows its sides, and staged on touching rows an oblique view doubted 16 of 20
+      believed stacks one block short, and 1 of 20 true pads.
+    - Its other doubts are left: the thresholds for a block that is or is not there were tuned
+      from above, and from the side they take the floor beyond the pad, and the sides of blocks
+      towards the camera, for blocks."""
     doubted = {d.cell for d in other}
-    settled = [d for d in doubts if d.view_cannot_tell and d.cell not in doubted]
-    return [d for d in doubts if d not in settled], settled
+    settled = [d for d in doubts if d.kind == "cannot_tell" and d.cell not in doubted]
+    standing = [d for d in doubts if d not in settled]
+    mine = {d.cell for d in standing}
+    heights = [
+        msgspec.structs.replace(d, why=f"camera {camera!r}: {d.why}")
+        for d in other
+        if d.kind == "height" and d.cell not in mine
+    ]
+    return sorted(standing + heights, key=lambda d: d.cell), settled
