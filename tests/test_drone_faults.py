@@ -157,6 +157,7 @@ def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold
     if result.ok:
         assert {c.cell: c.height for c in result.final_pad} == heights(truth), "reported done but wrong"
         assert "agreed with" in result.final_check, result.final_check
+        assert "judged from cameras sim, oblique" in result.final_check, "up runs the second camera"
     else:
         # With the lab's and the draught's errors the hanging magnet can miss its block three
         # times (bench/sim.py measures 2 to 4% of actions in lab, a fifth in windy), cells can be
