@@ -585,6 +585,23 @@ def test_blocks_that_landed_unseen_are_counted_before_a_replan():
     assert build.placed == [(3, 3)]
 
 
+def test_a_block_seen_in_another_cell_than_recorded_is_not_counted_twice():
+    """A windy clean-clone run: the build recorded a block stacked on (1, 3), vision then saw one
+    block there and one in (0, 3), and counted (0, 3) as a block that landed unseen. It was the
+    same block, in another cell than recorded: the build's count had one block the pad did not
+    hold. Where the pad shows fewer blocks than believed anywhere, a block seen beyond the
+    belief may be one of those, so none is counted; the final check settles the pad."""
+    network = FakeNetwork()
+    pad = Pad(network)
+    pad.blocks.update({(1, 3): "b/0", (0, 3): "b/1"})
+    planner = FakeBus("planner", network)
+    request = m.DesignRequest(build_id="b", text="row 0", grid=4)
+    build = Build(planner, request, OfflineBackend(), PlannerConfig(), Observations())
+    build.placed = [(1, 3), (1, 3)]
+    build._reconcile()
+    assert build.placed == [(1, 3), (1, 3)], "nothing counted twice"
+
+
 def test_the_build_summary_shows_what_the_model_cost():
     result, _, _ = build("a 3 by 1 rectangle", 4)
     assert "model:" not in summarise(result), "the offline planner makes no requests"

@@ -412,16 +412,19 @@ class Build:
         """Before a replan: count blocks that landed while an actor was down, so that they are
         planned around and not placed again. Neither account wins by default: vision judges the
         build's belief in two fresh frames, and only blocks that both find and the build lacks
-        are counted. Fewer blocks than believed are left to the final check."""
+        are counted. Fewer blocks than believed are left to the final check, and while any cell
+        shows fewer, nothing is counted: a block seen beyond the belief may be one the build
+        recorded in another cell, and counting it would count one block twice."""
         first = self._doubts()
         second = self._doubts() if first else None
         if not first or second is None:
             return
         both = {(d.cell, d.seen) for d in first}
+        fewer = any(d.seen < d.believed and d.kind != "cannot_tell" for d in [*first, *second])
         for d in second:
             if (d.cell, d.seen) not in both or max(d.cell) >= self.request.grid:
                 continue
-            if d.seen > d.believed:
+            if d.seen > d.believed and not fewer:
                 self.actor.log(
                     "warning",
                     f"vision sees {d.seen} block(s) in {d.cell} where the build has {d.believed} "
