@@ -65,6 +65,7 @@ bench: $(INSTALLED)
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/render.py
 	$(BIN)/python bench/vision.py
+	$(BIN)/python bench/check.py
 	$(BIN)/python bench/vision_pickup.py
 	$(BIN)/python bench/vision_sync.py
 	$(BIN)/python bench/vision_detector.py
