@@ -86,12 +86,12 @@ from llmdrone.schemas.pad import PadLayout
 
 FRAME_WAIT_S = 5.0
 RECENT_FRAMES = 32
-OTHER_FRAMES = 4
-"""Frames kept of each other camera: only the whole-pad check looks at them, in a frame taken
-after it was asked."""
 """Frames kept, so that an event handled late is judged on the first frame after it, not on the
 newest: a vision actor that falls behind (a busy machine, a replay at 4x) saw the block already
 down in its "before" frame, and so no change."""
+OTHER_FRAMES = 4
+"""Frames kept of each other camera: only the whole-pad check looks at them, in a frame taken
+after it was asked."""
 SYNC_PERIOD_S = 1.0
 FEATURES_EVERY = 3
 """While it watches the supply, vision draws the tracked features over every third frame."""
@@ -178,8 +178,7 @@ class Vision:
             followed = repr(self.camera) if self.camera else " or ".join(map(repr, keys.DEFAULT_CAMERAS))
             self.actor.log(
                 "info",
-                f"vision follows {followed} (--camera); camera {camera!r} only settles what that view "
-                "cannot tell in the whole-pad check",
+                f"vision follows {followed} (--camera); camera {camera!r} judges only the whole-pad check",
             )
             with self._new_frame:
                 self._others[camera] = deque(maxlen=OTHER_FRAMES)
