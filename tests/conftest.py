@@ -39,9 +39,6 @@ os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", tempfile.gettempdir())
 RUN_TMP_DIR = Path(tempfile.mkdtemp(prefix="llmdrone-test-tmp-"))
 os.environ["TMPDIR"] = str(RUN_TMP_DIR)
 tempfile.tempdir = str(RUN_TMP_DIR)
-# onnxruntime writes one session file, `.ses`, in the temporary folder as it is imported, the same
-# file in every process; importing it here puts that file there before the first snapshot.
-import onnxruntime  # noqa: E402, F401
 
 
 @pytest.hookimpl(trylast=True)  # after pytest's own, which tears down what -x left set up

@@ -18,6 +18,10 @@ from tests.netns import NAMESPACE_PREFIX
 
 _PROC = Path("/proc")
 _TCP_LISTEN = "0A"
+DEPENDENCY_CACHES = (".ses", "torchinductor_")
+"""What dependencies keep in the temporary folder on purpose, one name each, reused by every
+process: onnxruntime's telemetry session file (written as it is imported) and torch's compile
+cache (the detector's training, through ultralytics)."""
 
 
 @dataclass(frozen=True)
@@ -118,7 +122,9 @@ def _namespaces() -> frozenset[str]:
 def snapshot() -> Snapshot:
     me = os.getpid()
     processes = _descendants(me)
-    temp = frozenset(str(p) for p in Path(tempfile.gettempdir()).iterdir())
+    temp = frozenset(
+        str(p) for p in Path(tempfile.gettempdir()).iterdir() if not p.name.startswith(DEPENDENCY_CACHES)
+    )
     return Snapshot(processes, _sockets([me, *processes]), _namespaces(), temp)
 
 
