@@ -402,8 +402,8 @@ class SceneState(Message, frozen=True):
     """Where the image disagrees with the request's expect, cell by cell: empty when it agrees;
     None when nothing was expected."""
     views: list[str] = msgspec.field(default_factory=list)
-    """The cameras whose frames judged the expect: the one vision follows first, then any other
-    that was asked to settle what the first view cannot tell."""
+    """The cameras whose frames judged the expect: the one vision follows first, then every other
+    that could (verify.settle fuses their judgements)."""
     settled: list[CellDoubt] = msgspec.field(default_factory=list)
     """Doubts of the first view that another camera's view settled: it saw the cell as believed."""
 

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import cv2
-import msgspec
 import numpy as np
 
 from llmdrone.actors.registry import add_grid_argument, pad_layout
@@ -292,9 +291,7 @@ class Vision:
                 continue
             views.append(name)
             doubts[:], now = settle(doubts, other, name)
-            settled += [
-                msgspec.structs.replace(d, why=f"{d.why}; camera {name!r} sees it as believed") for d in now
-            ]
+            settled += now
         return views, settled
 
     def _other_doubts(self, name: str, believed: dict[Cell, int], stamp_ns: int) -> list[CellDoubt] | str:

@@ -227,18 +227,23 @@ def settle(
     - A doubt only that the first view cannot tell is settled where the other view has no doubt
       of that cell.
     - The other view's doubt of a stack's height stands beside the first view's: seen from the
-      side, a stack shows its sides, and staged on touching rows an oblique view doubted 16 of 20
-      believed stacks one block short, and 1 of 20 true pads.
+      side, a stack shows its sides (bench/check.py: a stack believed one block short, agreed with
+      from above in 15 of 26 staged pads, is agreed with in 4 once the oblique view has judged).
     - Its other doubts are left: the thresholds for a block that is or is not there were tuned
       from above, and from the side they take the floor beyond the pad, and the sides of blocks
       towards the camera, for blocks."""
     doubted = {d.cell for d in other}
-    settled = [d for d in doubts if d.kind == "cannot_tell" and d.cell not in doubted]
-    standing = [d for d in doubts if d not in settled]
+    settles = [d.kind == "cannot_tell" and d.cell not in doubted for d in doubts]
+    standing = [d for d, goes in zip(doubts, settles, strict=True) if not goes]
     mine = {d.cell for d in standing}
     heights = [
         msgspec.structs.replace(d, why=f"camera {camera!r}: {d.why}")
         for d in other
         if d.kind == "height" and d.cell not in mine
+    ]
+    settled = [
+        msgspec.structs.replace(d, why=f"{d.why}; camera {camera!r} sees it as believed")
+        for d, goes in zip(doubts, settles, strict=True)
+        if goes
     ]
     return sorted(standing + heights, key=lambda d: d.cell), settled
