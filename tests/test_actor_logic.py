@@ -257,6 +257,29 @@ def test_a_drop_off_that_disturbed_the_pad_stops_the_build_and_says_where_to_loo
     assert "Look at (1, 1) and the cells beside it" in result.error
 
 
+def test_a_build_that_stops_early_names_the_cells_where_vision_sees_other_than_its_record():
+    """A windy clean-clone run: a drop-off knocked a recorded block off the pad where no frame saw
+    it go, and the build stopped later for another reason. Its result must still say where the
+    pad differs from its record: one look at the whole pad after it stops."""
+    pad: Counter[m.Cell] = Counter()
+
+    def knocks_the_first_off(action: int, cell: m.Cell) -> m.Cell:
+        if action == 1:
+            del pad[(0, 1)]
+        return cell
+
+    result, _, _ = build("a 3 by 1 rectangle", 4, knocks_the_first_off, pad=pad, disturbing_drop_offs=[1])
+    assert not result.ok and result.placed == 2
+    assert result.final_check.startswith("after the build stopped, vision's view disagreed in one look: ")
+    assert "(0, 1): the build has 1 block(s), vision sees 0" in result.final_check, result.final_check
+    seated, _, _ = build("a 3 by 1 rectangle", 4, disturbing_drop_offs=[1])
+    assert not seated.ok and "agreed with its 2 block(s) in 2 cell(s)" in seated.final_check, (
+        seated.final_check
+    )
+    unread, _, _ = build("a purple dragon", 4)
+    assert unread.final_check == loop.NOT_REACHED, "nothing placed, nothing to look at"
+
+
 def test_a_failed_placement_ends_the_build_with_its_reason():
     result, _, asked = build("a 3 by 1 rectangle", 4, ok=False)
     assert not result.ok and "out of blocks" in result.error and len(asked) == 1

@@ -182,9 +182,10 @@ def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold
     taken = len(truth.blocks) - truth.supply_left
     assert result.placed <= taken, "nothing counted twice: more blocks counted than left the supply"
     # A block can fall where no camera sees it (one CI run: a windy drop-off on a neighbour's top
-    # that left the pad); the build must then name its cell in the final check. Away from the
-    # cells it names, its record holds what the sim holds.
-    named = set(named_cells(result.final_check)) if result.final_check.startswith("disagreed") else set()
+    # that left the pad); the build's final look must then name its cell, whether the build
+    # reached its end or stopped before. Away from the cells it names, its record holds what the
+    # sim holds.
+    named = set(named_cells(result.final_check)) if "disagreed" in result.final_check else set()
     record = {c.cell: c.height for c in result.final_pad}
     outside = (
         sum(h for c, h in record.items() if c not in named),

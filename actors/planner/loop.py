@@ -43,6 +43,7 @@ SCENE_ATTEMPTS = 3
 FINAL_LOOKS = 3
 """Fresh frames the final whole-pad check asks vision to judge the build's pad on, before a
 disagreement stops the build."""
+NOT_REACHED = "not made: the build did not reach its end"
 RECORDED_OBSERVATION_WAIT_S = 3.0
 """For an action the drone had flown before: its observation can only come from history."""
 MAX_REPLANS = 10
@@ -150,7 +151,7 @@ class Build:
         self.blocked: set[Cell] = set()
         """Cells where the drone could not lower a block: the plan goes around them."""
         self.next_action = 0
-        self.final_check = "not made: the build did not reach its end"
+        self.final_check = NOT_REACHED
         self._in_flight: Action | None = None
         """An action that was sent but not seen to land when the planner stopped."""
         if resume is not None:
@@ -192,6 +193,8 @@ class Build:
             self._check_final_pad()
         except (BuildFailed, PlanningError) as exc:
             error = str(exc)
+            if self.placed and self.final_check == NOT_REACHED:
+                self._look_after_stop()
             self._progress("failed", error)
         except Exception as exc:  # a bug or an SDK surprise still ends the build with a result
             error = f"the planner failed unexpectedly: {exc!r}"
@@ -294,10 +297,7 @@ class Build:
                     f"{len(pad)} cell(s), by cell and level (look {look} of {FINAL_LOOKS})"
                 ) + _views_said(scene)
                 return
-            doubt = "; ".join(
-                f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen} ({d.why})"
-                for d in doubts
-            ) + _views_said(scene)
+            doubt = _doubt_text(scene)
             self.actor.log("warning", f"final check, look {look} of {FINAL_LOOKS}: {doubt}")
         if not doubt:
             self.final_check = f"could not be made in {FINAL_LOOKS} looks: {trouble}"
@@ -309,6 +309,27 @@ class Build:
             f"the pad is not what the build placed, so it is not reported done: {doubt}. "
             "Look at the pad, clear or fix those cells, and send the build again"
         )
+
+    def _look_after_stop(self) -> None:
+        """A build that stopped before its end still says what vision sees of its pad, in one
+        look, so that the result names the cells that differ from its record (a block knocked
+        off, one that landed where no drop-off frame saw it)."""
+        pad = self.believed_pad()
+        if self.actor.wait_for(["vision"], 0.0):
+            self.final_check = "not made after the build stopped: vision is unreachable"
+            return
+        scene, trouble = self._judge_pad()
+        if scene is None or scene.doubts is None:
+            self.final_check = f"could not be made after the build stopped: {trouble}"
+        elif not scene.doubts:
+            self.final_check = (
+                f"after the build stopped, vision's view of the whole pad agreed with its "
+                f"{sum(pad.values())} block(s) in {len(pad)} cell(s), by cell and level, in one look"
+            ) + _views_said(scene)
+        else:
+            self.final_check = (
+                f"after the build stopped, vision's view disagreed in one look: {_doubt_text(scene)}"
+            )
 
     def _go_around(self, action: int, cell: Cell, error: str) -> None:
         """Something is in the way over a cell: its block is in the drone's tray, and the plan goes
@@ -630,6 +651,14 @@ class Build:
             final_pad=[CellState(cell=c, height=h) for c, h in sorted(self.believed_pad().items())],
             final_check=self.final_check,
         )
+
+
+def _doubt_text(scene: SceneState) -> str:
+    """Each cell vision doubts, with both accounts, in words."""
+    return "; ".join(
+        f"{d.cell}: the build has {d.believed} block(s), vision sees {d.seen} ({d.why})"
+        for d in scene.doubts or []
+    ) + _views_said(scene)
 
 
 def _views_said(scene: SceneState) -> str:
