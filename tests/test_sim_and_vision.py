@@ -387,3 +387,47 @@ def test_with_the_labs_errors_a_pick_catches_its_own_slots_block_not_a_neighbour
             assert pilot._leave_in_tray()
     finally:
         world.close()
+
+
+@pytest.mark.parametrize(
+    ("truth", "mistaken_for"),
+    [
+        (((4, 4), 1), ((4, 5), 0)),
+        (((4, 5), 0), ((4, 4), 1)),
+        (((5, 4), 0), ((4, 4), 1)),
+    ],
+    ids=[
+        "a stack taken for a block behind it",
+        "a block behind taken for a stack",
+        "a neighbour taken for a stack",
+    ],
+)
+def test_a_second_camera_moves_a_drop_off_that_the_view_from_above_mistook(truth, mistaken_for):
+    """From above, a block one level up and one a few millimetres further along the line of sight
+    look alike (bench/vision.py). The sim's oblique camera sees them apart: it moves the block
+    where it rests, and leaves a placement that is right where it is."""
+    from llmdrone.actors.vision.state import Placement
+    from llmdrone.actors.vision.verify import second_view
+    from llmdrone.sim.scenes import set_down
+
+    layout = PadLayout(cells=8)
+    world = World(layout)
+    try:
+        for cell in [(3, 4), (4, 4)]:
+            set_down(world, *layout.cell_centre_m(cell))
+        x, y = layout.cell_centre_m(truth[0])
+        new = set_down(world, x + 0.002, y + 0.003)
+        assert (new.cell, new.level) == truth
+        oblique = SimCamera.oblique(layout, 90, 65)
+        rotation, translation = oblique.extrinsics()
+        camera = PadCamera(oblique.intrinsics(), np.zeros(0), rotation, translation)
+        image = decode_jpeg(Renderer(layout, oblique).render_jpeg(scene_boxes(world)))
+        assert image is not None
+        before = {(3, 4): 1, (4, 4): 1}
+        moved = second_view(image, camera, layout, before, Placement(*mistaken_for, 1.0))
+        assert (moved.cell, moved.level) == truth
+        assert moved.block is not None and moved.block.level == truth[1]
+        kept = second_view(image, camera, layout, before, Placement(*truth, 1.0))
+        assert (kept.cell, kept.level) == truth
+    finally:
+        world.close()
