@@ -14,8 +14,9 @@ an L. Blocks misplaced per build is what the build itself counted; time per bloc
 seconds (wall seconds times --speed).
 
 Run: `python bench/builds.py [--presets ideal,lab,windy] [--seeds 10] [--jobs 2] [--speed 2]`.
-Every build's record goes to bench/out/builds.jsonl, and the table to stdout. A build reported
-done but wrong keeps its recording and the truth's blocks (truth.json) beside its actors' logs.
+Every build's record goes to bench/out/builds.jsonl, and the table to stdout. A build that did
+not end right keeps the truth's blocks (truth.json) beside its actors' logs, and one reported done
+but wrong its recording too.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ class Outcome:
     placed: int
     sim_s: float
     error: str
+    final_check: str = ""
 
 
 def free_port(kind: int) -> int:
@@ -131,15 +133,26 @@ def one_build(preset: str, seed: int, design: str, profile: str, speed: float, l
     held = sorted((b.cell[0], b.cell[1], b.level) for b in (truth.blocks if truth else []) if b.cell)
     reported = sorted((*c.cell, level) for c in result.final_pad for level in range(c.height))
     verdict = "failed" if not result.ok else "right" if truth is not None and held == reported else "wrong"
-    if verdict == "wrong" and truth is not None:
-        # Where each block rests, to stage the scene again; the recording has vision's frames.
+    if verdict != "right" and truth is not None:
+        # Where each block rests, to stage the scene again; a wrong build's recording has
+        # vision's frames.
         (folder / "truth.json").write_bytes(msgspec.json.encode(truth))
-    else:
+    if verdict != "wrong":
         (folder / "build.mcap").unlink(missing_ok=True)
     error = result.error.splitlines()[0] if result.error else ""
     sim_s = result.elapsed_s * speed
     return Outcome(
-        preset, seed, design, verdict, reported, held, result.misplaced, result.placed, sim_s, error
+        preset,
+        seed,
+        design,
+        verdict,
+        reported,
+        held,
+        result.misplaced,
+        result.placed,
+        sim_s,
+        error,
+        result.final_check,
     )
 
 
