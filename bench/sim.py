@@ -15,12 +15,15 @@
   10x10 pad; with `--cells spaced` the flights take turns over every other cell, so that no
   block lands beside another. A misplacement is a block whose centre, once at rest, lies
   outside its cell; an action the drone reports failed is counted apart, and ends its flight.
+  With `--perfect-estimate` the presets keep their draughts but lose the estimate's bias and
+  wander: the most that correcting the drone's estimate from the camera before a drop-off could
+  buy, since a camera sees where the drone is and not what pushes it.
 
 The timings run first, alone; then the presets fly in parallel processes (--jobs), which is
 fair to them because they count sim seconds.
 
 Run: `python bench/sim.py [--placements 100] [--cells touching|spaced] [--profile paper] [--seed 1]
-[--connects 100]`.
+[--connects 100] [--perfect-estimate]`.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import cast
 
@@ -252,17 +255,20 @@ def touching_flight(layout: PadLayout, flight: int) -> list[m.Cell]:
 FLIGHTS = {"spaced": spaced_flight, "touching": touching_flight}
 
 
-def placements(preset: str, count: int, profile: str, seed: int, cells: str = "spaced") -> Tally:
+def placements(
+    preset: str, count: int, profile: str, seed: int, cells: str = "spaced", perfect_estimate: bool = False
+) -> Tally:
     tally = Tally(preset)
     layout = PadLayout()
+    errors = PRESETS[preset]
+    if perfect_estimate:
+        errors = replace(errors, estimate_bias_m=0.0, estimate_noise_m=0.0)
     with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
         record = FlightRecord(Path(tmp) / "drone.sqlite")
         flight = 0
         while tally.tried < count:
             targets = FLIGHTS[cells](layout, flight)[: count - tally.tried]
-            _fly_once(
-                layout, PRESETS[preset], seed * 1000 + flight, record, PROFILES[profile], targets, tally
-            )
+            _fly_once(layout, errors, seed * 1000 + flight, record, PROFILES[profile], targets, tally)
             flight += 1
     return tally
 
@@ -330,7 +336,7 @@ def _landed(world: World, block: Block, max_s: float = 3.0) -> tuple[float, floa
 # --- report --------------------------------------------------------------------------------------
 
 
-def _run_preset(job: tuple[str, int, str, int, str]) -> tuple[Tally, float]:
+def _run_preset(job: tuple[str, int, str, int, str, bool]) -> tuple[Tally, float]:
     start = time.perf_counter()
     tally = placements(*job)
     return tally, time.perf_counter() - start
@@ -403,6 +409,11 @@ def main() -> None:
         help="spaced: every other cell, no block beside another; touching: blocks side by side, as "
         "designs put them (default)",
     )
+    parser.add_argument(
+        "--perfect-estimate",
+        action="store_true",
+        help="the presets' draughts without their estimate errors: the ceiling of a camera correction",
+    )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="presets flown at once")
     args = parser.parse_args()
 
@@ -410,10 +421,13 @@ def main() -> None:
     _print_speed(args.connects)
     print(
         f"\n{args.profile} profile, seed {args.seed}, {args.cells} cells, "
-        f"{FLIGHT_BLOCKS} blocks per take-off\n"
+        f"{FLIGHT_BLOCKS} blocks per take-off{', perfect estimate' if args.perfect_estimate else ''}\n"
         "preset   tried failed  misplaced   rate  cycle s  error mm p50/p90  wall s"
     )
-    jobs = [(preset, args.placements, args.profile, args.seed, args.cells) for preset in args.presets]
+    jobs = [
+        (preset, args.placements, args.profile, args.seed, args.cells, args.perfect_estimate)
+        for preset in args.presets
+    ]
     # The timings above ran alone; the placements count sim seconds, so they may share the CPUs.
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(jobs)))) as pool:
         for tally, wall_s in pool.map(_run_preset, jobs):
