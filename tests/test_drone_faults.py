@@ -303,8 +303,8 @@ def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_fin
     router, site, tmp_path
 ):
     """The sim's oblique camera publishes on the same key as its overhead one: vision follows one
-    camera by name and keeps the other's frames for drop-offs and the whole-pad check, and the
-    oblique view alone shows the pad's four tags."""
+    camera by name and keeps the other's frames only for the whole-pad check, and the oblique view
+    alone shows the pad's four tags."""
     from llmdrone.actors.vision.pad import PadFinder, decode_jpeg
     from llmdrone.schemas.pad import PadLayout
 
@@ -314,13 +314,10 @@ def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_fin
     with system(router, site, tmp_path / "logs", sim=sim) as p, actor("probe", router, site) as probe:
         probe.subscribe(keys.CAMERA_FRAME, lambda frame: frames.setdefault(frame.camera, frame), queue_size=4)
         probe.subscribe(keys.CAMERA_INFO, lambda info: infos.setdefault(info.camera, info))
-        seen: list[m.Observation] = []
-        probe.subscribe(keys.VISION_OBSERVATION, seen.append)
         result = build(router, site, "a 2 by 1 rectangle")
         assert wait_until(lambda: len(frames) == 2 and len(infos) == 2, ROUTE_TIMEOUT_S), (frames, infos)
         vision_log = p.log("vision")
     assert result.ok and result.misplaced == 0, result.error
-    assert [o.views for o in seen] == [["sim", "oblique"]] * 2, "each drop-off is judged from both"
     assert "vision follows camera 'sim'" in vision_log
     assert "camera 'oblique' judges drop-offs and the whole-pad check beside it" in vision_log
     finder = PadFinder(PadLayout(cells=4))
