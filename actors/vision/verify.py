@@ -19,9 +19,6 @@ This settles what a view from above can: a block in the next cell against one st
 neighbour (their images lie a cell apart), a block gone, a block left over, a stack one higher.
 A believed block whose own part of the image is too small to judge (under another, seen from
 straight above) is judged only through its stack's height.
-
-The same drawing judges where a drop-off's block rests in another camera's frame (second_view):
-the place the followed view found against those a view from above mistakes for it.
 """
 
 from __future__ import annotations
