@@ -25,8 +25,7 @@ Scored, for every trial with a block:
 - the drop-off detector's precision and recall: the block detector's count on the pad going up,
   the frame difference, and either.
 
-Run: `python bench/vision.py [--placements 550] [--seed 1 [3 ...]] [--sweep] [--gains G ...]
-[--oblique 90,65]`.
+Run: `python bench/vision.py [--placements 550] [--seed 1 [3 ...]] [--sweep] [--oblique 90,65]`.
 Several seeds are scored together, each its own run of scenes.
 """
 
@@ -472,14 +471,6 @@ def main() -> None:
     parser.add_argument("--seed", type=int, nargs="+", default=[1], help="one run of scenes for each")
     parser.add_argument("--sweep", action="store_true", help="choose the thresholds on these scenes")
     parser.add_argument(
-        "--gains",
-        type=float,
-        nargs="+",
-        default=[],
-        metavar="G",
-        help="also score two views with each of these gains for verify.SECOND_VIEW_GAIN",
-    )
-    parser.add_argument(
         "--oblique",
         type=parse_direction,
         default=(90.0, 65.0),
@@ -492,8 +483,8 @@ def main() -> None:
     if args.sweep:
         print("thresholds chosen:", sweep(runs))
     trials = judge_runs(runs, Thresholds())
-    if args.gains:
-        for gain in args.gains:
+    if args.sweep:
+        for gain in (0.0, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2):
             for trial in trials:
                 with_second_view(trial, gain)
             scored = score(trials)
