@@ -13,20 +13,17 @@ vision measured it when it landed.
 
 Scored, for every trial with a block:
 - the cell by the paper's interpolation between the corner tags and by the tags' homography,
-  each with and without the height correction, by the model-based classifier, and by that
-  classifier with a second camera's frame after the drop-off (`verify.second_view`, the sim's
-  oblique camera at --oblique, as `up` runs it);
+  each with and without the height correction, and by the model-based classifier;
 - stacked against placed behind, among the trials next to an occupied cell: the paper's rule
-  (distance and area thresholds) against the model-based classifier with one view and with two,
-  and the model-based one again without the blocks that came to rest tipped against another,
-  which are neither;
+  (distance and area thresholds) against the model-based classifier, and the model-based one
+  again without the blocks that came to rest tipped against another, which are neither;
 - how long the model-based classifier takes a drop-off, against finding the pad's tags in the
   same frames in the same run;
 - the drop-off detector's precision and recall: the block detector's count on the pad going up,
   the frame difference, and either.
 
-Run: `python bench/vision.py [--placements 550] [--seed 1 [3 ...]] [--sweep] [--oblique 90,65]`.
-Several seeds are scored together, each its own run of scenes.
+Run: `python bench/vision.py [--placements 550] [--seed 1 [3 ...]] [--sweep]`. Several seeds are
+scored together, each its own run of scenes.
 """
 
 from __future__ import annotations
@@ -34,7 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,7 +46,6 @@ from llmdrone.actors.vision.state import (
     STACK_SMALL_FRACTION,
     Block,
     PadCamera,
-    Placement,
     Region,
     block_area_px,
     by_homography,
@@ -60,10 +56,8 @@ from llmdrone.actors.vision.state import (
     pad_roi,
     paper_level,
 )
-from llmdrone.actors.vision.verify import SECOND_VIEW_GAIN, PlaceFit, best_place, place_fits
 from llmdrone.schemas.messages import Cell
 from llmdrone.schemas.pad import PadLayout
-from llmdrone.sim.actor import parse_direction
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.engine import scene_boxes
 from llmdrone.sim.render import Renderer, RenderOptions
@@ -94,10 +88,6 @@ class Trial:
     counted: bool = False
     """The block detector counted one more block on the pad."""
     level_model: int = 0
-    level_two_views: int = 0
-    model_placement: Placement | None = None
-    side_fits: list[PlaceFit] = field(default_factory=list)
-    """How each place tried fits the second camera's frame (verify.place_fits)."""
     level_paper: int = 0
     cell_paper: Cell | None = None
     classify_s: float = 0.0
@@ -182,8 +172,6 @@ class Scene:
     """How long finding the pad's tags in the frame after took: the baseline for classify's time."""
     before_jpeg: bytes = b""
     """The frame before, as the camera sent it: classify reads the colours of the blocks in it."""
-    side_jpeg: bytes = b""
-    """The second camera's frame after."""
 
 
 @dataclass(frozen=True)
@@ -199,17 +187,13 @@ class Setup:
     layout: PadLayout
     camera: PadCamera
     lone_px: int
-    side: PadCamera
-    """The second camera."""
 
 
-def render_scenes(placements: int, seed: int, oblique: tuple[float, float]) -> tuple[Setup, list[Scene]]:
+def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
     rng = np.random.default_rng(seed)
     layout = PadLayout(cells=10)
     sim_camera = SimCamera.over(layout, 1280, 720)
     renderer = Renderer(layout, sim_camera, RenderOptions(noise_sigma=2.0, seed=seed))
-    side_camera = SimCamera.oblique(layout, *oblique)
-    side_renderer = Renderer(layout, side_camera, RenderOptions(noise_sigma=2.0, seed=seed + 1000))
     camera = camera_of(sim_camera)
     finder = PadFinder(layout)
     detector = OnnxDetector(MODEL_PATH)
@@ -219,10 +203,7 @@ def render_scenes(placements: int, seed: int, oblique: tuple[float, float]) -> t
     started = time.monotonic()
     shape = (sim_camera.height_px, sim_camera.width_px)
     setup = Setup(
-        layout,
-        camera,
-        block_area_px(camera, layout, (layout.cells // 2, layout.cells // 2), shape),
-        camera_of(side_camera),
+        layout, camera, block_area_px(camera, layout, (layout.cells // 2, layout.cells // 2), shape)
     )
     roi = pad_roi(camera, layout, shape)
     while len(scenes) < placements:
@@ -244,8 +225,7 @@ def render_scenes(placements: int, seed: int, oblique: tuple[float, float]) -> t
                 angle, reach = rng.uniform(0, 2 * np.pi), rng.uniform(*WIDE_M)
                 dx, dy = reach * np.cos(angle), reach * np.sin(angle)
             truth = set_down(world, x + dx, y + dy, float(rng.uniform(-15, 15)))
-        boxes = scene_boxes(world)
-        after = decode_jpeg(renderer.render_jpeg(boxes))
+        after = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
         assert before is not None and after is not None
         found_at = time.perf_counter()
         pose = finder.find(after)
@@ -272,7 +252,6 @@ def render_scenes(placements: int, seed: int, oblique: tuple[float, float]) -> t
                 counts,
                 find_s,
                 before_jpeg if region is not None else b"",
-                side_renderer.render_jpeg(boxes) if region is not None else b"",
             )
         )
         if len(scenes) % 50 == 0:
@@ -343,25 +322,11 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             measured.append((scene.truth_xy, model.block))
         cells["model"] = model.cell
         trial.level_model = model.level
-        if model.cell is not None:
-            side = decode_jpeg(scene.side_jpeg)
-            assert side is not None
-            trial.model_placement = model
-            trial.side_fits = place_fits(side, setup.side, layout, heights, model)
-        with_second_view(trial, SECOND_VIEW_GAIN)
         paper = paper_level(
             near, region.area_px, lone_px, heights, layout, limits.paper_distance, limits.paper_area
         )
         trial.cell_paper, trial.level_paper = paper.cell, paper.level
     return trials
-
-
-def with_second_view(trial: Trial, gain: float) -> None:
-    """The trial's cell and level with the second camera's frame, as vision decides them."""
-    placement = trial.model_placement
-    both = best_place(trial.side_fits, placement, gain) if placement is not None else None
-    trial.cells["two views"] = both.cell if both else trial.cells.get("model")
-    trial.level_two_views = both.level if both else trial.level_model
 
 
 def judge_runs(runs: list[tuple[Setup, list[Scene]]], limits: Thresholds) -> list[Trial]:
@@ -431,22 +396,11 @@ def score(trials: list[Trial]) -> dict[str, object]:
             "model": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in near) / max(len(near), 1), 4
             ),
-            "two_views": round(
-                sum(right(t, t.cells.get("two views"), t.level_two_views) for t in near) / max(len(near), 1),
-                4,
-            ),
             "decision_model": round(sum(stacked(t, t.level_model) for t in near) / max(len(near), 1), 4),
-            "decision_two_views": round(
-                sum(stacked(t, t.level_two_views) for t in near) / max(len(near), 1), 4
-            ),
             "decision_paper_rule": round(sum(stacked(t, t.level_paper) for t in near) / max(len(near), 1), 4),
             "tipped": len(near) - len(flat),
             "model_resting_flat": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in flat) / max(len(flat), 1), 4
-            ),
-            "two_views_resting_flat": round(
-                sum(right(t, t.cells.get("two views"), t.level_two_views) for t in flat) / max(len(flat), 1),
-                4,
             ),
         },
         "classify_ms": {
@@ -470,32 +424,12 @@ def main() -> None:
     parser.add_argument("--placements", type=int, default=550)
     parser.add_argument("--seed", type=int, nargs="+", default=[1], help="one run of scenes for each")
     parser.add_argument("--sweep", action="store_true", help="choose the thresholds on these scenes")
-    parser.add_argument(
-        "--oblique",
-        type=parse_direction,
-        default=(90.0, 65.0),
-        metavar="AZIMUTH,ELEVATION",
-        help="the second camera's direction, as `up --oblique` (default 90,65)",
-    )
     args = parser.parse_args()
     started = time.monotonic()
-    runs = [render_scenes(args.placements, seed, args.oblique) for seed in args.seed]
+    runs = [render_scenes(args.placements, seed) for seed in args.seed]
     if args.sweep:
         print("thresholds chosen:", sweep(runs))
-    trials = judge_runs(runs, Thresholds())
-    if args.sweep:
-        for gain in (0.0, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2):
-            for trial in trials:
-                with_second_view(trial, gain)
-            scored = score(trials)
-            print(
-                f"  second view gain {gain}: cell {scored['cell_accuracy']['two views']:.4f}, "  # type: ignore[index]
-                f"stacked or behind {scored['stacked_vs_behind']['two_views']:.4f}",  # type: ignore[index]
-                flush=True,
-            )
-        for trial in trials:
-            with_second_view(trial, SECOND_VIEW_GAIN)
-    result = score(trials)
+    result = score(judge_runs(runs, Thresholds()))
     result["seconds"] = round(time.monotonic() - started, 1)
     for name, value in result["cell_accuracy"].items():  # type: ignore[attr-defined]
         print(f"cell accuracy {name:<22} {value:.4f}")

@@ -329,10 +329,6 @@ class Observation(Message, frozen=True):
     blocks_after: int = -1
     reason: str = ""
     """Why no cell was found, when none was."""
-    views: list[str] = msgspec.field(default_factory=list)
-    """The cameras that judged where the block rests, the followed one first."""
-    moved_by: str = ""
-    """The camera whose frame moved the block from where the followed view put it, if one did."""
 
 
 class Outline(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

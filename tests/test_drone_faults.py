@@ -319,7 +319,7 @@ def test_with_a_second_camera_on_the_bus_vision_judges_its_own_and_each_view_fin
         vision_log = p.log("vision")
     assert result.ok and result.misplaced == 0, result.error
     assert "vision follows camera 'sim'" in vision_log
-    assert "camera 'oblique' judges drop-offs and the whole-pad check beside it" in vision_log
+    assert "camera 'oblique' judges only the whole-pad check" in vision_log
     finder = PadFinder(PadLayout(cells=4))
     for name in ("sim", "oblique"):
         image = decode_jpeg(frames[name].data)

@@ -50,13 +50,6 @@ class Scene:
         self.seq = 0
         self.last_frame_ns = 0
         self.vision.on_camera_info(camera.info(time.time_ns(), "sim"))
-        self.oblique: Renderer | None = None
-        """When set, every frame() also sends a frame of the sim's oblique camera."""
-
-    def add_oblique(self, azimuth_deg: float = 90.0, elevation_deg: float = 65.0) -> None:
-        oblique = SimCamera.oblique(self.world.layout, azimuth_deg, elevation_deg)
-        self.oblique = Renderer(self.world.layout, oblique)
-        self.vision.on_camera_info(oblique.info(time.time_ns(), "oblique"))
 
     def frame(
         self, data: bytes | None = None, size: tuple[int, int] = (1280, 720), extra: Sequence[Box] = ()
@@ -75,12 +68,6 @@ class Scene:
                 data=memoryview(jpeg),
             )
         )
-        if self.oblique is not None:
-            side = self.oblique.render_jpeg([*scene_boxes(self.world), *extra])
-            self.vision.on_frame(
-                m.Frame(stamp_ns=time.time_ns(), camera="oblique", seq=self.seq, format="jpeg",
-                        width_px=1280, height_px=720, data=memoryview(side))
-            )  # fmt: skip
         return stamp
 
     def event(
@@ -466,44 +453,5 @@ def test_what_the_view_from_above_cannot_tell_another_camera_settles_and_a_false
         )
         false = judged(with_oblique=True)
         assert [d.cell for d in false.doubts] == [(4, 4)] and false.settled == []
-    finally:
-        s.world.close()
-
-
-def test_a_second_camera_moves_a_drop_off_the_view_from_above_mistook(monkeypatch):
-    """From above, a block one level up and one a few millimetres further along the line of sight
-    look alike. Here the view from above is made to take a block that landed behind (4, 4) for
-    one stacked on it, as it does about once in a hundred drop-offs (bench/vision.py): the
-    oblique camera's frame after the drop-off puts the block where it rests, and the observation
-    says which camera moved it. A right placement it leaves alone."""
-    import llmdrone.actors.vision.actor as vision_actor
-    from llmdrone.actors.vision.state import Placement
-
-    layout = PadLayout(cells=8)
-    s = Scene(ColourDetector(), layout)
-    s.add_oblique()
-    classify = vision_actor.classify
-    mistaken: list[int] = []
-
-    def as_stacked(*args, **kwargs) -> Placement:
-        found = classify(*args, **kwargs)
-        if found.cell == (4, 5):
-            mistaken.append(1)
-            return Placement((4, 4), 1, found.score)
-        return found
-
-    monkeypatch.setattr(vision_actor, "classify", as_stacked)
-    try:
-        s.frame()
-        s.vision.sync_once()
-        first = s.drop(0, *layout.cell_centre_m((4, 4)))
-        assert (first.cell, first.level, first.moved_by) == ((4, 4), 0, "")
-        assert first.views == ["sim", "oblique"]
-        x, y = layout.cell_centre_m((4, 5))
-        behind = s.drop(1, x + 0.002, y + 0.003)
-        assert mistaken, "the view from above was made to mistake it"
-        assert (behind.cell, behind.level, behind.moved_by) == ((4, 5), 0, "oblique"), behind
-        assert s.vision.heights == {(4, 4): 1, (4, 5): 1}
-        assert any("camera 'oblique' sees the block in cell (4, 5) at level 0" in t for t in s.logs("info"))
     finally:
         s.world.close()

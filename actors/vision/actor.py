@@ -8,8 +8,7 @@
 - For every drop-off it compares a frame from when the drone has picked its block (the pad as
   it was) with one from when the drone is clear again (the pad as it is): the block detector's
   count on the pad, and the changed region, which the current-state detector (state.py) turns
-  into a cell and a level. Every other camera's first frame after the drop-off then judges that
-  place against those a view from above mistakes for it (verify.second_view).
+  into a cell and a level.
 - Asked for the whole pad, it answers with every occupied cell and its height. Asked whether
   the pad holds a belief, it judges the belief in a fresh frame (verify.py); what that view cannot
   tell (a stack's top over a neighbour along its line of sight) every other camera on the bus may
@@ -55,7 +54,6 @@ from llmdrone.actors.vision.state import (
     MIN_BLOCK_FRACTION,
     Block,
     PadCamera,
-    Placement,
     Region,
     believed_blocks,
     block_area_px,
@@ -66,7 +64,7 @@ from llmdrone.actors.vision.state import (
 )
 from llmdrone.actors.vision.sync import PadSync, add_sync_arguments, pad_object_points
 from llmdrone.actors.vision.tags import compose, from_pose, inverse, to_pose
-from llmdrone.actors.vision.verify import second_view, settle, verify
+from llmdrone.actors.vision.verify import settle, verify
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     CameraInfo,
@@ -91,8 +89,8 @@ RECENT_FRAMES = 32
 newest: a vision actor that falls behind (a busy machine, a replay at 4x) saw the block already
 down in its "before" frame, and so no change."""
 OTHER_FRAMES = 4
-"""Frames kept of each other camera: the whole-pad check and drop-offs look at them, each in a
-frame taken after it was asked or the drop-off ended."""
+"""Frames kept of each other camera: only the whole-pad check looks at them, in a frame taken
+after it was asked."""
 SYNC_PERIOD_S = 1.0
 FEATURES_EVERY = 3
 """While it watches the supply, vision draws the tracked features over every third frame."""
@@ -179,8 +177,7 @@ class Vision:
             followed = repr(self.camera) if self.camera else " or ".join(map(repr, keys.DEFAULT_CAMERAS))
             self.actor.log(
                 "info",
-                f"vision follows {followed} (--camera); camera {camera!r} judges drop-offs and the whole-pad "
-                "check beside it",
+                f"vision follows {followed} (--camera); camera {camera!r} judges only the whole-pad check",
             )
             with self._new_frame:
                 self._others[camera] = deque(maxlen=OTHER_FRAMES)
@@ -300,12 +297,6 @@ class Vision:
     def _other_doubts(self, name: str, believed: dict[Cell, int], stamp_ns: int) -> list[CellDoubt] | str:
         """Another camera's judgement of a belief, in its first frame after stamp_ns, or why there
         is none."""
-        view = self._other_view(name, stamp_ns)
-        return view if isinstance(view, str) else verify(*view, self.layout, believed)
-
-    def _other_view(self, name: str, stamp_ns: int) -> tuple[np.ndarray, PadCamera] | str:
-        """Another camera's first frame after stamp_ns, with the camera posed on the pad by the
-        pad's tags in it, or why there is none."""
         info = self._others_info.get(name)
         if info is None:
             return "no CameraInfo from it yet"
@@ -326,7 +317,7 @@ class Vision:
         pose = self.sync.pad_in_camera(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), info)
         if isinstance(pose, str):
             return pose
-        return image, PadCamera.from_pose(info, to_pose(pose))
+        return verify(image, PadCamera.from_pose(info, to_pose(pose)), self.layout, believed)
 
     # --- pickups and drop-offs ---------------------------------------------------------------------
 
@@ -398,16 +389,12 @@ class Vision:
     def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None) -> None:
         after = self._snapshot_after(event.stamp_ns)
         reason, cell, level, area, region, lone_px = "", None, 0, 0, None, 0
-        views, moved_by = [self.camera], ""
         if before is None or after is None:
             reason = "no frame with the pad's tags from before and after the drop-off"
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
             cell, level, area, reason, region, block = self._locate(before, after)
-            if cell is not None:
-                placement, views, moved_by = self._second_views(Placement(cell, level, 0.0, block), event)
-                cell, level, block = placement.cell, placement.level, placement.block
             lone_px = self._block_px(cell, level, after.image.shape) if cell is not None else 0
             if cell is not None and block is not None:
                 self.measured[(cell, level)] = block
@@ -427,8 +414,6 @@ class Vision:
             reason=reason,
             block_px=lone_px,
             disturbed=bool(lone_px) and area > DISTURBED_FROM * lone_px,
-            views=views,
-            moved_by=moved_by,
         )
         self.actor.publish(keys.VISION_OBSERVATION, observation)
         if after is not None:
@@ -448,30 +433,6 @@ class Vision:
                 f"action {event.action_id}: the drop-off changed {area / lone_px:.2f} times its block's "
                 "image: it moved more than its own block",
             )
-
-    def _second_views(self, placement: Placement, event: DroneEvent) -> tuple[Placement, list[str], str]:
-        """Where a drop-off's block rests once every other camera's first frame after the drop-off
-        has judged the followed view's placement (verify.second_view); with the cameras that
-        judged, and the one that moved it, if one did."""
-        views, moved_by = [self.camera], ""
-        with self._new_frame:
-            others = sorted(self._others)
-        for name in others:
-            view = self._other_view(name, event.stamp_ns)
-            if isinstance(view, str):
-                self._warn(f"other-{name}", f"camera {name!r} could not judge a drop-off: {view}")
-                continue
-            views.append(name)
-            judged = second_view(*view, self.layout, self.heights, placement)
-            if (judged.cell, judged.level) != (placement.cell, placement.level) and not moved_by:
-                self.actor.log(
-                    "info",
-                    f"action {event.action_id}: camera {name!r} sees the block in cell {judged.cell} at "
-                    f"level {judged.level}, where camera {self.camera!r} alone put it in {placement.cell} at "
-                    f"level {placement.level}",
-                )
-                placement, moved_by = judged, name
-        return placement, views, moved_by
 
     def _locate(
         self, before: Snapshot, after: Snapshot

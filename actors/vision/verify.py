@@ -24,22 +24,13 @@ straight above) is judged only through its stack's height.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import cv2
 import msgspec
 import numpy as np
 
 from llmdrone.actors.vision.pad import block_pixels
-from llmdrone.actors.vision.state import (
-    Block,
-    Mask,
-    PadCamera,
-    Placement,
-    block_mask,
-    block_side_px,
-    pad_roi,
-)
+from llmdrone.actors.vision.state import Block, Mask, PadCamera, block_mask, block_side_px, pad_roi
 from llmdrone.schemas.messages import Cell, CellDoubt
 from llmdrone.schemas.pad import PadLayout
 
@@ -65,32 +56,15 @@ this share of a block's image. Staged in the sim, a true stack of two alone fits
 to 0.23, and one with neighbours on every side by 0.0 to 0.07; a believed stack of two that is
 one block, with neighbours, by -0.08 to 0.03: from one view the second kind is not settled."""
 
-SECOND_VIEW_GAIN = 0.3
-"""Another camera moves a drop-off's block to another cell or level only when that explains its
-frame better by this share of a block's image."""
-SECOND_VIEW_STEP_M = 0.003
-"""The grid each place is fitted on: a place a cell or a level off misfits by far more than the
-last millimetres."""
-SECOND_VIEW_REACH = 2
-"""Believed blocks this many cells or fewer from a drop-off's are drawn when another camera
-judges where it rests: farther ones lie outside what is compared."""
-
 Key = tuple[Cell, int]
 
 
 class _Scene:
     """The believed blocks' images in one frame, each fitted to the block-coloured pixels."""
 
-    def __init__(
-        self,
-        observed: Mask,
-        camera: PadCamera,
-        layout: PadLayout,
-        tolerance_m: float,
-        step_m: float = FIT_STEP_M,
-    ) -> None:
+    def __init__(self, observed: Mask, camera: PadCamera, layout: PadLayout, tolerance_m: float) -> None:
         self.observed, self.camera, self.layout = observed, camera, layout
-        self.tolerance_m, self.step_m = tolerance_m, step_m
+        self.tolerance_m = tolerance_m
         self._images: dict[Key, Mask] = {}
         self._blocks: dict[Key, Block] = {}
 
@@ -104,7 +78,7 @@ class _Scene:
             x0, y0, x1, y1 = box
             seen = self.observed[y0:y1, x0:x1]
             reach = self.tolerance_m
-            steps = np.arange(-reach, reach + self.step_m / 2, self.step_m) if reach else np.zeros(1)
+            steps = np.arange(-reach, reach + FIT_STEP_M / 2, FIT_STEP_M) if reach else np.zeros(1)
 
             def fit(block: Block) -> int:
                 mine = block_mask(self.camera, self.layout, block, seen.shape, box)
@@ -154,7 +128,7 @@ def verify(
     levels = max(believed.values(), default=0) + 2
     observed = block_pixels(image) & pad_roi(camera, layout, shape, levels)
     scene = _Scene(observed, camera, layout, TOLERANCE_M)
-    lone_px = _lone_px(camera, layout, shape)
+    lone_px = max(int(block_mask(camera, layout, Block(*layout.cell_centre_m((0, 0)), 0), shape).sum()), 1)
     # Heights, and empty cells, are judged on blocks square in their cells: a block moved to fit
     # takes up much of the difference a level makes.
     square = _Scene(observed, camera, layout, 0.0)
@@ -168,11 +142,6 @@ def verify(
     doubted = {d.cell for d in doubts}
     doubts += [d for d in _heights(square, believed, lone_px) if d.cell not in doubted]
     return sorted(doubts, key=lambda d: d.cell)
-
-
-def _lone_px(camera: PadCamera, layout: PadLayout, shape: tuple[int, ...]) -> int:
-    """The image area of a lone block in the first cell: what areas are judged in shares of."""
-    return max(int(block_mask(camera, layout, Block(*layout.cell_centre_m((0, 0)), 0), shape).sum()), 1)
 
 
 def _missing(scene: _Scene, believed: Mapping[Cell, int], lone_px: int) -> list[CellDoubt]:
@@ -278,80 +247,3 @@ def settle(
         if goes
     ]
     return sorted(standing + heights, key=lambda d: d.cell), settled
-
-
-@dataclass(frozen=True)
-class PlaceFit:
-    """A place a drop-off's block may rest, and how badly it explains another camera's frame:
-    pixels drawn and not seen or seen and not drawn, near the places tried, in blocks' images."""
-
-    cell: Cell
-    level: int
-    misfit: float
-    block: Block
-
-
-def place_fits(
-    image: np.ndarray,
-    camera: PadCamera,
-    layout: PadLayout,
-    heights: Mapping[Cell, int],
-    placement: Placement,
-) -> list[PlaceFit]:
-    """The followed view's placement, then the places a view from above mistakes for it (on top
-    of each cell next to its own, and of its own), each as it fits another camera's frame after
-    the drop-off. Each place is drawn, fitted to the block-coloured pixels, with the believed
-    blocks near it (heights, before the drop-off), and compared with the frame around the
-    places."""
-    assert placement.cell is not None
-    (cx, cy), n = placement.cell, layout.cells
-    places = [(placement.cell, placement.level)]
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            cell = (cx + dx, cy + dy)
-            if 0 <= cell[0] < n and 0 <= cell[1] < n and (cell, heights.get(cell, 0)) not in places:
-                places.append((cell, heights.get(cell, 0)))
-    levels = max(heights.values(), default=0) + 2
-    observed = block_pixels(image) & pad_roi(camera, layout, image.shape, levels)
-    scene = _Scene(observed, camera, layout, TOLERANCE_M, SECOND_VIEW_STEP_M)
-    lone_px = _lone_px(camera, layout, image.shape)
-    # The blocks already there are drawn square in their cells: where they truly rest off it
-    # changes every place's misfit alike, and fitting each would take most of the time.
-    square = _Scene(observed, camera, layout, 0.0)
-    there = np.zeros(observed.shape, bool)
-    for cell, height in heights.items():
-        if max(abs(cell[0] - cx), abs(cell[1] - cy)) <= SECOND_VIEW_REACH:
-            there |= square.stack(cell, height)
-    images = [scene.image(cell, level) for cell, level in places]
-    near = cv2.dilate(np.logical_or.reduce(images).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-    return [
-        PlaceFit(
-            cell, level, int((((there | mine) ^ observed) & near).sum()) / lone_px, scene.block(cell, level)
-        )
-        for (cell, level), mine in zip(places, images, strict=True)
-    ]
-
-
-def best_place(fits: list[PlaceFit], placement: Placement, gain: float = SECOND_VIEW_GAIN) -> Placement:
-    """The placement, moved to the place that explains another camera's frame better than it by
-    more than gain blocks' images, if one does (fits: place_fits, the placement's first)."""
-    best = min(fits, key=lambda f: f.misfit)
-    if fits[0].misfit - best.misfit <= gain:
-        return placement
-    return Placement(best.cell, best.level, placement.score, best.block)
-
-
-def second_view(
-    image: np.ndarray,
-    camera: PadCamera,
-    layout: PadLayout,
-    heights: Mapping[Cell, int],
-    placement: Placement,
-) -> Placement:
-    """Where a drop-off's block rests, as another camera's frame after it has it. Seen from
-    above, a block one level up and one a few millimetres further along the line of sight look
-    alike; from another direction they lie apart. The placement the followed view found moves
-    only when another place explains this frame clearly better (place_fits, best_place)."""
-    if placement.cell is None:
-        return placement
-    return best_place(place_fits(image, camera, layout, heights, placement), placement)
