@@ -2,8 +2,13 @@
 Prints one JSON line with what happened. `python tests/bus_probe.py FILE HOST IDENTITY ACTION`.
 
 Actions: connect; build (ask the planner for a build); fly (a goto on the sim's vehicle);
-forge (publish an observation while a viewer session listens for it); listen (count messages
-on the whole site for a few seconds); truth (the blocks on the sim's pad, its ground truth).
+forge (publish an observation, again and again, while a viewer session listens for it, until it
+is seen or WAIT_S has passed); listen (whether messages of the site reach it: wait for the first,
+up to WAIT_S); truth (the blocks on the sim's pad, its ground truth).
+
+Each waits on what it can observe, bounded by WAIT_S: on a loaded machine a subscription takes
+seconds to reach the routers of the other hosts (one run under load saw no message in a fixed
+3 s window).
 """
 
 from __future__ import annotations
@@ -18,6 +23,9 @@ import zenoh
 from llmdrone import deployment
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
+
+WAIT_S = 20.0
+REPEAT_S = 0.5
 
 
 def session(d: deployment.Deployment, host: str, identity: str) -> zenoh.Session:
@@ -61,26 +69,29 @@ def main() -> None:
         viewer = session(d, host, "viewer")
         got: list[str] = []
         viewer.declare_subscriber(keys.VISION_OBSERVATION.key(d.site), lambda sample: got.append("seen"))
-        time.sleep(1.0)
         forged = m.Observation(
             build_id="x", action_id=0, stamp_ns=0, pad_found=True, cell=(1, 1), changed_px=1
         )
-        s.put(keys.VISION_OBSERVATION.key(d.site), codec.encode(forged))
-        time.sleep(1.5)
+        deadline = time.monotonic() + WAIT_S
+        while not got and time.monotonic() < deadline:
+            s.put(keys.VISION_OBSERVATION.key(d.site), codec.encode(forged))
+            time.sleep(REPEAT_S)
         result["seen"] = len(got)
         viewer.close()
     elif action == "truth":
         truths: list[m.SimTruth] = []
         s.declare_subscriber(keys.SIM_TRUTH.key(d.site), lambda sample: truths.append(
             codec.decode(sample.payload.to_bytes(), m.SimTruth)))  # fmt: skip
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + WAIT_S
         while not truths and time.monotonic() < deadline:
             time.sleep(0.1)
         result["blocks"] = [list(c) for c in truths[0].blocks_on_pad] if truths else None
     elif action == "listen":
         got = []
         s.declare_subscriber(keys.everything(d.site), lambda sample: got.append(str(sample.key_expr)))
-        time.sleep(3.0)
+        deadline = time.monotonic() + WAIT_S
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.1)
         result["messages"] = len(got)
     s.close()
     print(json.dumps(result))

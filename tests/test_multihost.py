@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 from pathlib import Path
 
 import pytest
@@ -97,11 +96,10 @@ def test_a_build_across_three_hosts_over_tls(site, tmp_path):
 def test_what_the_access_control_refuses(site):
     hosts, file = site
     assert probe(hosts, file, "gpu", "none", "connect")["connected"] is False, "no certificate, no session"
-    time.sleep(2)
     viewer = probe(hosts, file, "gpu", "viewer", "listen")
     assert viewer["connected"] and viewer["messages"] > 0, "a viewer sees everything"
     assert probe(hosts, file, "gpu", "viewer", "build")["answers"] == [], "a viewer cannot start a build"
     assert probe(hosts, file, "gpu", "viewer", "fly")["answers"] == [], "a viewer cannot move the drone"
     assert probe(hosts, file, "laptop", "planner", "fly")["answers"] == [], "only coordsync sends the drone"
     assert probe(hosts, file, "laptop", "coordsync", "forge")["seen"] == 0, "a forged observation is dropped"
-    assert probe(hosts, file, "gpu", "vision", "forge")["seen"] == 1, "vision's own observation passes"
+    assert probe(hosts, file, "gpu", "vision", "forge")["seen"] > 0, "vision's own observation passes"
