@@ -269,4 +269,6 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         Streamer(actor, args, source, calibration).run()
     finally:
         source.release()
+    # Said before the session closes, so that a stop that hangs shows on which side of it.
+    actor.log("info", "stopping")
     actor.close()
