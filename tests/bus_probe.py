@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
@@ -40,6 +41,14 @@ def session(d: deployment.Deployment, host: str, identity: str) -> zenoh.Session
     else:
         config = deployment.session_config(d, host, identity)
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+def wait(done: Callable[[], object], step_s: float = 0.1, each: Callable[[], None] = lambda: None) -> None:
+    """Until done() is true or WAIT_S has passed, call each() and sleep step_s."""
+    deadline = time.monotonic() + WAIT_S
+    while not done() and time.monotonic() < deadline:
+        each()
+        time.sleep(step_s)
 
 
 def answers(s: zenoh.Session, key: str, request: m.Message) -> list[str]:
@@ -72,26 +81,19 @@ def main() -> None:
         forged = m.Observation(
             build_id="x", action_id=0, stamp_ns=0, pad_found=True, cell=(1, 1), changed_px=1
         )
-        deadline = time.monotonic() + WAIT_S
-        while not got and time.monotonic() < deadline:
-            s.put(keys.VISION_OBSERVATION.key(d.site), codec.encode(forged))
-            time.sleep(REPEAT_S)
+        wait(lambda: got, REPEAT_S, lambda: s.put(keys.VISION_OBSERVATION.key(d.site), codec.encode(forged)))
         result["seen"] = len(got)
         viewer.close()
     elif action == "truth":
         truths: list[m.SimTruth] = []
         s.declare_subscriber(keys.SIM_TRUTH.key(d.site), lambda sample: truths.append(
             codec.decode(sample.payload.to_bytes(), m.SimTruth)))  # fmt: skip
-        deadline = time.monotonic() + WAIT_S
-        while not truths and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait(lambda: truths)
         result["blocks"] = [list(c) for c in truths[0].blocks_on_pad] if truths else None
     elif action == "listen":
         got = []
         s.declare_subscriber(keys.everything(d.site), lambda sample: got.append(str(sample.key_expr)))
-        deadline = time.monotonic() + WAIT_S
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait(lambda: got)
         result["messages"] = len(got)
     s.close()
     print(json.dumps(result))
