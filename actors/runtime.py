@@ -519,9 +519,11 @@ class Actor:
         """Make SIGINT and SIGTERM ask the actor to stop. Call from the main thread. Under
         `llmdrone up`, a terminal's Ctrl-C is left to the supervisor, which stops the actors in
         order with SIGTERM."""
-        signal.signal(signal.SIGTERM, lambda *_: self.stop())
-        supervised = os.environ.get(SUPERVISED_ENV) == "1"
-        signal.signal(signal.SIGINT, signal.SIG_IGN if supervised else lambda *_: self.stop())
+        if os.environ.get(SUPERVISED_ENV) == "1":
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            call_on_signals(self.stop, [signal.SIGTERM])
+        else:
+            call_on_signals(self.stop, [signal.SIGTERM, signal.SIGINT])
 
     def run_until_stopped(self) -> None:
         """Block the main thread until SIGINT or SIGTERM, then close."""
@@ -558,6 +560,37 @@ class Actor:
         mailbox = _Mailbox(name, work, size)
         self._mailboxes.append(mailbox)
         return mailbox
+
+
+def call_on_signals(act: Callable[[], None], signals: Sequence[signal.Signals]) -> Callable[[], None]:
+    """Have ``act`` called, on a thread of its own, each time one of these signals comes. Returns
+    what puts the previous handlers back. Call from the main thread.
+
+    A Python signal handler runs in the main thread between two bytecodes, and that can be inside
+    ``threading.Event.wait`` while the thread holds the Event's lock: a handler that set the Event
+    itself would wait for that lock forever, and the actor would never stop (a camera under
+    SIGTERM, in a full test run). So the handler only writes a byte to a pipe."""
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+
+    def on_signal(*_: object) -> None:
+        with contextlib.suppress(BlockingIOError):  # a full pipe already holds a wake-up
+            os.write(write_fd, b"!")
+
+    def watch() -> None:
+        while os.read(read_fd, 64):
+            act()
+        os.close(read_fd)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in signals}
+    threading.Thread(target=watch, name="signals", daemon=True).start()
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        os.close(write_fd)
+
+    return restore
 
 
 def _covering(key_list: list[str]) -> str:

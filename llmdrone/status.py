@@ -22,6 +22,7 @@ import msgspec
 import zenoh
 
 from llmdrone import deployment, security
+from llmdrone.actors.runtime import call_on_signals
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
@@ -107,8 +108,7 @@ def expected_actors(d: deployment.Deployment, host: str) -> list[Place]:
 def run(actor: Actor, args: argparse.Namespace, expected: list[Place] | None, out: TextIO) -> int:
     """Look once, or with --watch until Ctrl-C or --count looks, and judge the last look."""
     stop = threading.Event()
-    previous = signal.getsignal(signal.SIGINT)
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    restore = call_on_signals(stop.set, [signal.SIGINT])
     try:
         looks = 0
         while True:
@@ -118,7 +118,7 @@ def run(actor: Actor, args: argparse.Namespace, expected: list[Place] | None, ou
             if not args.watch or looks == args.count or stop.wait(args.interval):
                 break
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore()
     complaint = judge(status, expected, args.timeout)
     if complaint:
         print(f"status: {complaint}", file=sys.stderr)

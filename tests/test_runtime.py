@@ -1,6 +1,8 @@
 """The actor runtime over real Zenoh sessions on loopback."""
 
 import queue
+import subprocess
+import sys
 import threading
 import time
 
@@ -207,3 +209,51 @@ def test_liveliness_shows_actors_appear_and_go(router, site):
             assert watcher.wait_for(["vision", "planner"], 5) == []
         assert wait_until(lambda: not watcher.alive("vision"))
         assert watcher.wait_for(["sim"], 0.3) == ["sim"]
+
+
+PESTERED_ACTOR = """
+import os, signal, sys, threading, time
+from llmdrone.actors.runtime import Actor, zenoh_config
+
+actor = Actor("camera", zenoh_config(connect=[sys.argv[1]]), sys.argv[2])
+actor.stop_on_signals()
+done = threading.Event()
+
+def pester():
+    for _ in range(500):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.001)
+    done.set()
+
+threading.Thread(target=pester).start()
+stops = 0
+while not done.is_set():
+    # Paced by sleep() as the camera paces its frames, and re-armed after each stop, so that one
+    # process meets hundreds of SIGTERMs wherever the main thread happens to be.
+    if not actor.sleep(0.0001 if stops % 2 else 0):
+        stops += 1
+        actor._stopping.clear()
+actor.close()
+print(stops)
+"""
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_stops_an_actor_wherever_its_main_thread_is(router, site):
+    """A full test run's camera never stopped on SIGTERM: a Python signal handler can run in the
+    main thread while that thread holds the lock inside Event.wait, and a handler that set the
+    Event waited on that lock forever. Sent hundreds of times, a SIGTERM meets that moment."""
+    process = subprocess.Popen(
+        [sys.executable, "-c", PESTERED_ACTOR, router, site],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        out, err = process.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, err = process.communicate()
+        pytest.fail(f"the actor hung under SIGTERM: {err[-2000:]}")
+    assert process.returncode == 0, err[-2000:]
+    assert int(out) > 0, "the SIGTERMs stopped the actor"
