@@ -20,6 +20,7 @@ import termios
 import threading
 import time
 import tty
+from collections import Counter
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -38,11 +39,14 @@ from llmdrone.schemas import messages as m
 
 ROUTES_SETTLE_S = 0.5
 """Time for a new session's publishers to learn where the subscribers are."""
-SETTLE_S = 3.0
-"""How long --compare waits after the last message for the live actors to finish."""
-_VOLATILE = ("_ns", "elapsed_s", "latency_s", "lift_px")
+OUTPUTS_WAIT_S = 30.0
+"""How long --compare waits after the last message for the live actors to have published as
+many of each kept output as the recording holds: on a busy machine, seconds."""
+_VOLATILE = ("_ns", "elapsed_s", "latency_s", "lift_px", "block_px")
 """Fields that measure timing, or what the frames that happened to come showed: the pickup
-watch's feature lift over three frames."""
+watch's feature lift over three frames, and a block's image area, taken from the pad's pose of
+the latest AprilTag sync, which moves by a pixel or so from frame to frame (a full test run's
+replay saw 1727 against 1726)."""
 
 
 @dataclass(frozen=True)
@@ -243,9 +247,12 @@ def _comparable(msg: m.Message) -> dict[str, Any]:
     return {k: v for k, v in msgspec.structs.asdict(msg).items() if not k.endswith(_VOLATILE)}
 
 
-def _kept(key: str) -> bool:
+def _compared(key: str) -> bool:
+    """Whether --compare compares what is published on this key: what its publisher keeps, but
+    not logs and query traces."""
     topic = keys.topic_of(key)
-    return topic is not None and topic.keep == keys.KEEP
+    unjudged = (*keys.LOGS.values(), *keys.TRACES.values())
+    return topic is not None and topic.keep == keys.KEEP and topic not in unjudged
 
 
 def compare(recorded: list[Item], live: list[Item]) -> list[str]:
@@ -253,8 +260,7 @@ def compare(recorded: list[Item], live: list[Item]) -> list[str]:
     what a publisher keeps (Topic.keep: observations, pickups, plans, events) is compared:
     streams sampled in time, like the pad's pose or vision's overlays, differ with the timing."""
     lines = []
-    kept = {i.key.split("/", 2)[2] for i in [*recorded, *live] if _kept(i.key)}
-    topics = sorted(kept - {t.key().split("/", 2)[2] for t in (*keys.LOGS.values(), *keys.TRACES.values())})
+    topics = sorted({i.key.split("/", 2)[2] for i in [*recorded, *live] if _compared(i.key)})
     for topic in topics:
         old = [_comparable(i.msg) for i in recorded if i.key.endswith(topic)]
         new = [_comparable(i.msg) for i in live if i.key.endswith(topic)]
@@ -335,7 +341,7 @@ def run_replay(args: Any) -> int:
             with keyboard(controls):
                 count = play(actor, timeline, options, controls)
             if args.compare:
-                time.sleep(SETTLE_S)
+                _wait_for_outputs(replaced, live, OUTPUTS_WAIT_S)
             for token in stand_ins:
                 token.undeclare()
     finally:
@@ -349,6 +355,17 @@ def run_replay(args: Any) -> int:
     lines = compare(replaced, live)
     print("\n".join(lines) if lines else "replay: the replaced actors published nothing to compare")
     return 1 if any("DIFFERENT" in line for line in lines) else 0
+
+
+def _wait_for_outputs(recorded: list[Item], live: list[Item], timeout_s: float) -> None:
+    """Until live holds as many of each kept output as recorded, or timeout_s has passed."""
+    wanted = Counter(i.key for i in recorded if _compared(i.key))
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        have = Counter(i.key for i in list(live))
+        if all(have[key] >= count for key, count in wanted.items()):
+            return
+        time.sleep(0.1)
 
 
 def _send(actor: Actor, command: Command) -> None:

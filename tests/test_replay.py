@@ -294,16 +294,18 @@ def test_compare_names_what_differs():
     from llmdrone.recorder.replay import Item, compare
     from llmdrone.schemas import messages as msgs
 
-    def seen(cell, stamp):
+    def seen(cell, stamp, block_px=1727):
         return Item(
             0,
             "llmdrone/s/vision/observation",
             msgs.Observation(
-                build_id="b", action_id=0, stamp_ns=stamp, pad_found=True, cell=cell, changed_px=50
+                build_id="b", action_id=0, stamp_ns=stamp, pad_found=True, cell=cell, changed_px=50,
+                block_px=block_px,
             ),
-        )
+        )  # fmt: skip
 
-    assert compare([seen((1, 1), 1)], [seen((1, 1), 2)]) == [
+    # Timing, and a block's image area from whichever pad pose was the latest, are not decisions.
+    assert compare([seen((1, 1), 1)], [seen((1, 1), 2, block_px=1726)]) == [
         "vision/observation: 1 recorded, 1 live, 0 differ: same"
     ]
     lines = compare([seen((1, 1), 1)], [seen((2, 1), 1)])
