@@ -1,8 +1,8 @@
 """A 10x10 build of 20 blocks across three hosts while a seeded schedule SIGKILLs a random actor
 every few seconds, each at least once (all but the sim, which stands for the physical world), and
-cuts the planner's host off the network for 10 s. The same build undisturbed, in the same test,
-gives the baseline. At the end the sim's ground truth must equal the final plan, the build's
-result must agree with it, and the recording's parts must hold every plan and every command."""
+cuts the planner's host off the network for 10 s. At the end the sim's ground truth must equal
+the final plan, the build's result must agree with it, and the recording's parts must hold every
+plan and every command. (An undisturbed build across three hosts is test_multihost's.)"""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def chaos_file(hosts: Hosts, folder: Path, site: str) -> Path:
     return path
 
 
-def run_system(hosts: Hosts, tmp_path: Path, site: str, chaos: bool) -> dict:
+def run_storm(hosts: Hosts, tmp_path: Path, site: str) -> dict:
     folder = tmp_path / site
     folder.mkdir()
     file = chaos_file(hosts, folder, site)
@@ -60,22 +60,21 @@ def run_system(hosts: Hosts, tmp_path: Path, site: str, chaos: bool) -> dict:
     build = hosts.start("laptop", f"{site}-build", "build", REQUEST, *args)
     start = time.monotonic()
     kills: list[str] = []
-    if chaos:
-        rng = random.Random(SEED)
-        order = rng.sample(VICTIMS, len(VICTIMS))
-        time.sleep(8)
-        for i, victim in enumerate(order):
-            if build.poll() is not None:
-                break
-            pid = actor_pid(victim, site)
-            if pid is not None:
-                os.kill(pid, signal.SIGKILL)
-                kills.append(victim)
-            if i == 2:
-                hosts.cut("laptop")
-                time.sleep(10)
-                hosts.mend("laptop")
-            time.sleep(rng.uniform(4, 7))
+    rng = random.Random(SEED)
+    order = rng.sample(VICTIMS, len(VICTIMS))
+    time.sleep(8)
+    for i, victim in enumerate(order):
+        if build.poll() is not None:
+            break
+        pid = actor_pid(victim, site)
+        if pid is not None:
+            os.kill(pid, signal.SIGKILL)
+            kills.append(victim)
+        if i == 2:
+            hosts.cut("laptop")
+            time.sleep(10)
+            hosts.mend("laptop")
+        time.sleep(rng.uniform(4, 7))
     build.wait(700)
     elapsed = time.monotonic() - start
     output = (hosts.log_dir / f"{site}-build.log").read_text()
@@ -124,14 +123,10 @@ def final_cells(output: str) -> list[list[int]]:
 def test_a_build_survives_kills_and_a_cut_link(tmp_path):
     needs_netns()
     with Hosts(HOSTS, tmp_path / "logs") as hosts:
-        calm = run_system(hosts, tmp_path, "calm" + hosts.tag, chaos=False)
-        assert calm["code"] == 0, calm["output"]
-        storm = run_system(hosts, tmp_path, "storm" + hosts.tag, chaos=True)
+        storm = run_storm(hosts, tmp_path, "storm" + hosts.tag)
     report = {
         "kills": storm["kills"],
-        "undisturbed_s": round(calm["elapsed_s"], 1),
-        "disturbed_s": round(storm["elapsed_s"], 1),
-        "ratio": round(storm["elapsed_s"] / calm["elapsed_s"], 2),
+        "took_s": round(storm["elapsed_s"], 1),
         "actions_sent_again": storm["retries"],
     }
     (tmp_path / "chaos.json").write_text(json.dumps(report))

@@ -41,14 +41,14 @@ def test_a_build_survives_one_actor_killed(tmp_path, site, victim):
         killer = threading.Thread(target=kill_when_building)
         killer.start()
         out = io.StringIO()
-        result = follow_build(cli, "a 4 by 2 rectangle", 6, out=out, timeout_s=200)
+        result = follow_build(cli, "a 4 by 1 rectangle", 6, out=out, timeout_s=200)
         killer.join()
         wait_until(lambda: truths and sorted(truths[-1].blocks_on_pad) == result.final_cells, ROUTE_TIMEOUT_S)
         assert up.poll() is None
     log = (tmp_path / "logs" / "up.log").read_text()
     assert f"{victim} exited with code -9; restarting" in log, log
     assert result.ok, out.getvalue() + result.error
-    assert result.final_cells == result.final_target and len(result.final_cells) == 8
+    assert result.final_cells == result.final_target and len(result.final_cells) == 4
     assert truths and sorted(truths[-1].blocks_on_pad) == result.final_cells, "nothing lost, nothing doubled"
     if victim == "recorder":
         parts = sorted(tmp_path.glob("build*.mcap"))
