@@ -247,12 +247,15 @@ def _comparable(msg: m.Message) -> dict[str, Any]:
     return {k: v for k, v in msgspec.structs.asdict(msg).items() if not k.endswith(_VOLATILE)}
 
 
+_UNJUDGED = frozenset((*keys.LOGS.values(), *keys.TRACES.values()))
+"""Kept topics that --compare leaves out: logs and query traces."""
+
+
 def _compared(key: str) -> bool:
     """Whether --compare compares what is published on this key: what its publisher keeps, but
     not logs and query traces."""
     topic = keys.topic_of(key)
-    unjudged = (*keys.LOGS.values(), *keys.TRACES.values())
-    return topic is not None and topic.keep == keys.KEEP and topic not in unjudged
+    return topic is not None and topic.keep == keys.KEEP and topic not in _UNJUDGED
 
 
 def compare(recorded: list[Item], live: list[Item]) -> list[str]:
