@@ -65,6 +65,7 @@ FLIGHT_BLOCKS = 5
 """Blocks placed per take-off. The supply's 15 slots and the battery's 7 minutes both last."""
 JPEG_QUALITY = 90
 AT_REST_M_S = 0.001
+KNOCKED_M = 0.002
 """A block counts as at rest once its centre moves slower than this."""
 
 
@@ -218,6 +219,8 @@ class Tally:
     failed: Counter[str] = field(default_factory=Counter)
     """Actions it reported failed, by the first words of the error."""
     misplaced: int = 0
+    knocked: int = 0
+    """Placed actions that moved a block already on the pad by more than KNOCKED_M."""
     cycles_s: list[float] = field(default_factory=list)
     """Sim seconds of each placement that began in the air (take-offs left out)."""
     errors_mm: list[float] = field(default_factory=list)
@@ -300,6 +303,7 @@ def _place_one(world: World, drone: Drone, cell: m.Cell, build: str, tally: Tall
     layout = world.layout
     x, y = layout.cell_centre_m(cell)
     waiting = {b.body for b in world.blocks if b.slot is not None}
+    resting = {b.body: world.position(b) for b in world.blocks if b.on_magnet and b.held_by is None}
     in_air = world.drones[0].vehicle.flying
     before = world.t_s
     result = drone.place(m.DroneTarget(build_id=build, action_id=tally.tried, drop_m=(x, y, 0.0)))
@@ -312,6 +316,11 @@ def _place_one(world: World, drone: Drone, cell: m.Cell, build: str, tally: Tall
     tally.placed += 1
     tally.errors_mm.append(1000 * float(np.hypot(landed[0] - x, landed[1] - y)))
     tally.misplaced += layout.cell_at(*landed) != cell
+    tally.knocked += any(
+        np.linalg.norm(world.position(b) - resting[b.body]) > KNOCKED_M
+        for b in world.blocks
+        if b.body in resting
+    )
     return True
 
 
@@ -376,7 +385,7 @@ def _print_tally(tally: Tally, wall_s: float) -> None:
     misplaced = f"{tally.misplaced}/{tally.placed}"
     print(
         f"{tally.preset:7} {tally.tried:5} {tally.failed.total():6}  {misplaced:>9} {tally.rate:6.1%}"
-        f"  {cycle:7.1f}  {p50:6.1f} {p90:6.1f}  {wall_s:6.0f}"
+        f"  {tally.knocked:7}  {cycle:7.1f}  {p50:6.1f} {p90:6.1f}  {wall_s:6.0f}"
     )
     for why, n in tally.failed.items():
         print(f"        {n} failed: {why} ...")
@@ -422,7 +431,7 @@ def main() -> None:
     print(
         f"\n{args.profile} profile, seed {args.seed}, {args.cells} cells, "
         f"{FLIGHT_BLOCKS} blocks per take-off{', perfect estimate' if args.perfect_estimate else ''}\n"
-        "preset   tried failed  misplaced   rate  cycle s  error mm p50/p90  wall s"
+        "preset   tried failed  misplaced   rate  knocked  cycle s  error mm p50/p90  wall s"
     )
     jobs = [
         (preset, args.placements, args.profile, args.seed, args.cells, args.perfect_estimate)

@@ -77,6 +77,11 @@ STIRRED_M_S = 1e-4
 """A block at rest moving faster than this has been knocked, and its magnet holds it again."""
 PULL_REACH_M = 0.012
 """Beyond this a magnet's pull (under 0.4% of its pull at contact) is left out."""
+SEATED_M = 0.0015
+"""A block at rest whose magnet is this close to the one under it (its cell's on the pad, or the
+top of the block it sits on) is seated: the two magnets hold it where it sits."""
+AT_REST_M_S = 0.002
+""""At rest", for seating: pybullet's contacts leave a settled block trembling below this."""
 
 MagnetKind = Literal["passive", "switchable"]
 
@@ -174,6 +179,23 @@ class Block:
     """Sim time it was let go."""
     caught_yaw: float = 0.0
     """Its heading when the magnet caught it, which the string's twist holds it to."""
+    hold: Hold | None = None
+    """The magnets that hold it seated, once it is."""
+
+
+@dataclass(frozen=True)
+class Hold:
+    """A seated block's magnet held to the one under it: a pybullet point-to-point constraint
+    whose force is capped at the magnets' pull for how far apart they have been pushed, so that
+    a knock stronger than that moves the block, and one that parts them by more than the pull's
+    reach frees it."""
+
+    constraint: int
+    under: int
+    """The body of the block it sits on, or -1 for the pad."""
+    at: tuple[float, float, float]
+    """Where its magnet sat when it was seated: in the world for the pad, else in the frame of
+    the block under it."""
 
 
 @dataclass
@@ -413,6 +435,8 @@ class World:
             drone.vehicle.step(dt, self._string(drone))
             self._swap_flat_battery(drone)
         pulls = self._pull_magnets() if self.layout.surface == "humps" else {}
+        if self.layout.surface == "humps":
+            self._hold_seated()
         p.stepSimulation(physicsClientId=self.client)
         self.t_s += dt
         for block in self.blocks:
@@ -474,9 +498,83 @@ class World:
             strongest[block.body] = best
         return strongest
 
-    def _stirred(self, block: Block) -> bool:
+    def _hold_seated(self) -> None:
+        """The magnets of a seated block hold it with up to their pull at contact, twelve times
+        its weight, as the paper's do: a neighbour lowered against it, or a block landing on its
+        edge, does not tip it over as easily as its weight alone would let it. (A pull applied as
+        a force is capped at APPLIED_PULL_MAX_N; a constraint holds a block that is already
+        seated without that force's kick.) A knock that parts the magnets by more than their
+        reach frees the block, and the pull seats it again if it comes to rest on a hump."""
+        layout, c = self.layout, self.client
+        magnet_at = -layout.block_m / 2 + hollow_depth_m(layout)
+        for block in self.blocks:
+            free = block.held_by is not None or not block.on_magnet or block.slot is not None
+            if free and block.hold is None:
+                continue
+            magnet = self._point_on(block, magnet_at)
+            if block.hold is not None:
+                apart = float(np.linalg.norm(magnet - self._hold_point(block.hold)))
+                if free or apart > layout.magnet_reach_m:
+                    p.removeConstraint(block.hold.constraint, physicsClientId=c)
+                    block.hold = None
+                else:
+                    p.changeConstraint(
+                        block.hold.constraint, maxForce=magnet_pull_n(layout, apart), physicsClientId=c
+                    )
+                continue
+            if self._speed(block) > AT_REST_M_S:
+                continue
+            under = self._magnet_under(block, magnet)
+            if under is not None:
+                block.hold = self._seat(block, magnet, under)
+
+    def _magnet_under(self, block: Block, magnet: np.ndarray) -> int | None:
+        """What a block's magnet is seated on, within SEATED_M: a block's top magnet (its body),
+        the pad's magnet of its cell (-1), or nothing (None)."""
+        layout, half = self.layout, self.layout.block_m / 2
+        for other in self.blocks:
+            top = half + layout.hump_height_m
+            if (
+                other is not block
+                and other.on_magnet
+                and other.held_by is None
+                and np.linalg.norm(magnet - self._point_on(other, top)) < SEATED_M
+            ):
+                return other.body
+        cell = layout.cell_at(*self.pad_pose.to_pad(magnet[0], magnet[1]))
+        if cell is None:
+            return None
+        pad_magnet = np.array([*self.pad_pose.to_world(*layout.cell_centre_m(cell)), layout.hump_height_m])
+        return -1 if np.linalg.norm(magnet - pad_magnet) < SEATED_M else None
+
+    def _seat(self, block: Block, magnet: np.ndarray, under: int) -> Hold:
+        c = self.client
+        position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=c)
+        to_block = p.invertTransform(position, orientation)
+        mine = p.multiplyTransforms(*to_block, magnet.tolist(), [0, 0, 0, 1])[0]
+        at = tuple(float(v) for v in magnet)
+        if under >= 0:
+            below = p.invertTransform(*p.getBasePositionAndOrientation(under, physicsClientId=c))
+            at = tuple(float(v) for v in p.multiplyTransforms(*below, magnet.tolist(), [0, 0, 0, 1])[0])
+        constraint = p.createConstraint(
+            block.body, -1, under, -1, p.JOINT_POINT2POINT, [0, 0, 0], mine, at, physicsClientId=c
+        )
+        p.changeConstraint(constraint, maxForce=self.layout.magnet_pull_n, physicsClientId=c)
+        return Hold(constraint, under, at)  # type: ignore[arg-type]
+
+    def _hold_point(self, hold: Hold) -> np.ndarray:
+        """Where a hold keeps a block's magnet, in the world."""
+        if hold.under < 0:
+            return np.asarray(hold.at)
+        pose = p.getBasePositionAndOrientation(hold.under, physicsClientId=self.client)
+        return np.asarray(p.multiplyTransforms(*pose, hold.at, [0, 0, 0, 1])[0])
+
+    def _speed(self, block: Block) -> float:
         velocity, _ = p.getBaseVelocity(block.body, physicsClientId=self.client)
-        return bool(velocity[0] ** 2 + velocity[1] ** 2 + velocity[2] ** 2 > STIRRED_M_S**2)
+        return float(np.linalg.norm(velocity))
+
+    def _stirred(self, block: Block) -> bool:
+        return self._speed(block) > STIRRED_M_S
 
     def _point_on(self, block: Block, height_m: float) -> np.ndarray:
         """A point on a block's vertical axis, height_m above its centre, in the world."""

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pybullet as p
 import pytest
 
 from llmdrone.actors.coordsync import cell_to_world
@@ -19,7 +20,7 @@ from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer
-from llmdrone.sim.world import Faults, World
+from llmdrone.sim.world import PHYSICS_HZ, Faults, World
 from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
@@ -301,6 +302,36 @@ def test_on_the_papers_pad_a_block_set_a_few_millimetres_off_slides_into_its_cel
             else:
                 assert off < settles_within_m, f"level {truth.level} rests {1000 * off:.1f} mm off"
                 assert abs(truth.position_m[2] - z * layout.block_m) < 3e-4
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize(("push_n", "held"), [(0.15, True), (1.5, False)])
+def test_a_seated_blocks_magnets_hold_it_against_a_push_weaker_than_their_pull(push_n, held):
+    """A 5 g block alone tips over at a push of about 0.025 N on its top; the paper's magnets
+    (0.6 N at contact) hold a seated one against a neighbour lowered against it. A push stronger
+    than their pull still knocks it, and frees it."""
+    from llmdrone.sim.scenes import set_down
+
+    layout = PadLayout(cells=6)
+    world = World(layout)
+    try:
+        x, y = layout.cell_centre_m((2, 2))
+        set_down(world, x, y)
+        block = next(b for b in world.blocks if b.slot is None)
+        assert block.hold is not None, "a block at rest on its hump is seated"
+        top = [x, y, layout.block_m]
+        for _ in range(round(0.2 * PHYSICS_HZ)):
+            p.applyExternalForce(
+                block.body, -1, [push_n, 0, 0], top, p.WORLD_FRAME, physicsClientId=world.client
+            )
+            world.step()
+        for _ in range(round(0.5 * PHYSICS_HZ)):
+            world.step()
+        truth = world.truth()[world.blocks.index(block)]
+        moved = float(np.hypot(truth.position_m[0] - x, truth.position_m[1] - y))
+        upright = abs(truth.orientation_xyzw[0]) + abs(truth.orientation_xyzw[1]) < 0.02
+        assert (moved < 0.001 and upright) == held, f"moved {1000 * moved:.1f} mm, upright: {upright}"
     finally:
         world.close()
 
