@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -22,6 +23,8 @@ class ActorEntry:
     """Takes the pad's size as --grid; `up` passes its own."""
     in_sim_deployment: bool
     """Started by `up` and `demo` on one host by default."""
+    instances: bool = False
+    """May run more than once on a site, each copy under a name of its own (`camera-oblique`)."""
 
 
 REGISTRY: tuple[ActorEntry, ...] = (
@@ -38,6 +41,7 @@ REGISTRY: tuple[ActorEntry, ...] = (
         "publishes frames from an OpenCV device, a stream URL or a video file, with its calibration",
         takes_grid=False,
         in_sim_deployment=False,
+        instances=True,
     ),
     ActorEntry(
         "vision",
@@ -88,8 +92,46 @@ SIM_DEPLOYMENT = tuple(entry.name for entry in REGISTRY if entry.in_sim_deployme
 DEFAULT_GRID = 10
 
 
+INSTANCE = re.compile(r"[a-z0-9_]{1,32}")
+"""An instance's own part of its name: it becomes part of a key expression, a file name and a
+certificate's role, so it is kept plain."""
+
+
+class ActorNameError(ValueError):
+    pass
+
+
+def kind_of(name: str) -> str:
+    """The registry's actor that a running actor's name is of: `camera-oblique` is a camera."""
+    return name.split("-", 1)[0]
+
+
+def instance_of(name: str) -> str:
+    """The instance part of a running actor's name: `oblique` of `camera-oblique`; "" for none."""
+    return name.partition("-")[2]
+
+
+def check_name(name: str) -> ActorEntry:
+    """The registry entry of a running actor's name (`vision`, or `camera-oblique` for an actor
+    that may run more than once), or an error that says what is wrong with it."""
+    kind, instance = kind_of(name), instance_of(name)
+    if kind not in ACTORS:
+        raise ActorNameError(f"unknown actor {name!r}; known: {', '.join(NAMES)}")
+    entry = ACTORS[kind]
+    if "-" in name and not entry.instances:
+        many = ", ".join(e.name for e in REGISTRY if e.instances)
+        raise ActorNameError(
+            f"{name!r}: only {many} may run more than once on a site, so {kind} has no instances"
+        )
+    if "-" in name and not INSTANCE.fullmatch(instance):
+        raise ActorNameError(
+            f"{name!r}: an instance's name after {kind}- is 1 to 32 of a-z, 0-9 and _, not {instance!r}"
+        )
+    return entry
+
+
 def load(name: str) -> ModuleType:
-    return importlib.import_module(ACTORS[name].module)
+    return importlib.import_module(ACTORS[kind_of(name)].module)
 
 
 def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GRID) -> None:

@@ -31,6 +31,7 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 import zenoh.ext
 
+from llmdrone.actors import registry
 from llmdrone.actors.health import Health
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
@@ -240,7 +241,8 @@ class Actor:
         self._keys: dict[int, tuple[keys.Topic, str]] = {}
         """Each topic's key on this site, by the topic's id: a frozen dataclass hashes slowly."""
         self._publish_lock = threading.Lock()
-        self._log_topic = keys.LOGS.get(name)
+        self._log_topic = keys.own(keys.LOGS, name)
+        self._trace_topic = keys.own(keys.TRACES, name)
         self._health = Health(name)
         self._alive: Counter[str] = Counter()
         """Tokens seen per actor: a restarted actor's new token can arrive before the old one's end."""
@@ -251,11 +253,12 @@ class Actor:
         # a recorder that starts at the same moment then finds the cache, and the first plan of a
         # build, seconds later, is in it, instead of racing the cache's own declaration.
         for topic in keys.TOPICS:
-            if topic.keep and topic.actor == name:
+            if topic.keep and topic.actor == registry.kind_of(name):
                 key = topic.key(site)
                 self._publishers[key] = self._declare_publisher(key, topic.keep)
-        if name in keys.HEALTH:
-            self.serve(keys.HEALTH[name], self._health.answer, trace=False)
+        health = keys.own(keys.HEALTH, name)
+        if health is not None:
+            self.serve(health, self._health.answer, trace=False)
         self._token = self.session.liveliness().declare_token(keys.liveliness(name, site))
 
     # --- publish and subscribe ---------------------------------------------------------------------
@@ -409,7 +412,7 @@ class Actor:
 
     def _trace(self, key: str, request: m.Message, reply: m.Message | None, error: str, start: float) -> None:
         """Mirror an answered query on the bus, so that a recording holds every command."""
-        trace = keys.TRACES.get(self.name)
+        trace = self._trace_topic
         if trace is None or self.session.is_closed():
             return
         record = m.QueryRecord(
@@ -494,6 +497,10 @@ class Actor:
     def alive(self, actor: str) -> bool:
         """Whether an actor of this site holds its liveliness token now."""
         return self._alive[actor] > 0
+
+    def alive_actors(self) -> list[str]:
+        """Every actor of this site that holds its liveliness token now, by name."""
+        return sorted(name for name, tokens in self._alive.items() if tokens > 0)
 
     def wait_for(self, actors: Sequence[str], timeout_s: float) -> list[str]:
         """Wait until the given actors are alive; return those still missing at the deadline."""

@@ -131,7 +131,13 @@ def usage_error(message: str) -> NoReturn:
 
 def cmd_actor(args: argparse.Namespace) -> int:
     # An open Zenoh session keeps the process alive, so it is closed however the actor ends.
-    with _open_actor(args.actor, args) as actor:
+    name = f"{args.actor}-{args.instance}" if getattr(args, "instance", None) else args.actor
+    try:
+        registry.check_name(name)
+    except registry.ActorNameError as exc:
+        usage_error(f"actor: {exc}")
+    # An instance shows its kind's certificate: its role is the kind's.
+    with _open_actor(name, args, identity=args.actor) as actor:
         registry.load(args.actor).run(actor, args)
     return 0
 
@@ -532,6 +538,14 @@ def build_parser() -> argparse.ArgumentParser:
     for entry in registry.REGISTRY:
         one = actors.add_parser(entry.name, help=entry.help, description=entry.help.capitalize() + ".")
         registry.load(entry.name).add_arguments(one)
+        if entry.instances:
+            one.add_argument(
+                "--instance",
+                default=None,
+                metavar="NAME",
+                help=f"run as {entry.name}-NAME, one of several {entry.name} actors on the site: its "
+                "liveliness token, health, log and traces are under that name (a-z, 0-9, _)",
+            )
         _connection_arguments(one)
     actor.set_defaults(func=cmd_actor)
 

@@ -27,6 +27,7 @@ from llmdrone import security
 from llmdrone.actors import registry
 from llmdrone.errors import LlmDroneError
 from llmdrone.net import is_loopback
+from llmdrone.schemas import keys
 
 
 @dataclass
@@ -107,12 +108,24 @@ def load(path: Path) -> Deployment:
 def _check(d: Deployment, path: Path) -> None:
     if not d.hosts:
         raise DeploymentError(f"deployment {path} names no hosts")
+    placed: dict[str, str] = {}
     for name, host in d.hosts.items():
-        unknown = sorted(set(host.actors) - set(registry.NAMES))
-        if unknown:
+        for actor in host.actors:
+            try:
+                registry.check_name(actor)
+            except registry.ActorNameError as exc:
+                raise DeploymentError(f"deployment {path}: host {name}: {exc}") from None
+            if actor in placed:
+                raise DeploymentError(
+                    f"deployment {path}: {actor} is listed on {placed[actor]} and on {name}; an actor runs "
+                    f"once on a site (name several cameras camera-NAME, as camera-top and camera-side)"
+                )
+            placed[actor] = name
+        stray = sorted(set(host.options) - set(host.actors))
+        if stray:
             raise DeploymentError(
-                f"deployment {path}: host {name} lists unknown actor(s) {', '.join(unknown)}; "
-                f"known: {', '.join(registry.NAMES)}"
+                f"deployment {path}: host {name} has options for {', '.join(stray)}, which it does not run; "
+                f"its actors: {', '.join(host.actors) or 'none'}"
             )
         if not 0 < host.port < 65536:
             raise DeploymentError(f"deployment {path}: host {name} has port {host.port}, not 1 to 65535")
@@ -172,7 +185,7 @@ def write_configs(d: Deployment, host: str, folder: Path) -> dict[str, Path]:
     written = {}
     for name in host_of(d, host).actors:
         path = folder / f"{name}.json5"
-        path.write_text(json.dumps(session_config(d, host, name), indent=1))
+        path.write_text(json.dumps(session_config(d, host, registry.kind_of(name)), indent=1))
         written[name] = path
     return written
 
@@ -182,14 +195,42 @@ def host_specs(d: Deployment, host: str, configs: dict[str, Path], record_to: Pa
     h = host_of(d, host)
     specs = []
     for name in h.actors:
-        extra = ["--grid", str(d.grid)] if registry.ACTORS[name].takes_grid else []
+        kind = registry.kind_of(name)
+        extra = ["--grid", str(d.grid)] if registry.ACTORS[kind].takes_grid else []
+        if kind != name:
+            extra += ["--instance", registry.instance_of(name)]
         if name == "recorder":
             # A deployment is one site, and its access control answers history queries for that
             # site alone: a recorder of every site would get nothing back after a restart.
             extra += ["--output", str(record_to or default_recording()), "--this-site-only"]
+        if name == "view" and "--camera" not in h.options.get(name, []):
+            extra += [arg for camera in camera_names(d) for arg in ("--camera", camera)]
         options = ["--config", str(configs[name]), *extra, *h.options.get(name, [])]
         specs.append(ActorSpec(name, options, host))
     return specs
+
+
+def camera_names(d: Deployment) -> list[str]:
+    """The frames' names of every camera of a deployment: the sim's two, and each camera actor's
+    (its --name, or its instance's name), so that the live view shows them all."""
+    names = []
+    for host in d.hosts.values():
+        for actor in host.actors:
+            if actor == "sim":
+                names += [keys.DEFAULT_CAMERAS[0], keys.SIM_OBLIQUE_CAMERA]
+            elif registry.kind_of(actor) == "camera":
+                names.append(_option(host.options.get(actor, []), "--name") or keys.camera_name(actor))
+    return names
+
+
+def _option(options: list[str], flag: str) -> str:
+    """The value of one option in an actor's option list (`--name X` or `--name=X`), or ""."""
+    for i, arg in enumerate(options):
+        if arg == flag and i + 1 < len(options):
+            return options[i + 1]
+        if arg.startswith(f"{flag}="):
+            return arg.split("=", 1)[1]
+    return ""
 
 
 def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[ActorSpec]:

@@ -191,7 +191,10 @@ def access_control(site: str, routers: list[str]) -> dict[str, Any]:
     ]
     policies: list[dict[str, Any]] = [{"rules": ["deliver", "routers"], "subjects": ["routers"]}]
     for name in [*registry.NAMES, OPERATOR]:
-        own = [f"llmdrone/{site}/{name}/**", f"llmdrone/{site}/{name}/**/@adv/**"]
+        chunks = (
+            [name, f"{name}-$*"] if name in registry.ACTORS and registry.ACTORS[name].instances else [name]
+        )
+        own = [f"llmdrone/{site}/{chunk}/{rest}" for chunk in chunks for rest in ("**", "**/@adv/**")]
         own += [t.key(site) for t in keys.TOPICS if name in t.also_from]
         rules.append(
             _rule(f"{name}-own", ["put", "delete", "declare_queryable", "reply", "liveliness_token"], own)
@@ -214,11 +217,18 @@ def access_control(site: str, routers: list[str]) -> dict[str, Any]:
 def _asks(rules: list[dict[str, Any]], name: str, site: str) -> list[str]:
     """Add the rule that lets a role query the keys it may ask (Topic.askers), if any; return
     the names of the rules added."""
-    asks = [t.key(site) for t in keys.TOPICS if name in t.askers]
+    asks = [key for t in keys.TOPICS if name in t.askers for key in _instances(t, site)]
     if not asks:
         return []
     rules.append(_rule(f"{name}-asks", ["query"], asks))
     return [f"{name}-asks"]
+
+
+def _instances(topic: keys.Topic, site: str) -> list[str]:
+    """A topic's key, and for an actor's own health, those of its instances too."""
+    if topic in keys.HEALTH.values():
+        return keys.every_instance(topic, site)
+    return [topic.key(site)]
 
 
 def _rule(name: str, messages: list[str], key_exprs: list[str], flow: str = "ingress") -> dict[str, Any]:

@@ -22,6 +22,7 @@ import msgspec
 import zenoh
 
 from llmdrone import deployment, security
+from llmdrone.actors import registry
 from llmdrone.actors.runtime import call_on_signals
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
@@ -129,18 +130,19 @@ def look(actor: Actor, expected: list[Place], timeout_s: float) -> Status:
     """Ask every actor of the registry how it is, all at once, and see who holds a token."""
     request = codec.encode(m.HealthRequest())
     pending = {
-        name: actor.session.get(
-            topic.key(actor.site),
+        (name, key): actor.session.get(
+            key,
             payload=request,
             target=zenoh.QueryTarget.ALL,
-            consolidation=zenoh.ConsolidationMode.NONE,  # every instance of an actor answers
+            consolidation=zenoh.ConsolidationMode.NONE,  # every copy of an actor answers
             timeout=timeout_s,
         )
         for name, topic in keys.HEALTH.items()
+        for key in keys.every_instance(topic, actor.site)
     }
     up: list[m.ActorHealth] = []
     trouble: dict[str, str] = {}
-    for name, replies in pending.items():
+    for (name, _), replies in pending.items():
         for reply in replies:
             answer = _health(reply)
             if isinstance(answer, str):
@@ -149,10 +151,11 @@ def look(actor: Actor, expected: list[Place], timeout_s: float) -> Status:
                 up.append(answer)
     answered = {h.actor for h in up}
     waited = f"holds its liveliness token but did not answer within {timeout_s:g} s"
+    holders = [name for name in actor.alive_actors() if registry.kind_of(name) in keys.HEALTH]
     silent = [
-        Silent(name, trouble.get(name, waited))
-        for name in keys.HEALTH
-        if name not in answered and (name in trouble or actor.alive(name))
+        Silent(name, trouble.get(name) or trouble.get(registry.kind_of(name), waited))
+        for name in sorted({*trouble, *holders})
+        if name not in answered
     ]
     found = {(h.host, h.actor) for h in up}
     quiet = {s.actor for s in silent}

@@ -125,7 +125,7 @@ class Supervisor:
             "-m",
             "llmdrone",
             "actor",
-            spec.name,
+            registry.kind_of(spec.name),  # an instance's own name comes in its --instance
             *([] if "--config" in spec.args else ["--connect", self.connect]),
             "--site",
             self.site,
@@ -176,7 +176,7 @@ class Supervisor:
         # The drone first, so that it lands while the sim still flies its vehicle; the recorder
         # last, so that it writes down how everything else stopped.
         for first in ({"drone"}, set(registry.NAMES) - {"drone", "recorder"}, {"recorder"}):
-            self._terminate([c for c in children if c.spec.name in first])
+            self._terminate([c for c in children if registry.kind_of(c.spec.name) in first])
         self.children.clear()
         if self._router is not None:
             self._router.close()

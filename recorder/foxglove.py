@@ -94,7 +94,7 @@ class ViewChannel:
         return f"/{site}/" + self.name.format(camera=camera)
 
 
-LOG = ViewChannel("log", Log.get_schema(), tuple(keys.LOGS.values()))
+LOG = ViewChannel("log", Log.get_schema(), (keys.EVERY_LOG,))
 TF = ViewChannel("tf", FrameTransform.get_schema(), (keys.DRONE_STATE, keys.SIM_TRUTH, keys.VISION_PAD))
 PLAN = ViewChannel("scene/plan", SceneUpdate.get_schema(), (keys.PLANNER_PLAN,))
 OBSERVED = ViewChannel("scene/observed", SceneUpdate.get_schema(), (keys.VISION_OBSERVATION,))

@@ -50,6 +50,7 @@ that it drops the oldest."""
 FRAMES_QUEUE = 4
 STREAM_QUEUE = 200
 KEPT_QUEUE = 10_000
+VIEWED_CAMERAS = (*keys.DEFAULT_CAMERAS, keys.SIM_OBLIQUE_CAMERA)
 
 
 def tunnel_hint(port: int, host: str = "THIS_HOST") -> str:
@@ -77,7 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="NAME",
         help="a camera to show, by its frames' name (repeatable; default "
-        f"{' and '.join(keys.DEFAULT_CAMERAS)})",
+        f"{', '.join(VIEWED_CAMERAS)}: the sim's two and a camera actor's; `up --deployment` passes "
+        "every camera of the file)",
     )
     add_grid_argument(parser)
 
@@ -188,7 +190,7 @@ class LiveView(ServerListener):
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    live = LiveView(actor, pad_layout(args), args.camera or keys.DEFAULT_CAMERAS)
+    live = LiveView(actor, pad_layout(args), args.camera or VIEWED_CAMERAS)
     try:
         server = foxglove.start_server(
             name=f"llmdrone {actor.site}",

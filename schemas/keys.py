@@ -7,10 +7,10 @@ and the garbage test all agree on what a key carries.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
-from llmdrone.actors.registry import NAMES
+from llmdrone.actors.registry import ACTORS, NAMES, instance_of, kind_of
 
 from . import messages as m
 
@@ -49,6 +49,16 @@ CAMERA_FRAME = Topic("camera", "frame", m.Frame, also_from=("sim",))
 DEFAULT_CAMERAS = ("sim", "camera")
 """Frames' camera names: the sim's overhead camera, and the camera actor's default --name. Every
 camera publishes on CAMERA_FRAME and CAMERA_INFO; the name in each message tells them apart."""
+SIM_OBLIQUE_CAMERA = "oblique"
+"""The frames' name of the sim's second, oblique camera (`sim --oblique`)."""
+
+
+def camera_name(actor: str) -> str:
+    """The frames' name a camera actor gives without --name: its instance's (camera-side gives
+    side), or camera."""
+    return instance_of(actor) or DEFAULT_CAMERAS[1]
+
+
 CAMERA_INFO = Topic("camera", "info", m.CameraInfo, also_from=("sim",))
 PLANNER_BUILD = Topic("planner", "build", m.DesignRequest, "query", m.BuildAccepted, askers=("operator",))
 PLANNER_PLAN = Topic("planner", "plan", m.Plan, keep=KEEP)
@@ -78,6 +88,23 @@ HEALTH = {
     for actor in NAMES
 }
 """Every actor answers ``<actor>/health`` with how it is (`llmdrone status`); not traced."""
+EVERY_LOG = Topic("*", "log", m.LogMessage)
+"""Every running actor's log, instances' too: to subscribe to, never to publish on."""
+
+
+def own(topics: dict[str, Topic], actor: str) -> Topic | None:
+    """A running actor's own topic of LOGS, TRACES or HEALTH: under its name, which for an
+    instance (camera-oblique) is not its kind's; None for a name not of the registry."""
+    topic = topics.get(kind_of(actor))
+    return topic if topic is None or topic.actor == actor else replace(topic, actor=actor)
+
+
+def every_instance(topic: Topic, site: str) -> list[str]:
+    """The keys of one of LOGS, TRACES or HEALTH for the actor it is of and, when that actor
+    may run more than once, for each of its instances."""
+    many = ACTORS[topic.actor].instances
+    return [topic.key(site), *([f"{ROOT}/{site}/{topic.actor}-$*/{topic.name}"] if many else [])]
+
 
 TOPICS: tuple[Topic, ...] = (
     CAMERA_FRAME,
@@ -124,12 +151,13 @@ def split(key: str) -> tuple[str, str, str] | None:
 
 
 def topic_of(key: str) -> Topic | None:
-    """The declared topic a concrete key belongs to, whatever its site."""
+    """The declared topic a concrete key belongs to, whatever its site; an instance's own
+    (camera-oblique/log) belongs to its kind's."""
     parsed = split(key)
     if parsed is None:
         return None
     _, actor, name = parsed
-    return _BY_ACTOR_AND_NAME.get((actor, name))
+    return _BY_ACTOR_AND_NAME.get((kind_of(actor), name))
 
 
 _BY_ACTOR_AND_NAME = {(t.actor, t.name): t for t in TOPICS}

@@ -22,7 +22,6 @@ from llmdrone.sim.render import Box, Renderer, RenderOptions
 from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, PadPlacement, World, magnet_params
 
 CAMERA_NAME = "sim"
-OBLIQUE_NAME = "oblique"
 TRUTH_HZ = 5.0
 BLOCK_RGB = (217, 31, 26)
 DRONE_RGB = (38, 38, 46)
@@ -71,7 +70,7 @@ class Sim:
         if getattr(args, "oblique", None):
             azimuth, elevation = args.oblique
             oblique = SimCamera.oblique(layout, azimuth, elevation, args.width, args.height)
-            cameras.append((OBLIQUE_NAME, oblique, args.oblique_fps))
+            cameras.append((keys.SIM_OBLIQUE_CAMERA, oblique, args.oblique_fps))
         self.views = [
             View(name, camera, Renderer(layout, camera, options, pad_pose=pad_pose), fps)
             for name, camera, fps in cameras

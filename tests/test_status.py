@@ -17,8 +17,11 @@ from importlib import metadata
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from llmdrone import deployment
+from llmdrone.actors.runtime import Actor
+from llmdrone.recorder.mcapfile import summary
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.status import Place, Silent, Status, duration, judge, table
@@ -138,9 +141,16 @@ def test_an_actor_says_how_it_is_and_the_question_is_not_traced(router, site, mo
 # --- the command against running deployments ------------------------------------------------------
 
 
-def deployment_file(folder: Path, site: str, hosts: dict[str, list[str]], security: str = "open") -> Path:
-    """A deployment of hosts on loopback, each with its router on a port of its own. The drone
-    flies a Crazyflie that nobody simulates, so it says so: its last warning."""
+def deployment_file(
+    folder: Path,
+    site: str,
+    hosts: dict[str, list[str]],
+    security: str = "open",
+    options: dict[str, list[str]] | None = None,
+) -> Path:
+    """A deployment of hosts on loopback, each with its router on a port of its own, and the
+    actors' options given. The drone flies a Crazyflie that nobody simulates, so it says so: its
+    last warning."""
     lines = [f'site = "{site}"', f'security = "{security}"']
     for name, actors in hosts.items():
         port = free_endpoint().rsplit(":", 1)[1]
@@ -150,7 +160,11 @@ def deployment_file(folder: Path, site: str, hosts: dict[str, list[str]], securi
             f"port = {port}",
             f"actors = {json.dumps(actors)}",
         ]
-        lines.append(f'options = {{ drone = ["--uri", "udp://127.0.0.1:{free_udp_port()}"] }}')
+        given = {a: o for a, o in (options or {}).items() if a in actors}
+        if "drone" in actors:
+            given["drone"] = ["--uri", f"udp://127.0.0.1:{free_udp_port()}"]
+        if given:
+            lines.append(f"options = {{ {', '.join(f'{a} = {json.dumps(o)}' for a, o in given.items())} }}")
     path = folder / "site.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -277,3 +291,41 @@ def test_status_with_nothing_to_see_says_where_it_looked(router):
     unreachable = free_endpoint()
     cut = llmdrone("status", "--connect", unreachable, "--timeout", "1", timeout=60)
     assert cut.returncode == 2 and f"cannot reach {unreachable}" in cut.stderr, cut.stderr
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_a_deployment_runs_several_cameras_each_under_its_own_name(tmp_path, site):
+    """Two cameras of one file, over TLS with access control: each is up under its own name (its
+    token and its health answer are under it, which the access control must let it declare),
+    names its frames after itself, and the recording holds both."""
+    from tests.test_camera import write_video
+
+    video = tmp_path / "clip.avi"
+    write_video(video)
+    stream = ["--source", str(video), "--loop", "--fps", "5"]
+    actors = ["camera-top", "camera-side", "recorder"]
+    file = deployment_file(
+        tmp_path, site, {"this": actors}, "tls", {"camera-top": stream, "camera-side": stream}
+    )
+    certs = llmdrone("deploy", "certs", "--deployment", str(file), timeout=60)
+    assert certs.returncode == 0, certs.stderr
+    d = deployment.load(file)
+    recording = tmp_path / "build.mcap"
+    up = ("--deployment", str(file), "--host", "this", "--record", str(recording))
+    with llmdrone_up(d.endpoint("this"), site, tmp_path / "logs", *up):
+        ready = wait_for_status(file)
+        assert {"camera-top", "camera-side"} <= {h["actor"] for h in ready["up"]}, ready
+        config = zenoh.Config.from_json5(json.dumps(deployment.session_config(d, "this", "viewer")))
+        with Actor("viewer", config, site) as viewer:
+            frames: queue.Queue[m.Frame] = queue.Queue()
+            viewer.subscribe(keys.CAMERA_FRAME, frames.put)
+            named: set[str] = set()
+            deadline = time.monotonic() + 60
+            while named != {"top", "side"} and time.monotonic() < deadline:
+                named.add(frames.get(timeout=max(deadline - time.monotonic(), 0.1)).camera)
+            assert named == {"top", "side"}
+    recorded = summary(recording)
+    assert (
+        recorded.get(f"/{site}/camera/top/image", 0) > 0 and recorded.get(f"/{site}/camera/side/image", 0) > 0
+    )

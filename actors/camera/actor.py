@@ -58,7 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fps", type=_positive("fps"), default=10.0, help="frames per second to publish (default 10)"
     )
-    parser.add_argument("--name", default="camera", help="camera name put in every frame")
+    parser.add_argument(
+        "--name",
+        default=None,
+        help="camera name put in every frame (default: the instance's name with --instance, else camera)",
+    )
     parser.add_argument("--loop", action="store_true", help="restart a video file at its end")
     parser.add_argument(
         "--jpeg-quality", type=_quality, default=90, metavar="1-100", help="JPEG quality (default 90)"
@@ -234,6 +238,7 @@ class Streamer:
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
     actor.stop_on_signals()
+    args.name = args.name or keys.camera_name(actor.name)
     calibration = None
     if args.calibration is not None:
         try:
