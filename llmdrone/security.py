@@ -191,9 +191,7 @@ def access_control(site: str, routers: list[str]) -> dict[str, Any]:
     ]
     policies: list[dict[str, Any]] = [{"rules": ["deliver", "routers"], "subjects": ["routers"]}]
     for name in [*registry.NAMES, OPERATOR]:
-        chunks = (
-            [name, f"{name}-$*"] if name in registry.ACTORS and registry.ACTORS[name].instances else [name]
-        )
+        chunks = keys.name_chunks(name)
         own = [f"llmdrone/{site}/{chunk}/{rest}" for chunk in chunks for rest in ("**", "**/@adv/**")]
         own += [t.key(site) for t in keys.TOPICS if name in t.also_from]
         rules.append(

@@ -153,7 +153,7 @@ def look(actor: Actor, expected: list[Place], timeout_s: float) -> Status:
     waited = f"holds its liveliness token but did not answer within {timeout_s:g} s"
     holders = [name for name in actor.alive_actors() if registry.kind_of(name) in keys.HEALTH]
     silent = [
-        Silent(name, trouble.get(name) or trouble.get(registry.kind_of(name), waited))
+        Silent(name, trouble.get(registry.kind_of(name), waited))
         for name in sorted({*trouble, *holders})
         if name not in answered
     ]

@@ -99,11 +99,16 @@ def own(topics: dict[str, Topic], actor: str) -> Topic | None:
     return topic if topic is None or topic.actor == actor else replace(topic, actor=actor)
 
 
+def name_chunks(actor: str) -> list[str]:
+    """The key chunks an actor of the registry runs under: its name and, when it may run more
+    than once, the wildcard of its instances' names."""
+    return [actor, f"{actor}-$*"] if actor in ACTORS and ACTORS[actor].instances else [actor]
+
+
 def every_instance(topic: Topic, site: str) -> list[str]:
     """The keys of one of LOGS, TRACES or HEALTH for the actor it is of and, when that actor
     may run more than once, for each of its instances."""
-    many = ACTORS[topic.actor].instances
-    return [topic.key(site), *([f"{ROOT}/{site}/{topic.actor}-$*/{topic.name}"] if many else [])]
+    return [f"{ROOT}/{site}/{chunk}/{topic.name}" for chunk in name_chunks(topic.actor)]
 
 
 TOPICS: tuple[Topic, ...] = (

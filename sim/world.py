@@ -531,9 +531,9 @@ class World:
     def _magnet_under(self, block: Block, magnet: np.ndarray) -> int | None:
         """What a block's magnet is seated on, within SEATED_M: a block's top magnet (its body),
         the pad's magnet of its cell (-1), or nothing (None)."""
-        layout, half = self.layout, self.layout.block_m / 2
+        layout = self.layout
+        top = layout.block_m / 2 + layout.hump_height_m
         for other in self.blocks:
-            top = half + layout.hump_height_m
             if (
                 other is not block
                 and other.on_magnet
