@@ -236,7 +236,9 @@ def play(actor: Actor, items: Sequence[Item], options: Options, controls: Contro
             if isinstance(item, Command):
                 threading.Thread(target=_send, args=(actor, item), daemon=True).start()
             else:
-                actor.publish_bytes(item.key, codec.encode(item.msg))
+                # As its recorded publisher did: what it kept is never dropped on a full queue.
+                topic = keys.topic_of(item.key)
+                actor.publish_bytes(item.key, codec.encode(item.msg), keep=topic.keep if topic else 0)
             published += 1
         if not options.loop:
             break

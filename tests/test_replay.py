@@ -357,3 +357,23 @@ def test_pause_and_step(router, site, delays):
         worker.join(ROUTE_TIMEOUT_S)
         assert not worker.is_alive()
         assert wait_until(lambda: len(got) == 3, ROUTE_TIMEOUT_S), "resumed, it plays the rest"
+
+
+@pytest.mark.timeout(120)
+def test_replay_at_full_speed_loses_nothing_a_publisher_keeps(recorded, router):
+    """Played with no spacing at all, the frames come in a burst that fills the send queue: the
+    frames may be dropped, as their publishers drop them, but what the recording's publishers
+    keep (plans, progress, observations, events) must all arrive, as it did on the wire."""
+    path, wire, _ = recorded
+    seen: list[tuple[str, bytes]] = []
+    recorded_site = next(k for k, _ in wire).split("/")[1]
+    with actor("cli", router, recorded_site) as listener:
+        listener.subscribe_raw(f"llmdrone/{recorded_site}/**", seen.append, queue_size=100_000)
+        wait_routed(router, keys.PLANNER_PLAN.key(recorded_site))
+        done = llmdrone("replay", str(path), "--rate", "100000", "--connect", router)
+        assert done.returncode == 0, done.stderr
+        wait_until(lambda: all(len(by_key(seen, t)) >= len(by_key(wire, t)) for t in BUILD_TOPICS), 10)
+    for topic in BUILD_TOPICS:
+        assert by_key(seen, topic) == by_key(wire, topic), (
+            f"{topic}: {len(by_key(seen, topic))} of {len(by_key(wire, topic))} arrived"
+        )
