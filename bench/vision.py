@@ -45,12 +45,14 @@ from llmdrone.actors.vision.state import (
     PAPER_DISTANCE_CELLS,
     STACK_SMALL_FRACTION,
     Block,
+    OtherView,
     PadCamera,
     Region,
     block_area_px,
     by_homography,
     by_interpolation,
     changed_region,
+    changed_regions,
     classify,
     height_corrected,
     pad_roi,
@@ -64,6 +66,8 @@ from llmdrone.sim.render import Renderer, RenderOptions
 from llmdrone.sim.scenes import set_down
 from llmdrone.sim.world import World
 
+OBLIQUE_DEG = (90.0, 65.0)
+"""The second camera's direction, azimuth and elevation: `llmdrone up`'s default --oblique."""
 BLOCKS_PER_WORLD = 30
 SCATTER_M = 0.003
 """One sigma of a drop-off's error, per axis: the lab preset's bias and wander together."""
@@ -88,6 +92,7 @@ class Trial:
     counted: bool = False
     """The block detector counted one more block on the pad."""
     level_model: int = 0
+    level_two_views: int = 0
     level_paper: int = 0
     cell_paper: Cell | None = None
     classify_s: float = 0.0
@@ -172,6 +177,8 @@ class Scene:
     """How long finding the pad's tags in the frame after took: the baseline for classify's time."""
     before_jpeg: bytes = b""
     """The frame before, as the camera sent it: classify reads the colours of the blocks in it."""
+    oblique_jpegs: tuple[bytes, bytes] = (b"", b"")
+    """The oblique camera's frames before and after."""
 
 
 @dataclass(frozen=True)
@@ -187,14 +194,20 @@ class Setup:
     layout: PadLayout
     camera: PadCamera
     lone_px: int
+    oblique: PadCamera
+    oblique_roi: np.ndarray
 
 
 def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
     rng = np.random.default_rng(seed)
     layout = PadLayout(cells=10)
     sim_camera = SimCamera.over(layout, 1280, 720)
-    renderer = Renderer(layout, sim_camera, RenderOptions(noise_sigma=2.0, seed=seed))
+    options = RenderOptions(noise_sigma=2.0, seed=seed)
+    renderer = Renderer(layout, sim_camera, options)
     camera = camera_of(sim_camera)
+    sim_oblique = SimCamera.oblique(layout, *OBLIQUE_DEG, 1280, 720)
+    oblique_renderer = Renderer(layout, sim_oblique, options)
+    oblique = camera_of(sim_oblique)
     finder = PadFinder(layout)
     detector = OnnxDetector(MODEL_PATH)
     world = World(layout)
@@ -203,7 +216,11 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
     started = time.monotonic()
     shape = (sim_camera.height_px, sim_camera.width_px)
     setup = Setup(
-        layout, camera, block_area_px(camera, layout, (layout.cells // 2, layout.cells // 2), shape)
+        layout,
+        camera,
+        block_area_px(camera, layout, (layout.cells // 2, layout.cells // 2), shape),
+        oblique,
+        pad_roi(oblique, layout, shape),
     )
     roi = pad_roi(camera, layout, shape)
     while len(scenes) < placements:
@@ -212,6 +229,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
             world = World(layout)
         heights, blocks = heights_of(world), blocks_of(world)
         before_jpeg = renderer.render_jpeg(scene_boxes(world))
+        oblique_before = oblique_renderer.render_jpeg(scene_boxes(world))
         before = decode_jpeg(before_jpeg)
         assert before is not None
         view_before = finder.find(before)
@@ -226,6 +244,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
                 dx, dy = reach * np.cos(angle), reach * np.sin(angle)
             truth = set_down(world, x + dx, y + dy, float(rng.uniform(-15, 15)))
         after = decode_jpeg(renderer.render_jpeg(scene_boxes(world)))
+        oblique_after = oblique_renderer.render_jpeg(scene_boxes(world))
         assert before is not None and after is not None
         found_at = time.perf_counter()
         pose = finder.find(after)
@@ -252,6 +271,7 @@ def render_scenes(placements: int, seed: int) -> tuple[Setup, list[Scene]]:
                 counts,
                 find_s,
                 before_jpeg if region is not None else b"",
+                (oblique_before, oblique_after) if region is not None else (b"", b""),
             )
         )
         if len(scenes) % 50 == 0:
@@ -322,11 +342,34 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             measured.append((scene.truth_xy, model.block))
         cells["model"] = model.cell
         trial.level_model = model.level
+        both = classify(
+            region,
+            before,
+            camera,
+            layout,
+            believed,
+            points["homography"],
+            lone_px,
+            limits.stack_small,
+            [other_view(setup, scene)],
+        )
+        cells["model+oblique"] = both.cell
+        trial.level_two_views = both.level
         paper = paper_level(
             near, region.area_px, lone_px, heights, layout, limits.paper_distance, limits.paper_area
         )
         trial.cell_paper, trial.level_paper = paper.cell, paper.level
     return trials
+
+
+def other_view(setup: Setup, scene: Scene) -> OtherView:
+    """The oblique camera's view of a scene's drop-off."""
+    before, after = (decode_jpeg(jpeg) for jpeg in scene.oblique_jpegs)
+    assert before is not None and after is not None
+    changed = np.zeros(before.shape[:2], bool)
+    for region in changed_regions(before, after, setup.oblique_roi):
+        changed |= region.mask
+    return OtherView(setup.oblique, before, changed)
 
 
 def judge_runs(runs: list[tuple[Setup, list[Scene]]], limits: Thresholds) -> list[Trial]:
@@ -396,7 +439,15 @@ def score(trials: list[Trial]) -> dict[str, object]:
             "model": round(
                 sum(right(t, t.cells.get("model"), t.level_model) for t in near) / max(len(near), 1), 4
             ),
+            "model+oblique": round(
+                sum(right(t, t.cells.get("model+oblique"), t.level_two_views) for t in near)
+                / max(len(near), 1),
+                4,
+            ),
             "decision_model": round(sum(stacked(t, t.level_model) for t in near) / max(len(near), 1), 4),
+            "decision_model+oblique": round(
+                sum(stacked(t, t.level_two_views) for t in near) / max(len(near), 1), 4
+            ),
             "decision_paper_rule": round(sum(stacked(t, t.level_paper) for t in near) / max(len(near), 1), 4),
             "tipped": len(near) - len(flat),
             "model_resting_flat": round(

@@ -312,6 +312,16 @@ def believed_blocks(
     ]
 
 
+@dataclass(frozen=True)
+class OtherView:
+    """Another camera's view of the same drop-off: its pose on the pad, its frame before, and what
+    changed in it between before and after (a mask of the whole frame)."""
+
+    camera: PadCamera
+    before: np.ndarray
+    changed: Mask
+
+
 def classify(
     region: Region,
     before: np.ndarray,
@@ -321,6 +331,7 @@ def classify(
     point_m: tuple[float, float],
     lone_block_px: int,
     small_fraction: float = STACK_SMALL_FRACTION,
+    others: Sequence[OtherView] = (),
 ) -> Placement:
     """Where the new block rests, from the shape of the change it made; before is the frame the
     change was found against, and point_m the change's centroid through the pad plane's
@@ -333,7 +344,12 @@ def classify(
     centroid of the change it would make (those of its faces that differ from the frame before,
     less what nearer blocks hide) meets the observed one, and turned to the yaw that overlaps it
     best. A fit where the block would pass through a block vision knows, or rest on nothing,
-    loses overlap for how far it would have to move; the best fit wins."""
+    loses overlap for how far it would have to move; the best fit wins.
+
+    Each other view scores every fit by how the change that block would make in it overlaps the
+    change it saw, and a fit's overlap is then the mean over the views: a block one level up and
+    one a few millimetres further along this camera's line of sight make different changes in a
+    view from the side."""
     window = _Window.around(region, before, camera, layout, blocks)
     observed = window.crop(region.mask)
     target = _centroid(observed)
@@ -345,15 +361,35 @@ def classify(
     nearby = [
         t for t in tops if np.hypot(t.x_m - near[0], t.y_m - near[1]) <= STACK_SEARCH_CELLS * layout.cell_m
     ]
-    if region.area_px < small_fraction * lone_block_px and nearby:
-        block, iou = max((window.search(observed, top) for top in nearby), key=lambda f: f[1])
-        return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
-    fits = [window.fit(observed, target, Block(*near, 0))]
-    for top in nearby:
-        fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1)))
-        fits.append(window.search(observed, top))
-    block, iou = max(fits, key=lambda f: f[1] - IMPLAUSIBLE_PER_M * _implausibility(f[0], blocks, b))
+    on_a_block = region.area_px < small_fraction * lone_block_px and bool(nearby)
+    if on_a_block:
+        fits = [window.search(observed, top) for top in nearby]
+    else:
+        fits = [window.fit(observed, target, Block(*near, 0))]
+        for top in nearby:
+            fits.append(window.fit(observed, target, Block(top.x_m, top.y_m, top.level + 1)))
+            fits.append(window.search(observed, top))
+    if others:
+        fits = _judged_by_every_view(fits, others, layout, blocks)
+    per_m = 0.0 if on_a_block else IMPLAUSIBLE_PER_M
+    block, iou = max(fits, key=lambda f: f[1] - per_m * _implausibility(f[0], blocks, b))
     return Placement(layout.cell_at(block.x_m, block.y_m), block.level, iou, block)
+
+
+def _judged_by_every_view(
+    fits: Sequence[tuple[Block, float]],
+    others: Sequence[OtherView],
+    layout: PadLayout,
+    blocks: Sequence[Block],
+) -> list[tuple[Block, float]]:
+    """Each fit with its overlap averaged over this view and the others."""
+    totals = [iou for _, iou in fits]
+    for view in others:
+        window = _Window.over([block for block, _ in fits], view, layout, blocks)
+        observed = window.crop(view.changed)
+        for i, (block, _) in enumerate(fits):
+            totals[i] += window.overlap(observed, block)
+    return [(block, total / (1 + len(others))) for (block, _), total in zip(fits, totals, strict=True)]
 
 
 def _tops(blocks: Sequence[Block], layout: PadLayout) -> list[Block]:
@@ -433,6 +469,19 @@ class _Window:
         box = (x0, y0, min(int(xs.max() + reach), w), min(int(ys.max() + reach), h))
         return cls(camera, layout, box, before, known)
 
+    @classmethod
+    def over(
+        cls, candidates: Sequence[Block], view: OtherView, layout: PadLayout, known: Sequence[Block]
+    ) -> _Window:
+        """A window of another view around where every candidate block's image would lie."""
+        corners = [c for block in candidates for h in (-1, 1) for c in _corners(block, layout, h)]
+        pixels = view.camera.project(corners)
+        reach = block_side_px(view.camera, layout)
+        h, w = view.changed.shape
+        x0, y0 = (max(int(v - reach), 0) for v in pixels.min(axis=0))
+        x1, y1 = pixels.max(axis=0) + reach
+        return cls(view.camera, layout, (x0, y0, min(int(x1), w), min(int(y1), h)), view.before, known)
+
     def crop(self, mask: Mask) -> Mask:
         x0, y0, x1, y1 = self.box
         return mask[y0:y1, x0:x1]
@@ -443,10 +492,10 @@ class _Window:
         block = self._centre_on(target, start)
         block = max(
             (block.moved(block.x_m, block.y_m, yaw) for yaw in YAWS_DEG),
-            key=lambda turned: self._overlap(observed, turned),
+            key=lambda turned: self.overlap(observed, turned),
         )
         block = self._centre_on(target, block)
-        return block, self._overlap(observed, block)
+        return block, self.overlap(observed, block)
 
     def search(self, observed: Mask, support: Block) -> tuple[Block, float]:
         """The block resting on support whose change overlaps the observed one best, and that
@@ -457,7 +506,7 @@ class _Window:
             for dx in np.arange(-reach, reach + step / 2, step):
                 for dy in np.arange(-reach, reach + step / 2, step):
                     block = around.moved(around.x_m + dx, around.y_m + dy)
-                    iou = self._overlap(observed, block)
+                    iou = self.overlap(observed, block)
                     if iou > best[1]:
                         best = (block, iou)
         return best
@@ -473,7 +522,7 @@ class _Window:
                 break
         return block
 
-    def _overlap(self, observed: Mask, block: Block) -> float:
+    def overlap(self, observed: Mask, block: Block) -> float:
         predicted = self.change(block)
         union = int((predicted | observed).sum())
         return int((predicted & observed).sum()) / union if union else 0.0
