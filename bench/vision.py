@@ -13,7 +13,9 @@ vision measured it when it landed.
 
 Scored, for every trial with a block:
 - the cell by the paper's interpolation between the corner tags and by the tags' homography,
-  each with and without the height correction, and by the model-based classifier;
+  each with and without the height correction, and by the model-based classifier, from the
+  camera overhead alone and with the sim's oblique camera (`up`'s default, 90,65) scoring its
+  fits too; and the same without the blocks left tipped and the drop-offs vision calls disturbed;
 - stacked against placed behind, among the trials next to an occupied cell: the paper's rule
   (distance and area thresholds) against the model-based classifier, and the model-based one
   again without the blocks that came to rest tipped against another, which are neither;
@@ -35,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from llmdrone.actors.vision.actor import DISTURBED_FROM
 from llmdrone.actors.vision.detector import MODEL_PATH, OnnxDetector
 from llmdrone.actors.vision.pad import PadFinder, blocks_on_pad, decode_jpeg
 from llmdrone.actors.vision.pad import PadPose as PadView
@@ -99,6 +102,9 @@ class Trial:
     find_s: float = 0.0
     tipped: bool = False
     """The block came to rest tipped, leaning on another: neither stacked nor beside it."""
+    disturbed: bool = False
+    """The drop-off changed more than DISTURBED_FROM times a block's image: vision says it moved
+    more than its own block, and a build stops there."""
 
 
 def camera_of(sim: SimCamera) -> PadCamera:
@@ -309,6 +315,7 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             scene.kind, scene.truth_cell, scene.truth_level, changed or counted, cells, changed, counted
         )
         trial.tipped = scene.truth_tilt_deg > TIPPED_DEG
+        trial.disturbed = region is not None and region.area_px > DISTURBED_FROM * lone_px
         trials.append(trial)
         if not changed or region is None:
             continue
@@ -426,11 +433,21 @@ def score(trials: list[Trial]) -> dict[str, object]:
         false = sum(getattr(t, said) for t in nothing)
         return {"precision": round(hits / max(hits + false, 1), 4), "recall": round(hits / len(placed), 4)}
 
+    judged = [t for t in placed if not t.tipped and not t.disturbed]
     return {
         "trials": len(trials),
         "placed_on_grid": len(placed),
         "stacked_in_truth": sum(t.truth_level > 0 for t in placed),
         "cell_accuracy": {k: round(v, 4) for k, v in cell_accuracy.items()},
+        "resting_flat_undisturbed": {
+            "trials": len(judged),
+            "tipped": sum(t.tipped for t in placed),
+            "disturbed": sum(t.disturbed for t in placed),
+            **{
+                name: round(sum(t.cells.get(name) == t.truth_cell for t in judged) / max(len(judged), 1), 4)
+                for name in ("model", "model+oblique")
+            },
+        },
         "stacked_vs_behind": {
             "trials": len(near),
             "paper_rule": round(
@@ -485,6 +502,7 @@ def main() -> None:
     for name, value in result["cell_accuracy"].items():  # type: ignore[attr-defined]
         print(f"cell accuracy {name:<22} {value:.4f}")
     print("stacked vs behind", result["stacked_vs_behind"])
+    print("cell, resting flat and undisturbed", result["resting_flat_undisturbed"])
     print("drop-off", result["dropoff"])
     print("classify per drop-off (ms)", result["classify_ms"])
     print(json.dumps(result))

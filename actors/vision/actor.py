@@ -53,6 +53,7 @@ from llmdrone.actors.vision.state import (
     MAX_BLOCK_FRACTION,
     MIN_BLOCK_FRACTION,
     Block,
+    OtherView,
     PadCamera,
     Region,
     believed_blocks,
@@ -89,8 +90,8 @@ RECENT_FRAMES = 32
 newest: a vision actor that falls behind (a busy machine, a replay at 4x) saw the block already
 down in its "before" frame, and so no change."""
 OTHER_FRAMES = 4
-"""Frames kept of each other camera: only the whole-pad check looks at them, in a frame taken
-after it was asked."""
+"""Frames kept of each other camera: the whole-pad check looks at one taken after it was asked,
+and a drop-off at one from before it and one from after."""
 SYNC_PERIOD_S = 1.0
 FEATURES_EVERY = 3
 """While it watches the supply, vision draws the tracked features over every third frame."""
@@ -148,6 +149,8 @@ class Vision:
         self._others_info: dict[str, CameraInfo] = {}
         self._new_frame = threading.Condition()
         self._before: dict[tuple[str, int], Snapshot] = {}
+        self._others_before: dict[tuple[str, int], dict[str, Frame]] = {}
+        """Each other camera's frame from before a drop-off: the latest when its block was picked."""
         self._picked_at: dict[tuple[str, int], Vec3] = {}
         self._pose: PadPose | None = None
         self._bad_frames = 0
@@ -300,14 +303,9 @@ class Vision:
         info = self._others_info.get(name)
         if info is None:
             return "no CameraInfo from it yet"
-        deadline = time.monotonic() + FRAME_WAIT_S
-        with self._new_frame:
-            frames = self._others[name]
-            while not frames or frames[-1].stamp_ns <= stamp_ns:
-                left = deadline - time.monotonic()
-                if left <= 0 or not self._new_frame.wait(left):
-                    return f"no frame of it in {FRAME_WAIT_S:g} s"
-            frame = next(f for f in frames if f.stamp_ns > stamp_ns)
+        frame = self._other_frame_after(name, stamp_ns)
+        if isinstance(frame, str):
+            return frame
         image = self._decode(frame, cv2.IMREAD_COLOR)
         if image is None:
             return f"its frame {frame.seq} is not a valid image"
@@ -328,10 +326,14 @@ class Vision:
             shot = self._snapshot_after(event.stamp_ns)
             if shot is not None:
                 self._before[action] = shot
+            with self._new_frame:
+                self._others_before[action] = {
+                    name: frames[-1] for name, frames in self._others.items() if frames
+                }
         elif event.phase == "released":
             self._judge_pickup(event, self._picked_at.pop(action, None))
         else:
-            self._judge_drop_off(event, self._before.pop(action, None))
+            self._judge_drop_off(event, self._before.pop(action, None), self._others_before.pop(action, {}))
             self._arm_pickups(event.stamp_ns)
 
     def _arm_pickups(self, stamp_ns: int) -> None:
@@ -386,7 +388,7 @@ class Vision:
             key=lambda i: float(np.hypot(*np.subtract(self.layout.supply_slot_m(i)[:2], position_m[:2]))),
         )
 
-    def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None) -> None:
+    def _judge_drop_off(self, event: DroneEvent, before: Snapshot | None, others: dict[str, Frame]) -> None:
         after = self._snapshot_after(event.stamp_ns)
         reason, cell, level, area, region, lone_px = "", None, 0, 0, None, 0
         if before is None or after is None:
@@ -394,7 +396,8 @@ class Vision:
         elif self.sync.moved_since(before.stamp_ns):
             reason = "the camera moved during the drop-off: re-synced; the block is found from the whole pad"
         else:
-            cell, level, area, reason, region, block = self._locate(before, after)
+            views = self._other_views(others, event.stamp_ns)
+            cell, level, area, reason, region, block = self._locate(before, after, views)
             lone_px = self._block_px(cell, level, after.image.shape) if cell is not None else 0
             if cell is not None and block is not None:
                 self.measured[(cell, level)] = block
@@ -434,8 +437,51 @@ class Vision:
                 "image: it moved more than its own block",
             )
 
+    def _other_views(self, befores: dict[str, Frame], stamp_ns: int) -> list[OtherView]:
+        """Every other camera's view of a drop-off, for the classifier to score its fits in: its
+        frame from before, what changed since in its first frame after stamp_ns, and its pose on
+        the pad from that frame. A camera that cannot give one is left out, with a warning."""
+        views = []
+        for name, before in befores.items():
+            view = self._other_view(name, before, stamp_ns)
+            if isinstance(view, str):
+                self._warn(f"drop-off-{name}", f"camera {name!r} could not judge a drop-off: {view}")
+            else:
+                views.append(view)
+        return views
+
+    def _other_view(self, name: str, before: Frame, stamp_ns: int) -> OtherView | str:
+        info = self._others_info.get(name)
+        if info is None:
+            return "no CameraInfo from it yet"
+        frame = self._other_frame_after(name, stamp_ns)
+        if isinstance(frame, str):
+            return frame
+        old, new = (self._decode(f, cv2.IMREAD_COLOR) for f in (before, frame))
+        if old is None or new is None or old.shape != new.shape:
+            return "its frames are not valid images of one size"
+        pose = self.sync.pad_in_camera(cv2.cvtColor(new, cv2.COLOR_BGR2GRAY), info)
+        if isinstance(pose, str):
+            return pose
+        camera = PadCamera.from_pose(info, to_pose(pose))
+        changed = np.zeros(new.shape[:2], bool)
+        for region in changed_regions(old, new, pad_roi(camera, self.layout, new.shape)):
+            changed |= region.mask
+        return OtherView(camera, old, changed)
+
+    def _other_frame_after(self, name: str, stamp_ns: int) -> Frame | str:
+        """Another camera's first frame after stamp_ns, or why there is none in FRAME_WAIT_S."""
+        deadline = time.monotonic() + FRAME_WAIT_S
+        with self._new_frame:
+            frames = self._others[name]
+            while not frames or frames[-1].stamp_ns <= stamp_ns:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._new_frame.wait(left):
+                    return f"no frame of it in {FRAME_WAIT_S:g} s"
+            return next(f for f in frames if f.stamp_ns > stamp_ns)
+
     def _locate(
-        self, before: Snapshot, after: Snapshot
+        self, before: Snapshot, after: Snapshot, others: list[OtherView]
     ) -> tuple[Cell | None, int, int, str, Region | None, Block | None]:
         """The new block's cell, level, changed area and the block as measured, or why none was
         found."""
@@ -464,7 +510,9 @@ class Vision:
                 if cell is not None:
                     return cell, 0, region.area_px, "", region, None
                 continue
-            placement = classify(region, before.image, camera, self.layout, before.blocks, point, lone_px)
+            placement = classify(
+                region, before.image, camera, self.layout, before.blocks, point, lone_px, others=others
+            )
             if placement.cell is not None:
                 return placement.cell, placement.level, region.area_px, "", region, placement.block
         return None, 0, regions[0].area_px, "the change is off the grid", regions[0], None
