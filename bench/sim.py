@@ -304,7 +304,7 @@ def _place_one(world: World, drone: Drone, cell: m.Cell, build: str, tally: Tall
     x, y = layout.cell_centre_m(cell)
     waiting = {b.body for b in world.blocks if b.slot is not None}
     resting = {b.body: world.position(b) for b in world.blocks if b.on_magnet and b.held_by is None}
-    in_air = world.drones[0].vehicle.flying
+    in_air = world.drones[0].vehicle.airborne
     before = world.t_s
     result = drone.place(m.DroneTarget(build_id=build, action_id=tally.tried, drop_m=(x, y, 0.0)))
     if not result.ok:

@@ -12,11 +12,14 @@ from typing import TYPE_CHECKING, NoReturn, get_args
 import msgspec
 
 from llmdrone.actors import registry
+from llmdrone.actors.drone.actor import add_link_arguments
 from llmdrone.actors.planner.backends import BACKENDS
 from llmdrone.actors.planner.config import PromptVariant, add_config_argument
 from llmdrone.deployment import deployment_specs, fresh_sim_state
 from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
+from llmdrone.sim.crtp import DEFAULT_LINK, LINKS
+from llmdrone.sim.models import DEFAULT_MODEL, MODELS
 
 if TYPE_CHECKING:
     from llmdrone.actors.runtime import Actor
@@ -262,6 +265,45 @@ def cmd_drone_refill(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_drone_stop(args: argparse.Namespace) -> int:
+    from llmdrone.actors.runtime import QueryError
+    from llmdrone.schemas.messages import EmergencyStop
+
+    with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
+        try:
+            answer = actor.query(keys.DRONE_STOP, EmergencyStop(reason="llmdrone drone stop"), timeout_s=5)
+        except QueryError as exc:
+            print(f"drone stop: {exc}", file=sys.stderr)
+            return 2
+    print(("stopped: " if answer.stopped else "NOT stopped: ") + answer.detail)
+    return 0 if answer.stopped else 1
+
+
+def cmd_drone_check(args: argparse.Namespace) -> int:
+    from llmdrone.actors.drone.actor import link_of, profile_of
+    from llmdrone.actors.drone.check import check_vehicle
+    from llmdrone.actors.drone.link import LinkError
+
+    link = link_of(args, args.site)
+    print(f"drone check: connecting to {args.uri}", flush=True)
+    try:
+        link.connect(preflight=False)
+        report = check_vehicle(link, profile_of(args.profile))
+    except LinkError as exc:
+        print(f"drone check: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        link.close()
+    width = max(len(name) for name, _ in report.fields)
+    for name, value in report.fields:
+        print(f"  {name:<{width}}  {value}")
+    if report.problems:
+        print("cannot fly a build:\n" + "\n".join(f"  - {p}" for p in report.problems))
+        return 1
+    print("ready to fly a build")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from llmdrone.demo import run_demo
 
@@ -428,6 +470,20 @@ def _deployment_arguments(
         "--profile",
         default=profile,
         help=f"the drone's flight profile: paper, fast, or a TOML file (default {profile})",
+    )
+    parser.add_argument(
+        "--vehicle",
+        choices=sorted(MODELS),
+        default=DEFAULT_MODEL,
+        help="the simulated Crazyflie, with its firmware's defaults: cf21 (a 2.1, which arms itself) or "
+        f"cf21bl (a 2.1 Brushless, armed before each take-off) (default {DEFAULT_MODEL})",
+    )
+    parser.add_argument(
+        "--link",
+        choices=sorted(LINKS),
+        default=DEFAULT_LINK,
+        help="how the simulated radio delays CRTP: ideal, radio (a Crazyradio's round trip and rate) "
+        f"or lossy (one that resends a fifth of its tries) (default {DEFAULT_LINK})",
     )
     parser.add_argument(
         "--speed",
@@ -752,7 +808,7 @@ def build_parser() -> argparse.ArgumentParser:
     certs.add_argument("--out", type=Path, default=None, help="folder (default: the file's certs setting)")
     certs.set_defaults(func=cmd_deploy_certs)
 
-    drone = sub.add_parser("drone", help="tell the drone about its supply")
+    drone = sub.add_parser("drone", help="the drone: its supply, an emergency stop, a preflight check")
     drone_what = drone.add_subparsers(dest="what", required=True, metavar="WHAT")
     refill = drone_what.add_parser(
         "refill",
@@ -766,6 +822,31 @@ def build_parser() -> argparse.ArgumentParser:
     _connection_arguments(refill)
     _deployment_file_arguments(refill)
     refill.set_defaults(func=cmd_drone_refill)
+    stop = drone_what.add_parser(
+        "stop",
+        help="emergency stop: the vehicle's motors stop now, wherever it is",
+        description="Ask the drone actor to stop the vehicle's motors at once, from any host with the "
+        "operator's role. The vehicle drops where it is, and its supervisor locks it; the drone "
+        "reboots it before its next take-off. The build in progress fails.",
+    )
+    stop.add_argument(
+        "--wait", type=float, default=3.0, help="seconds to wait for the drone actor (default 3)"
+    )
+    _connection_arguments(stop)
+    _deployment_file_arguments(stop)
+    stop.set_defaults(func=cmd_drone_stop)
+    check = drone_what.add_parser(
+        "check",
+        help="a preflight of the Crazyflie: what a build needs of it",
+        description="Connect to a Crazyflie, real or simulated, and report its model, firmware, battery, "
+        "decks, Lighthouse status and variance, its supervisor's state, its thrust base and mass, the "
+        "params the drone needs and the link's quality. Exits 1, with the reasons, when the vehicle "
+        "cannot fly a build, 2 when it cannot be reached. The drone actor must not be running: a "
+        "Crazyflie takes one link at a time.",
+    )
+    add_link_arguments(check)
+    check.add_argument("--site", default=keys.DEFAULT_SITE, help="site whose cflib cache to use")
+    check.set_defaults(func=cmd_drone_check)
 
     planner = sub.add_parser("planner", help="check the LLM planner's set-up")
     planner_what = planner.add_subparsers(dest="what", required=True, metavar="WHAT")

@@ -247,6 +247,7 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
         if name == "sim":
             extra += ["--seed", str(args.seed), "--misplace", str(args.misplace), "--preset", args.preset]
             extra += ["--crtp-port", str(args.crtp_port), "--speed", str(args.speed)]
+            extra += ["--vehicle", args.vehicle, "--link", args.link]
             if args.misplace_by:
                 extra += ["--misplace-by", args.misplace_by]
             if args.oblique != "off":

@@ -76,6 +76,7 @@ VISION_OVERLAY = Topic("vision", "overlay", m.VisionOverlay)
 VISION_SCENE = Topic("vision", "scene", m.SceneRequest, "query", m.SceneState, askers=("planner",))
 DRONE_STATE = Topic("drone", "state", m.DroneState)
 DRONE_REFILL = Topic("drone", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
+DRONE_STOP = Topic("drone", "stop", m.EmergencyStop, "query", m.EmergencyStopped, askers=("operator",))
 SIM_TRUTH = Topic("sim", "truth", m.SimTruth)
 SIM_REFILL = Topic("sim", "refill", m.SupplyRefill, "query", m.SupplyState, askers=("operator",))
 
@@ -130,6 +131,7 @@ TOPICS: tuple[Topic, ...] = (
     VISION_SCENE,
     DRONE_STATE,
     DRONE_REFILL,
+    DRONE_STOP,
     SIM_TRUTH,
     SIM_REFILL,
     *LOGS.values(),

@@ -266,6 +266,18 @@ class SupplyState(Message, frozen=True):
     left: int
 
 
+class EmergencyStop(Message, frozen=True):
+    """Operator to the drone: stop the vehicle's motors now (`llmdrone drone stop`)."""
+
+    reason: str = ""
+
+
+class EmergencyStopped(Message, frozen=True):
+    stopped: bool
+    detail: str
+    """What the drone did, or why it could not."""
+
+
 # --- vision ----------------------------------------------------------------------------------------
 
 

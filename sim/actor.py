@@ -10,7 +10,8 @@ import argparse
 from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas.messages import Cell
-from llmdrone.sim.crtp import FIRST_PORT
+from llmdrone.sim.crtp import DEFAULT_LINK, FIRST_PORT, LINKS
+from llmdrone.sim.models import DEFAULT_MODEL, MODELS
 from llmdrone.sim.presets import DEFAULT_PRESET, PRESETS
 
 
@@ -18,6 +19,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
     crazyflie = parser.add_argument_group("the simulated Crazyflies")
     crazyflie.add_argument("--drones", type=int, default=1, help="how many drones (default 1)")
+    crazyflie.add_argument(
+        "--vehicle",
+        choices=sorted(MODELS),
+        default=DEFAULT_MODEL,
+        help="the Crazyflie model, with its firmware's defaults: cf21, a Crazyflie 2.1, which arms "
+        "itself, or cf21bl, a 2.1 Brushless, which must be armed before each take-off "
+        f"(default {DEFAULT_MODEL})",
+    )
+    crazyflie.add_argument(
+        "--link",
+        choices=sorted(LINKS),
+        default=DEFAULT_LINK,
+        help="how the radio delays CRTP: ideal (not at all), radio (a Crazyradio's round trip and "
+        f"rate), lossy (a radio that resends a fifth of its tries) (default {DEFAULT_LINK})",
+    )
     crazyflie.add_argument(
         "--crtp-host",
         default="127.0.0.1",
@@ -46,8 +62,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     crazyflie.add_argument(
         "--battery-mah",
         type=float,
-        default=250.0,
-        help="battery capacity; the stock 250 mAh hovers about 7 minutes (default 250)",
+        default=None,
+        help="battery capacity (default the model's: 250 mAh for a 2.1, which hovers about 7 "
+        "minutes, 350 for a Brushless)",
+    )
+    crazyflie.add_argument(
+        "--lose-lighthouse",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="the base stations go out of the drones' view this many sim seconds after the start: "
+        "a fault, to test what the drone does in flight (default never)",
     )
     crazyflie.add_argument(
         "--battery-swap",

@@ -1,8 +1,15 @@
 """The simulated Crazyflie's firmware side: what it answers on each CRTP port.
 
 The formats follow the Crazyflie firmware (CRTP protocol version 12: crtpservice.c,
-platformservice.c, log.c, param_logic.c, crtp_commander_high_level.c, crtp_supervisor.c) as stock
-cflib 0.1.34 reads them. Only the TOC-based version 2 commands are served, as the firmware does.
+platformservice.c, log.c, param_logic.c, crtp_commander_high_level.c, crtp_supervisor.c,
+crtp_localization_service.c) as stock cflib 0.1.34 reads them. Only the TOC-based version 2
+commands are served, as the firmware does.
+
+The tables hold what the sim models and, after it, placeholders (group ``unmodelled``) up to
+about as many variables as a stock firmware lists: its sources declare about 500 log variables
+and 320 params (LOG_ADD and PARAM_ADD in src/modules, src/hal, src/drivers and src/utils of
+2026.08). So a first connect, which downloads both tables and then reads every param's value,
+takes as long over a slow link as a real one's.
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from llmdrone.sim.flight import Vehicle
 
 PROTOCOL_VERSION = 12
 FIRMWARE_TAG = "llmdrone-sim"
-DEVICE_TYPE = "CF21"
+LOG_VARIABLES = 480
+PARAM_VARIABLES = 300
+"""How many variables each table holds, placeholders included."""
 LOG_MAX_BLOCKS = 16
 LOG_MAX_OPS = 128
 LOG_MAX_PAYLOAD = 26
@@ -55,7 +64,12 @@ TOC_GET_ITEM, TOC_GET_INFO = 2, 3
 LOG_SETTINGS, LOG_DATA = 1, 2
 LOG_DELETE, LOG_START, LOG_STOP, LOG_RESET, LOG_CREATE, LOG_APPEND, LOG_START_MS = 2, 3, 4, 5, 6, 7, 8
 SUPERVISOR_INFO, SUPERVISOR_COMMAND = 0, 1
-SUPERVISOR_BITFIELD, SUPERVISOR_ARM, SUPERVISOR_RECOVER, SUPERVISOR_EMERGENCY_STOP = 0x0C, 0x01, 0x02, 0x03
+SUPERVISOR_BITFIELD, SUPERVISOR_ARM, SUPERVISOR_RECOVER = 0x0C, 0x01, 0x02
+SUPERVISOR_EMERGENCY_STOP, SUPERVISOR_EMERGENCY_STOP_WATCHDOG = 0x03, 0x04
+BOOTLOADER_MAIN_OFF, BOOTLOADER_MAIN_ON, BOOTLOADER_RESET = 0x02, 0x03, 0xF0
+"""The nRF bootloader's commands that cflib's PowerSwitch sends: system off, on, reset."""
+LOCALIZATION_GENERIC = 1
+LOCALIZATION_EMERGENCY_STOP, LOCALIZATION_EMERGENCY_STOP_WATCHDOG = 3, 4
 SUPERVISOR_REPLY = 0x80
 HL_GROUP_MASK, HL_STOP, HL_GO_TO, HL_TAKEOFF, HL_LAND, HL_GO_TO_2 = 0, 3, 4, 7, 8, 12
 
@@ -115,7 +129,7 @@ class Crazyflie:
     def __init__(self, vehicle: Vehicle, extra_params: list[Variable] | None = None) -> None:
         self.vehicle = vehicle
         self.extra_params = extra_params or []
-        self.log_toc = Toc(self._log_variables(), lambda v: LOG_TYPES[v.ctype][0])
+        self.log_toc = Toc(_padded(self._log_variables(), LOG_VARIABLES), lambda v: LOG_TYPES[v.ctype][0])
         self.params_written: list[str] = []
         self._boot()
 
@@ -123,11 +137,25 @@ class Crazyflie:
         """What a power-on starts from: no log blocks, every param at its default."""
         self.booted = self.vehicle.boots
         self.param_toc = Toc(
-            self._param_variables() + self.extra_params,
+            _padded(self._param_variables() + self.extra_params, PARAM_VARIABLES),
             lambda v: PARAM_TYPES[v.ctype][0] | (0 if v.write else PARAM_READ_ONLY),
         )
         self.blocks: dict[int, LogBlock] = {}
         self.group_mask = 0
+
+    def bootloader(self, command: int, args: bytes) -> bool:
+        """A bootloader command to the radio chip, on the null port (cflib's PowerSwitch): power
+        the main processor down, up, or reboot it. Whether the radio chip took it."""
+        v = self.vehicle
+        if not v.radio_on:
+            return False
+        if command == BOOTLOADER_MAIN_OFF:
+            v.power_main(False)
+        elif command == BOOTLOADER_MAIN_ON:
+            v.power_main(True)
+        elif command == BOOTLOADER_RESET and args[:1] == b"\x01":
+            v.reboot()
+        return True
 
     def on_air(self) -> bool:
         """Whether the radio answers: not while the vehicle boots. A boot forgets what was set."""
@@ -164,7 +192,7 @@ class Crazyflie:
             Variable("kalman", "varPY", "float", v.position_variance),
             Variable("kalman", "varPZ", "float", v.position_variance),
             Variable("stabilizer", "thrust", "float", lambda: v.thrust_units),
-            Variable("supervisor", "info", "uint16_t", lambda: v.supervisor.bitfield(v)),
+            Variable("supervisor", "info", "uint16_t", lambda: _supervisor_info(v)),
         ]
 
     def _param_variables(self) -> list[Variable]:
@@ -178,6 +206,10 @@ class Crazyflie:
             if value:
                 v.reset_estimator()
 
+        def stop(value: float) -> None:
+            if value:
+                v.emergency_stop()
+
         return [
             Variable("deck", "bcLighthouse4", "uint8_t", lambda: 1.0),
             Variable("stabilizer", "estimator", "uint8_t", *stored("estimator")),
@@ -185,6 +217,9 @@ class Crazyflie:
             Variable("kalman", "resetEstimation", "uint8_t", lambda: 0.0, reset),
             Variable("commander", "enHighLevel", "uint8_t", *stored("enHighLevel")),
             Variable("pm", "lowVoltage", "float", lambda: v.battery.low_v),
+            Variable("pm", "criticalLowVoltage", "float", lambda: v.battery.critical_v),
+            Variable("ctrlMel", "mass", "float", lambda: v.airframe.mass_kg),
+            Variable("stabilizer", "stop", "uint8_t", lambda: float(v.supervisor.emergency_stop), stop),
             Variable(
                 "posCtlPid",
                 "thrustBase",
@@ -208,6 +243,7 @@ class Crazyflie:
             Port.SUPERVISOR: self._supervisor,
             Port.COMMANDER: self._commander,
             Port.GENERIC_SETPOINT: self._generic_setpoint,
+            Port.LOCALIZATION: self._localization,
         }
         handler = handlers.get(Port(packet.port)) if packet.port in Port._value2member_map_ else None
         if handler is None or not self.on_air() or (not packet.data and packet.port not in (Port.LINK,)):
@@ -248,7 +284,7 @@ class Crazyflie:
             if command == 0:
                 return [Packet(Port.PLATFORM, 1, struct.pack("<Bi", 0, PROTOCOL_VERSION))]
             if command in (1, 2):
-                text = FIRMWARE_TAG if command == 1 else DEVICE_TYPE
+                text = FIRMWARE_TAG if command == 1 else self.vehicle.model.device_type
                 return [Packet(Port.PLATFORM, 1, bytes((command,)) + text.encode())]
         if p.channel == 0 and p.data[0] == 1:  # legacy arming
             ok = self.vehicle.arm(bool(p.data[1]))
@@ -404,7 +440,7 @@ class Crazyflie:
         command, v = p.data[0], self.vehicle
         if p.channel == SUPERVISOR_INFO:
             with v.lock:
-                bits = v.supervisor.bitfield(v)
+                bits = _supervisor_info(v)
             if command == SUPERVISOR_BITFIELD:
                 return [
                     Packet(
@@ -424,22 +460,42 @@ class Crazyflie:
             reply = bytes((SUPERVISOR_REPLY | command, ok, not v.supervisor.crashed))
             return [Packet(Port.SUPERVISOR, SUPERVISOR_COMMAND, reply)]
         if command == SUPERVISOR_EMERGENCY_STOP:
-            v.stop()
+            v.emergency_stop()
+        elif command == SUPERVISOR_EMERGENCY_STOP_WATCHDOG:
+            v.feed_watchdog()
+        return []
+
+    def _localization(self, p: Packet) -> list[Packet]:
+        """The emergency stop and its watchdog as cflib sent them before protocol version 12."""
+        if p.channel == LOCALIZATION_GENERIC:
+            if p.data[0] == LOCALIZATION_EMERGENCY_STOP:
+                self.vehicle.emergency_stop()
+            elif p.data[0] == LOCALIZATION_EMERGENCY_STOP_WATCHDOG:
+                self.vehicle.feed_watchdog()
         return []
 
     def _commander(self, p: Packet) -> list[Packet]:
-        """Low-level setpoints outrank the high-level commander in the firmware. This sim flies
-        only high-level; a zero-thrust setpoint (what cflib's close_link sends) stops the motors."""
         if p.channel == 0 and len(p.data) >= 14:
             _, _, _, thrust = struct.unpack("<fffH", p.data[:14])
-            if thrust == 0:
-                self.vehicle.stop()
+            self.vehicle.low_level_setpoint(thrust)
         return []
 
     def _generic_setpoint(self, p: Packet) -> list[Packet]:
         if p.channel == 0 and p.data[0] == 0:  # the stop setpoint
-            self.vehicle.stop()
+            self.vehicle.low_level_setpoint(0.0)
         return []
+
+
+def _supervisor_info(v: Vehicle) -> int:
+    segment = v.segment
+    finished = segment is None or segment.done(v.t_s)
+    return v.supervisor.bitfield(hl_active=v.planner_state != "idle", hl_finished=finished, hl_disabled=False)
+
+
+def _padded(variables: list[Variable], count: int) -> list[Variable]:
+    """The modelled variables, then read-only placeholders that read 0 up to count in all."""
+    missing = range(count - len(variables))
+    return [*variables, *(Variable("unmodelled", f"v{i:03d}", "uint8_t", lambda: 0.0) for i in missing)]
 
 
 def _finite(*values: float) -> None:

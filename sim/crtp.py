@@ -9,6 +9,9 @@ any answer.
 
 from __future__ import annotations
 
+import heapq
+import itertools
+import random
 import socket
 import threading
 import time
@@ -59,8 +62,59 @@ class Packet:
         return bytes(((self.port & 0xF) << 4 | 0b1100 | (self.channel & 0x3),)) + self.data
 
 
+@dataclass(frozen=True)
+class LinkModel:
+    """How the radio between the computer and a Crazyflie delays packets.
+
+    A Crazyradio resends a packet until the Crazyflie acknowledges it (its auto-retry), and the
+    Crazyflie's answers ride on those acknowledgements; so a link that loses packets delays them
+    rather than dropping them. The numbers are our estimates: a round trip of about 6 ms and some
+    500 packets a second each way, with which a first connect (a stock firmware's tables, one
+    entry a round trip, then every param's value) takes several seconds, as one over a
+    Crazyradio does."""
+
+    latency_s: float = 0.0
+    """One way."""
+    packets_per_s: float = 0.0
+    """Each way; 0 for no limit."""
+    loss: float = 0.0
+    """The share of tries the radio loses, each resent retry_s later."""
+    retry_s: float = 0.0005
+
+
+LINKS = {
+    "ideal": LinkModel(),
+    "radio": LinkModel(latency_s=0.003, packets_per_s=500.0),
+    "lossy": LinkModel(latency_s=0.003, packets_per_s=500.0, loss=0.2),
+}
+"""`sim --link`: none of a radio's delays, a good radio link, or one that loses a fifth of tries."""
+DEFAULT_LINK = "ideal"
+
+
+class _Delays:
+    """When each packet gets through one way of a link: after the latency, no sooner than the
+    link's rate allows after the one before, and later for every try the radio lost."""
+
+    def __init__(self, model: LinkModel, rng: random.Random) -> None:
+        self.model, self.rng = model, rng
+        self._free_at = 0.0
+
+    def due(self, now: float) -> float:
+        m = self.model
+        at = now + m.latency_s
+        while m.loss and self.rng.random() < m.loss:
+            at += m.retry_s
+        if m.packets_per_s:
+            at = max(at, self._free_at)
+            self._free_at = at + 1 / m.packets_per_s
+        return at
+
+
 Handler = Callable[[Packet], list[Packet]]
 Tick = Callable[[float], list[Packet]]
+Bootloader = Callable[[int, bytes], bool]
+BOOTLOADER_MARK = 0xFE
+"""A null packet whose data starts so carries a command for the radio chip's bootloader."""
 
 
 class UdpLink:
@@ -78,7 +132,10 @@ class UdpLink:
         handle: Handler,
         tick: Tick,
         on_air: Callable[[], bool] = lambda: True,
+        bootloader: Bootloader = lambda command, args: False,
         tick_s: float = 0.002,
+        link: LinkModel = LINKS[DEFAULT_LINK],
+        seed: int = 0,
     ) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -91,7 +148,15 @@ class UdpLink:
         self._handle = handle
         self._tick = tick
         self._on_air = on_air
+        self._bootloader = bootloader
         self._peer: tuple[str, int] | None = None
+        self._tick_s = tick_s
+        rng = random.Random(seed)
+        self._delays_in, self._delays_out = _Delays(link, rng), _Delays(link, rng)
+        self._delayed = link != LinkModel()
+        self._queue: list[tuple[float, int, bool, Packet, tuple[str, int]]] = []
+        """Packets on their way: when due, in order, inbound or not, the packet, its peer."""
+        self._order = itertools.count()
         self._stopping = threading.Event()
         self.packets_in = 0
         self._thread = threading.Thread(target=self._run, name=f"crtp-{port}", daemon=True)
@@ -110,6 +175,8 @@ class UdpLink:
 
     def _run(self) -> None:
         while not self._stopping.is_set():
+            wait = self._queue[0][0] - time.monotonic() if self._queue else self._tick_s
+            self._sock.settimeout(min(max(wait, 0.0001), self._tick_s))
             try:
                 datagram, sender = self._sock.recvfrom(64)
             except TimeoutError:
@@ -119,16 +186,37 @@ class UdpLink:
                     return
                 continue
             if sender is not None:
-                self._receive(datagram, sender)
+                self._arrive(datagram, sender)
+            self._deliver_due()
             if self._peer is not None:
                 for packet in self._tick(time.monotonic()):
                     self._send(packet, self._peer)
 
-    def _receive(self, datagram: bytes, sender: tuple[str, int]) -> None:
+    def _arrive(self, datagram: bytes, sender: tuple[str, int]) -> None:
         packet = Packet.parse(datagram)
         if packet is None:
             return
         self.packets_in += 1
+        if not self._delayed:
+            self._receive(packet, sender)
+            return
+        due = self._delays_in.due(time.monotonic())
+        heapq.heappush(self._queue, (due, next(self._order), True, packet, sender))
+
+    def _deliver_due(self) -> None:
+        now = time.monotonic()
+        while self._queue and self._queue[0][0] <= now:
+            _, _, inbound, packet, peer = heapq.heappop(self._queue)
+            if inbound:
+                self._receive(packet, peer)
+            else:
+                self._transmit(packet, peer)
+
+    def _receive(self, packet: Packet, sender: tuple[str, int]) -> None:
+        if packet.is_null and packet.data[:1] == bytes((BOOTLOADER_MARK,)) and len(packet.data) >= 2:
+            if self._bootloader(packet.data[1], packet.data[2:]):
+                self._send(Packet(Port.LINK, 3), sender)  # the radio chip's ack
+            return
         if not self._on_air():
             return  # booting, or powered off: nothing answers, not even the radio's ack
         if packet.is_null:
@@ -140,6 +228,13 @@ class UdpLink:
             self._send(reply, sender)
 
     def _send(self, packet: Packet, to: tuple[str, int]) -> None:
+        if not self._delayed:
+            self._transmit(packet, to)
+            return
+        due = self._delays_out.due(time.monotonic())
+        heapq.heappush(self._queue, (due, next(self._order), False, packet, to))
+
+    def _transmit(self, packet: Packet, to: tuple[str, int]) -> None:
         try:
             self._sock.sendto(packet.encode(), to)
         except OSError:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from llmdrone.actors.drone.link import VehicleState
+from llmdrone.actors.drone.link import PreflightError, VehicleState
 from llmdrone.schemas.messages import Vec3
 from llmdrone.sim.crazyflie import Crazyflie, Variable
 from llmdrone.sim.world import PHYSICS_HZ, Drone, World, magnet_params
@@ -18,6 +18,7 @@ class DirectLink:
     uri = "direct://"
 
     def __init__(self, world: World, drone: Drone) -> None:
+        self.fence = lambda point: True
         self.world = world
         self.drone = drone
         self.vehicle = drone.vehicle
@@ -29,8 +30,18 @@ class DirectLink:
         while not self.vehicle.on_air:  # booting: cflib would try again until it answers
             self.world.step()
         self.vehicle.reset_estimator()
-        self._connected = self.vehicle.arm(True)
+        self._connected = True
         self._boots = self.vehicle.boots
+
+    def arm(self) -> None:
+        v = self.vehicle
+        v.recover()
+        for _ in range(PHYSICS_HZ):
+            if v.supervisor.can_fly:
+                return
+            v.arm(True)
+            self.world.step()
+        raise PreflightError(f"the simulated vehicle cannot fly: its supervisor is {v.supervisor.state.name}")
 
     def connected(self) -> bool:
         """Until the vehicle reboots, as a battery swap makes it."""
@@ -52,8 +63,8 @@ class DirectLink:
     def hover(self, seconds: float) -> None:
         self._run(seconds)
 
-    def land(self, duration_s: float) -> None:
-        self.vehicle.land(0.0, None, duration_s)
+    def land(self, duration_s: float, height_m: float = 0.0) -> None:
+        self.vehicle.land(height_m, None, duration_s)
         self._run(duration_s + 0.3)
         self.vehicle.stop()
 
@@ -65,6 +76,8 @@ class DirectLink:
             battery_low=v.battery.low,
             flying=v.flying,
             thrust=v.thrust_units,
+            can_fly=v.supervisor.can_fly,
+            locked=v.supervisor.state.name == "LOCKED",
         )
 
     def mean_thrust(self, window_s: float) -> float:
@@ -78,6 +91,16 @@ class DirectLink:
         write = self._param(name).write
         assert write is not None, f"{name} is read-only"
         write(value)
+
+    def get_param(self, name: str) -> float:
+        return self._param(name).read()
+
+    def emergency_stop(self) -> None:
+        self.vehicle.emergency_stop()
+
+    def reboot(self) -> None:
+        self.vehicle.reboot()
+        self.connect()
 
     def _param(self, name: str) -> Variable:
         return next(v for v in self.firmware.param_toc.variables if v.full_name == name)

@@ -16,7 +16,8 @@ from llmdrone.schemas.messages import Frame, SimTruth, SupplyRefill, SupplyState
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.crazyflie import Crazyflie
-from llmdrone.sim.crtp import UdpLink
+from llmdrone.sim.crtp import LINKS, UdpLink
+from llmdrone.sim.models import MODELS
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer, RenderOptions
 from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, PadPlacement, World, magnet_params
@@ -59,10 +60,13 @@ class Sim:
             magnet=args.magnet,
             faults=faults,
             battery_charge=args.battery,
-            battery_ah=args.battery_mah / 1000,
+            battery_ah=args.battery_mah / 1000 if args.battery_mah else None,
             pad_pose=pad_pose,
             battery_swap_s=args.battery_swap,
+            model=MODELS[args.vehicle],
         )
+        for drone in self.world.drones:
+            drone.vehicle.lighthouse_lost_from_s = args.lose_lighthouse
         options = RenderOptions(
             noise_sigma=args.noise, blur_sigma_px=args.blur, ambient=args.light, seed=args.seed
         )
@@ -83,7 +87,16 @@ class Sim:
     def _serve(self, index: int, drone: Drone) -> UdpLink:
         firmware = Crazyflie(drone.vehicle, magnet_params(drone))
         port = self.args.crtp_port + index
-        return UdpLink(self.args.crtp_host, port, firmware.handle, firmware.tick, firmware.on_air)
+        return UdpLink(
+            self.args.crtp_host,
+            port,
+            firmware.handle,
+            firmware.tick,
+            firmware.on_air,
+            firmware.bootloader,
+            link=LINKS[self.args.link],
+            seed=self.args.seed * 1000 + index,
+        )
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="sim", daemon=True)
@@ -102,7 +115,8 @@ class Sim:
         self.actor.log(
             "info",
             f"sim ready: {n}x{n} pad, {self.layout.supply_slots} blocks in the supply, "
-            f"preset {self.args.preset}, Crazyflie on {uris}",
+            f"preset {self.args.preset}, {MODELS[self.args.vehicle].device_type_name} on {uris} "
+            f"({self.args.link} link)",
         )
         try:
             self._loop()
@@ -195,10 +209,11 @@ def scene_boxes(world: World) -> list[Box]:
     b = world.layout.block_m
     out = [Box(t.position_m, t.orientation_xyzw, (b, b, b), BLOCK_RGB) for t in world.truth()]
     for drone in world.drones:
-        at = drone.position_m
-        end = np.asarray(at) - np.array([0.0, 0.0, world.layout.tether_m])
+        anchor = drone.anchor_m
+        end = anchor - np.array([0.0, 0.0, world.layout.tether_m])
         if drone.held is not None:
             end = world.position(drone.held) + np.array([0.0, 0.0, b / 2])
-        out.append(Box(at, (0.0, 0.0, 0.0, 1.0), DRONE_BODY_M, DRONE_RGB))
-        out.append(Box.between(at, (float(end[0]), float(end[1]), float(end[2])), 0.002, TETHER_RGB))
+        out.append(Box(drone.body_m, (0.0, 0.0, 0.0, 1.0), DRONE_BODY_M, DRONE_RGB))
+        start = (float(anchor[0]), float(anchor[1]), float(anchor[2]))
+        out.append(Box.between(start, (float(end[0]), float(end[1]), float(end[2])), 0.002, TETHER_RGB))
     return out

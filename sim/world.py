@@ -35,6 +35,7 @@ from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 from llmdrone.sim.blocks import MARGIN_M, block_shape, hollow_depth_m, magnet_pull_n, pad_humps_shape
 from llmdrone.sim.crazyflie import Variable
 from llmdrone.sim.flight import Errors, Vehicle
+from llmdrone.sim.models import DEFAULT_MODEL, MODELS, Model
 
 PHYSICS_HZ = 240
 BLOCK_COLOUR = (0.85, 0.12, 0.1, 1.0)
@@ -221,8 +222,19 @@ class Drone:
         x, y, z = self.vehicle.position_m
         return (float(x), float(y), float(z))
 
+    @property
+    def anchor_m(self) -> np.ndarray:
+        """Where the tether hangs from: under the airframe, its resting height below the deck."""
+        return self.vehicle.position_m - np.array([0.0, 0.0, self.vehicle.model.rest_height_m])
+
+    @property
+    def body_m(self) -> Vec3:
+        """The centre of the airframe's box as drawn, which sits on its anchor."""
+        x, y, z = self.anchor_m + np.array([0.0, 0.0, DRONE_BODY_M[2] / 2])
+        return (float(x), float(y), float(z))
+
     def magnet_m(self, tether_m: float) -> np.ndarray:
-        return self.vehicle.position_m - np.array([0.0, 0.0, tether_m])
+        return self.anchor_m - np.array([0.0, 0.0, tether_m])
 
 
 def magnet_params(drone: Drone) -> list[Variable]:
@@ -259,12 +271,15 @@ class World:
         magnet: MagnetKind = "passive",
         faults: Faults | None = None,
         battery_charge: float = 1.0,
-        battery_ah: float = 0.25,
+        battery_ah: float | None = None,
         pad_pose: PadPlacement | None = None,
         battery_swap_s: float = 0.0,
+        model: Model | None = None,
     ) -> None:
-        """battery_swap_s: an operator puts a fresh battery in a drone that has sat landed on a
-        low one this long (seconds of sim time); 0, nobody does."""
+        """battery_ah: the battery's capacity, the model's own by default. battery_swap_s: an
+        operator puts a fresh battery in a drone that has sat landed on a low one this long
+        (seconds of sim time); 0, nobody does."""
+        self.model = model or MODELS[DEFAULT_MODEL]
         self.layout = layout
         self.battery_swap_s = battery_swap_s
         self.pad_pose = pad_pose or PadPlacement()
@@ -411,13 +426,15 @@ class World:
         rng: random.Random,
         magnet: MagnetKind,
         charge: float,
-        capacity_ah: float,
+        capacity_ah: float | None,
     ) -> Drone:
         hx, hy, hz = self.layout.home_m
         home = (hx, hy + 0.12 * index, hz)
-        vehicle = Vehicle(position_m=np.array(home, float), errors=errors, rng=rng)
+        resting = np.array([hx, hy + 0.12 * index, hz + self.model.rest_height_m])
+        vehicle = Vehicle(position_m=resting, errors=errors, rng=rng, model=self.model)
         vehicle.battery.charge = charge
-        vehicle.battery.capacity_ah = capacity_ah
+        if capacity_ah is not None:
+            vehicle.battery.capacity_ah = capacity_ah
         drone = Drone(vehicle, home, magnet=magnet, magnet_on=magnet == "passive")
         drone.body = self._box(DRONE_BODY_M, DRONE_COLOUR, home, mass=0.0)
         return drone
@@ -597,7 +614,7 @@ class World:
         arm = rotation @ np.array([0.0, 0.0, self.layout.block_m / 2])
         top = np.asarray(position) + arm
         top_velocity = np.asarray(velocity) + np.cross(spin, arm)
-        along = drone.vehicle.position_m - top
+        along = drone.anchor_m - top
         length = float(np.linalg.norm(along))
         if length <= self.layout.tether_m or length == 0:
             return np.zeros(3)
@@ -792,7 +809,7 @@ class World:
         """An RGB image from pybullet's own renderer: slow, kept to check the fast one against."""
         for drone in self.drones:
             p.resetBasePositionAndOrientation(
-                drone.body, drone.position_m, [0, 0, 0, 1], physicsClientId=self.client
+                drone.body, drone.body_m, [0, 0, 0, 1], physicsClientId=self.client
             )
         _, _, rgba, _, _ = p.getCameraImage(
             width_px,

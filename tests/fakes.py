@@ -103,7 +103,21 @@ class FakeDroneLink:
     misses: int = 0
     """How many catches the magnet misses before one holds."""
     uri: str = "fake://"
-    position_m: m.Vec3 = (-0.16, 0.095, 0.0)
+    rest_m: float = 0.03
+    """Where its reference point sits above the floor when it has landed."""
+    position_m: m.Vec3 = (-0.16, 0.095, 0.03)
+    params: dict[str, float] = field(
+        default_factory=lambda: {"posCtlPid.thrustBase": 36000.0, "ctrlMel.mass": 0.0297}
+    )
+    fence: Any = lambda point: True
+    across_m: float = 0.0
+    """How far across (in x) from every point it is sent to it settles: wind, a poor estimate."""
+    flying_lag: bool = False
+    """As the firmware's flag: still "flying" after a landing (for 2 s, there)."""
+    fault: Exception | None = None
+    fault_at_go_to: int = 0
+    """Raise fault at this go_to (counting from 1), as a flight check does; 0 never."""
+    _go_tos: int = 0
     _connected: bool = False
 
     def connect(self) -> None:
@@ -113,6 +127,9 @@ class FakeDroneLink:
     def connected(self) -> bool:
         return self._connected
 
+    def arm(self) -> None:
+        self._do("arm")
+
     def takeoff(self, height_m: float, duration_s: float) -> None:
         self._do("takeoff", height_m)
         self.flying = True
@@ -120,17 +137,20 @@ class FakeDroneLink:
 
     def go_to(self, point_m: m.Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> m.Vec3:
         self._do("go_to", point_m)
-        self.position_m = point_m
-        self._magnet(point_m)
-        return point_m
+        self._go_tos += 1
+        if self.fault is not None and self._go_tos == self.fault_at_go_to:
+            raise self.fault
+        self.position_m = (point_m[0] + self.across_m, point_m[1], point_m[2])
+        self._magnet(self.position_m)
+        return self.position_m
 
     def hover(self, seconds: float) -> None:
         self._do("hover", seconds)
 
-    def land(self, duration_s: float) -> None:
+    def land(self, duration_s: float, height_m: float = 0.0) -> None:
         self._do("land")
-        self.flying = False
-        self.position_m = (self.position_m[0], self.position_m[1], 0.0)
+        self.flying = self.flying_lag
+        self.position_m = (self.position_m[0], self.position_m[1], self.rest_m)
 
     def state(self) -> DroneLinkState:
         return DroneLinkState(
@@ -138,6 +158,7 @@ class FakeDroneLink:
             battery_v=self.battery_v,
             battery_low=self.battery_low,
             flying=self.flying,
+            can_fly=True,
         )
 
     def mean_thrust(self, window_s: float) -> float:
@@ -145,13 +166,24 @@ class FakeDroneLink:
 
     def set_param(self, name: str, value: float) -> None:
         self._do("set_param", name, value)
+        self.params[name] = value
+
+    def get_param(self, name: str) -> float:
+        return self.params[name]
+
+    def emergency_stop(self) -> None:
+        self._do("emergency_stop")
+        self.flying = False
+
+    def reboot(self) -> None:
+        self._do("reboot")
 
     def close(self) -> None:
         self._connected = False
 
     def _magnet(self, point: m.Vec3) -> None:
         layout = self.layout
-        magnet_z = point[2] - layout.tether_m
+        magnet_z = point[2] - self.rest_m - layout.tether_m
         x, y, _ = point
         slots = [layout.supply_slot_m(i) for i in range(layout.supply_slots)]
         at_slot = any(abs(x - sx) < 0.003 and abs(y - sy) < 0.003 for sx, sy, _ in slots)

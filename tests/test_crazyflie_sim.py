@@ -38,9 +38,16 @@ from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
 from llmdrone.actors.drone.cflink import MIN_THRUST_SAMPLES, CflibLink, stop_pings
-from llmdrone.actors.drone.link import LinkError
+from llmdrone.actors.drone.link import VehicleLocked
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
 from llmdrone.sim.crtp import FIRST_PORT, Packet, Port, UdpLink
+from llmdrone.sim.models import DEFAULT_MODEL, MODELS
+from tests.conftest import actor
 from tests.radio import Radio
+
+REST_M = MODELS[DEFAULT_MODEL].rest_height_m
+"""Where a landed Crazyflie 2.1's deck, the estimate's reference point, sits above the floor."""
 
 pytestmark = pytest.mark.integration
 
@@ -142,7 +149,7 @@ def tail(path: Path, lines: int = 30) -> str:
 
 @contextmanager
 def sim_process(
-    router: str, site: str, log: Path, first_port: int, drones: int = 1, speed: float = 1.0
+    router: str, site: str, log: Path, first_port: int, drones: int = 1, speed: float = 1.0, *extra: str
 ) -> Iterator[subprocess.Popen[bytes]]:
     """`llmdrone actor sim` in its own process with no camera; yields once every drone's port
     answers a null packet. Terminated (SIGTERM, as a supervisor stops it) when the block ends."""
@@ -164,6 +171,7 @@ def sim_process(
         "0",
         "--speed",
         str(speed),
+        *extra,
     ]
     with log.open("wb") as output:
         process = subprocess.Popen(
@@ -305,9 +313,10 @@ def _log_index(name: str) -> int:
 
 
 def arm(cf: Crazyflie) -> None:
-    assert not cf.supervisor.is_armed
+    """Arm, as a Crazyflie 2.1 Brushless needs before each take-off (a 2.1 has armed itself),
+    and wait for the supervisor to say it can fly."""
     cf.supervisor.send_arming_request(True)
-    assert wait_for(lambda: cf.supervisor.is_armed, 3.0), "the supervisor never reported the drone armed"
+    assert wait_for(lambda: cf.supervisor.can_fly, 3.0), "the supervisor never said the drone can fly"
 
 
 # --- the sim in-process, for counting what reaches it --------------------------------------------
@@ -439,7 +448,7 @@ def test_log_block_at_100_hz(router, site, tmp_path):
     assert 0.5 * elapsed * 1000 <= stamps[-1] - stamps[0] <= 1.5 * elapsed * 1000
     values = window[-1][1]
     assert 3.0 < values["pm.vbat"] < 4.3
-    assert abs(values["stateEstimate.z"]) < 0.01
+    assert abs(values["stateEstimate.z"] - REST_M) < 0.01, "its deck height"
 
 
 @pytest.mark.timeout(90)
@@ -452,7 +461,7 @@ def test_fly_takeoff_go_to_land_and_stop(router, site, tmp_path):
         cf, hl = scf.cf, scf.cf.high_level_commander
         stream = Stream(cf, POSE, period_ms=20)
         x0, y0, z0 = stream.position()
-        assert abs(z0) < 0.01
+        assert abs(z0 - REST_M) < 0.01, "a landed Crazyflie reads its deck's height"
         assert not cf.supervisor.is_flying
         arm(cf)
 
@@ -472,9 +481,9 @@ def test_fly_takeoff_go_to_land_and_stop(router, site, tmp_path):
         time.sleep(1.5)
         stream.settle(target, timeout_s=4)
 
-        hl.land(0.0, 1.5)
+        hl.land(REST_M, 1.5)
         time.sleep(1.5)
-        stream.settle((target[0], target[1], 0.0), timeout_s=4)
+        stream.settle((target[0], target[1], REST_M), timeout_s=4)
         assert wait_for(lambda: not cf.supervisor.is_flying, 3), "the supervisor still says flying"
         assert wait_for(lambda: stream.latest()["stabilizer.thrust"] == 0, 2), "the motors run after landing"
         assert not stream.latest()["supervisor.info"] & (1 << FLYING_BIT)
@@ -484,7 +493,9 @@ def test_fly_takeoff_go_to_land_and_stop(router, site, tmp_path):
         assert wait_for(lambda: stream.position()[2] > 0.15, 4), "the second take-off never climbed"
         hl.stop()
         assert wait_for(lambda: stream.latest()["stabilizer.thrust"] == 0, 1), "stop left the motors on"
-        assert wait_for(lambda: stream.position()[2] < 0.01, 2), "the drone did not come down after stop"
+        assert wait_for(lambda: stream.position()[2] < REST_M + 0.01, 2), (
+            "the drone did not come down after stop"
+        )
         assert wait_for(lambda: not cf.supervisor.is_flying, 2)
 
 
@@ -566,9 +577,9 @@ def test_five_drones_fly_at_once(router, site, tmp_path):
                 hl.go_to(*target, 0.0, 1.5)
                 time.sleep(1.5)
                 errs.append(stream.settle(target, timeout_s=6))
-                hl.land(0.0, 1.5)
+                hl.land(REST_M, 1.5)
                 time.sleep(1.5)
-                errs.append(stream.settle((target[0], target[1], 0.0), timeout_s=6))
+                errs.append(stream.settle((target[0], target[1], REST_M), timeout_s=6))
                 assert wait_for(lambda: not cf.supervisor.is_flying, 3)
                 reached[index] = errs
         except BaseException as exc:  # pytest.fail raises a BaseException
@@ -628,28 +639,43 @@ def test_the_thrust_is_averaged_over_enough_samples_when_the_sim_runs_fast(route
             link.close()
 
 
-@pytest.mark.timeout(90)
-def test_a_reconnect_that_gets_no_answer_leaves_the_drone_in_the_air(router, site, tmp_path):
-    # cflib's close_link sends a zero-thrust setpoint, and the firmware stops the motors on it. A
-    # connect that got no answer closed its half-open link that way, so a drone found in the air
-    # after a lost link fell where it was, with its block: seen in the link-cut build.
+@pytest.mark.timeout(120)
+def test_a_lost_link_stops_the_vehicle_by_itself_and_a_reboot_frees_it(router, site, tmp_path):
+    # The high-level commander flies its plan onboard, so the firmware's commander watchdog
+    # never fires: a lost link left the drone hovering over the pad until its battery gave out.
+    # The drone's link feeds the emergency-stop watchdog, which stops a vehicle 1 s after the
+    # last feed (supervisor.c); the supervisor then locks it until a reboot (PowerSwitch).
     port = free_udp_ports(1)
-    with sim_process(router, site, tmp_path / "sim.log", port), Radio(port) as radio:
+    truths: list[m.SimTruth] = []
+    with (
+        sim_process(router, site, tmp_path / "sim.log", port),
+        Radio(port) as radio,
+        actor("cli", router, site) as cli,
+    ):
+        cli.subscribe(keys.SIM_TRUTH, truths.append)
         link = CflibLink(f"udp://{HOST}:{radio.port}", tmp_path / "cache", connect_timeout_s=20)
         bounded(30, "connecting the drone's link", link.connect)
         try:
+            bounded(5, "arming", link.arm)
             bounded(10, "taking off", lambda: link.takeoff(0.3, 1.5))
-            radio.deaf.set()
-            assert wait_for(lambda: not link.connected(), 3), "the link never counted as lost"
-            link.connect_timeout_s = 2
-            with pytest.raises(LinkError, match="no answer"):
-                bounded(10, "a connect that gets no answer", link.connect)
-            radio.deaf.clear()
-            link.connect_timeout_s = 20
+            assert wait_for(lambda: bool(truths) and truths[-1].drone_m[2] > 0.25, 5), "it never climbed"
+            radio.cut.set()
+            cut_at = time.monotonic()
+            assert wait_for(lambda: truths[-1].drone_m[2] < REST_M + 0.005, 5), "the drone stayed up"
+            stopped_after = time.monotonic() - cut_at
+            print(f"on the floor {stopped_after:.2f} s after the link was cut")
+            assert stopped_after < 2.0, f"it took {stopped_after:.2f} s to stop"
+            radio.cut.clear()
             bounded(30, "connecting again", link.connect)
-            state = link.state()
-            assert state.flying and state.position_m[2] > 0.2, f"the drone came down: {state}"
-            bounded(10, "landing", lambda: link.land(1.0))
+            assert link.state().locked, "the supervisor locked the vehicle"
+            with pytest.raises(VehicleLocked, match="reboot"):
+                link.arm()
+            bounded(30, "rebooting", link.reboot)
+            assert not link.state().locked
+            bounded(5, "arming after the reboot", link.arm)
+            bounded(10, "taking off after the reboot", lambda: link.takeoff(0.2, 1.0))
+            assert wait_for(lambda: truths[-1].drone_m[2] > 0.15, 5), "it did not fly after the reboot"
+            bounded(10, "landing", lambda: link.land(1.0, REST_M))
         finally:
             link.close()
 
@@ -743,7 +769,7 @@ def test_garbage_on_the_wire_loses_nothing(router, site, tmp_path):
             values = stream.latest()
             assert all(math.isfinite(v) for v in values.values()), values
             assert 3.0 < values["pm.vbat"] < 4.3
-            assert abs(values["stateEstimate.z"]) < 0.01
+            assert abs(values["stateEstimate.z"] - REST_M) < 0.01, "its deck's height"
             # A stock LogConfig that fetches as a narrower type gets the low byte, too.
             narrow = LogConfig(name="narrow", period_in_ms=20)
             narrow.add_variable("supervisor.info", "uint8_t")
@@ -762,9 +788,9 @@ def test_garbage_on_the_wire_loses_nothing(router, site, tmp_path):
             cf.high_level_commander.takeoff(0.15, 1.0)
             time.sleep(1.0)
             stream.settle((x, y, 0.15), timeout_s=4)
-            cf.high_level_commander.land(0.0, 1.0)
+            cf.high_level_commander.land(REST_M, 1.0)
             time.sleep(1.0)
-            stream.settle((x, y, 0.0), timeout_s=4)
+            stream.settle((x, y, REST_M), timeout_s=4)
         assert process.poll() is None
 
 
@@ -786,7 +812,8 @@ def test_a_battery_swap_reboots_the_vehicle_silent_while_it_boots_and_forgetting
         firmware = Firmware(vehicle)
         firmware.blocks[1] = LogBlock(period_s=0.01)
         vehicle.thrust_base_units = 41000.0
-        assert vehicle.arm(True) and firmware.handle(source), "answers before the swap"
+        run(world, 0.05)
+        assert vehicle.supervisor.armed and firmware.handle(source), "a 2.1 armed itself; it answers"
         run(world, 0.9)
         assert vehicle.boots == 1, "not before the operator's delay"
         run(world, 0.2)

@@ -76,6 +76,7 @@ def test_each_router_connects_to_the_hosts_before_it_and_checks_access(tmp_path)
         "llmdrone/lab/planner/build",
         "llmdrone/lab/planner/status",
         "llmdrone/lab/drone/refill",
+        "llmdrone/lab/drone/stop",
         "llmdrone/lab/sim/refill",
         *health,
     ]

@@ -24,6 +24,7 @@ from llmdrone.actors.drone.cflink import TELEMETRY
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
+from llmdrone.sim.models import DEFAULT_MODEL, MODELS
 from tests.conftest import (
     ROUTE_TIMEOUT_S,
     actor,
@@ -240,7 +241,8 @@ def test_a_plan_that_asks_for_a_point_outside_the_flight_volume_is_refused(route
         result = build(router, site, "a 1 by 1 square at (1, 1)")
         truth = last_truth(router, site)
     assert not result.ok and "outside the flight volume" in result.error
-    assert truth.drone_m[2] < 0.01 and truth.supply_left == 15, "the drone never took off"
+    resting = MODELS[DEFAULT_MODEL].rest_height_m
+    assert truth.drone_m[2] < resting + 0.01 and truth.supply_left == 15, "the drone never took off"
 
 
 @pytest.mark.timeout(240)

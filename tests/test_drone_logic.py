@@ -10,6 +10,7 @@ import time
 import pytest
 
 from llmdrone.actors.drone.cflink import RepeatFilter
+from llmdrone.actors.drone.link import BatteryRanLow, InFlightFault
 from llmdrone.actors.drone.mission import LINK_LOST, Drone
 from llmdrone.actors.drone.profile import PROFILES
 from llmdrone.actors.drone.record import FlightRecord
@@ -43,15 +44,16 @@ def test_a_placement_takes_off_picks_from_the_first_slot_and_lowers_the_block_on
     assert result.ok, result.error
     names = [c[0] for c in link.calls]
     assert names[:2] == ["connect", "set_param"], "connects, then sets the thrust base"
-    assert names.index("takeoff") < names.index("go_to")
+    assert names.index("arm") < names.index("takeoff") < names.index("go_to"), "armed before take-off"
     slot = LAYOUT.supply_slot_m(0)
+    # The vehicle's reference point flies its resting height above where its underside must be.
     lowest_at_slot = min(p[2] for p in points(link) if p[:2] == slot[:2])
-    assert lowest_at_slot == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m + 0.001), (
+    assert lowest_at_slot == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m + 0.001 + link.rest_m), (
         "magnet just over the block"
     )
     x, y, _ = target().drop_m
     lowest_at_cell = min(p[2] for p in points(link) if p[:2] == (x, y))
-    assert lowest_at_cell == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m - 0.004), (
+    assert lowest_at_cell == pytest.approx(LAYOUT.block_m + LAYOUT.tether_m - 0.004 + link.rest_m), (
         "block pressed onto the pad"
     )
     assert ("hover", PROFILES["paper"].swing_settle_s) in link.calls, "the swing settles before the drop"
@@ -225,3 +227,66 @@ def test_cflibs_warning_for_each_packet_of_an_unknown_log_block_is_let_through_o
         "Have successfully started logging for id=1",
         "Error no LogEntry to handle id=1",
     ]
+
+
+def test_a_drone_that_settles_too_far_across_does_not_come_down_and_fails_clearly(tmp_path):
+    """_settle used to return its error on a timeout, and the mission came down anyway, off target."""
+    link = FakeDroneLink(layout=LAYOUT, across_m=0.012)
+    drone, _, _ = drone_with(tmp_path, link)
+    result = drone.place(target())
+    assert not result.ok
+    assert "did not settle over supply slot 0 within 8 mm in 3 tries (last 12.0 mm off)" in result.error
+    cruise = PROFILES["paper"].cruise_z_m + link.rest_m
+    assert all(p[2] >= cruise - 1e-9 for p in points(link)), "it never came down"
+    assert not link.held
+
+
+def test_the_thrust_base_and_mass_are_the_vehicles_own(tmp_path):
+    """A Crazyflie 2.1 Brushless hovers from 30000, not the 2.1's 36000, and weighs 39.3 g."""
+    link = FakeDroneLink(layout=LAYOUT, params={"posCtlPid.thrustBase": 30000.0, "ctrlMel.mass": 0.0393})
+    drone, _, _ = drone_with(tmp_path, link)
+    drone.ready()
+    expected = round(30000 * (1 + LAYOUT.block_kg / 0.0393 / 2))
+    assert ("set_param", "posCtlPid.thrustBase", expected) in link.calls
+    link.close()
+    again, _, _ = drone_with(tmp_path, link)  # restarted: the vehicle holds the base it was given
+    again.ready()
+    assert link.calls[-1] == ("set_param", "posCtlPid.thrustBase", expected), "not raised twice"
+
+
+def test_after_a_landing_the_lagging_flying_flag_does_not_skip_the_take_off(tmp_path):
+    """The firmware says "flying" for 2 s after the motors stop: a drone that trusted it flew its
+    first go_to off the floor, unarmed and unchecked."""
+    link = FakeDroneLink(layout=LAYOUT, flying_lag=True)
+    drone, _, _ = drone_with(tmp_path, link)
+    assert drone.place(target()).ok
+    drone._land()
+    assert link.flying, "the flag still says flying"
+    flown = len(link.calls)
+    assert drone.place(target(1, (2, 2))).ok
+    names = [c[0] for c in link.calls[flown:]]
+    assert names.index("arm") < names.index("takeoff") < names.index("go_to"), names
+
+
+def test_a_battery_that_runs_low_mid_flight_leaves_the_block_in_the_tray_and_lands(tmp_path):
+    link = FakeDroneLink(layout=LAYOUT, fault=BatteryRanLow("the battery ran low in flight (3.15 V)"))
+    link.fault_at_go_to = 6  # on the way to the cell, holding the block
+    drone, _, _ = drone_with(tmp_path, link)
+    result = drone.place(target())
+    assert not result.ok and result.failure == "battery", "the planner waits for a fresh battery"
+    assert "the battery ran low in flight (3.15 V)" in result.error and "tray" in result.error
+    tx, ty, _ = LAYOUT.tray_m
+    assert any(p[:2] == (tx, ty) for p in points(link)), "the block went to the tray"
+    assert link.calls[-1][0] == "land" and not link.held
+
+
+def test_positioning_lost_in_flight_lands_where_it_is_and_names_the_fault(tmp_path):
+    fault = InFlightFault("the Lighthouse base stations went out of view in flight", land_in_place=True)
+    link = FakeDroneLink(layout=LAYOUT, fault=fault, fault_at_go_to=3)
+    drone, _, _ = drone_with(tmp_path, link)
+    result = drone.place(target())
+    assert not result.ok and "Lighthouse base stations went out of view" in result.error
+    assert "landed where it was" in result.error
+    gone_to = len(points(link))
+    assert link.calls[-1][0] == "land" and gone_to == 3, "straight down: no flight without positioning"
+    assert drone.record.state("b/0")[0] == "failed"

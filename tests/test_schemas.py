@@ -80,6 +80,8 @@ SAMPLES: list[m.Message] = [
         stamp_ns=1, uri="udp://127.0.0.1:19850", connected=True, position_m=(0.1, 0.2, 0.3), battery_v=3.9
     ),
     m.SupplyRefill(),
+    m.EmergencyStop(reason="llmdrone drone stop"),
+    m.EmergencyStopped(stopped=True, detail="the motors are stopped"),
     m.SupplyState(slots=15, next_slot=0, left=15),
     m.Observation(build_id="b", action_id=3, stamp_ns=9, pad_found=True, cell=None, changed_px=0),
     m.SimTruth(

@@ -15,7 +15,7 @@ from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor, state_dir
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import DroneState
+from llmdrone.schemas.messages import DroneState, EmergencyStop, EmergencyStopped
 
 DEFAULT_URI = "udp://127.0.0.1:19850"
 STATE_HZ = 10.0
@@ -24,6 +24,11 @@ RECONNECT_S = 2.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_grid_argument(parser)
+    add_link_arguments(parser)
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The vehicle and how to reach it: the drone actor's and `drone check`'s."""
     parser.add_argument(
         "--uri",
         default=DEFAULT_URI,
@@ -42,7 +47,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="passive (the paper's), or switchable through the param magnet.active",
     )
     parser.add_argument(
-        "--connect-timeout", type=float, default=5.0, help="seconds to wait for the Crazyflie (default 5)"
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        help="seconds to wait for the Crazyflie to answer at all (default 5)",
+    )
+    parser.add_argument(
+        "--download-timeout",
+        type=float,
+        default=60.0,
+        help="seconds, once it answers, for a first connect to download its log and param tables "
+        "and param values: several over a Crazyradio; later connects read the tables from the "
+        "cache (default 60)",
     )
 
 
@@ -55,14 +71,35 @@ def profile_of(name: str) -> FlightProfile:
         raise SystemExit(f"drone: {exc}") from None
 
 
+def link_of(args: argparse.Namespace, site: str) -> CflibLink:
+    """The link that add_link_arguments describe, with the site's cache of the firmware's tables."""
+    link = CflibLink(
+        args.uri,
+        state_dir(site) / "cflib-cache",
+        connect_timeout_s=args.connect_timeout,
+        download_timeout_s=args.download_timeout,
+    )
+    if args.magnet == "switchable":
+        link.needed_params.append("magnet.active")
+    return link
+
+
 def run(actor: Actor, args: argparse.Namespace) -> None:
     layout = pad_layout(args)
     record = FlightRecord(state_dir(actor.site) / "drone.sqlite")
-    link = CflibLink(args.uri, state_dir(actor.site) / "cflib-cache", connect_timeout_s=args.connect_timeout)
+    link = link_of(args, actor.site)
     drone = Drone(actor, link, layout, record, profile_of(args.profile), args.magnet)
     drone.settle_record()
     actor.serve(keys.DRONE_PLACE, drone.place)
     actor.serve(keys.DRONE_REFILL, drone.refill)
+
+    def stop(request: EmergencyStop) -> EmergencyStopped:
+        try:
+            return EmergencyStopped(stopped=True, detail=drone.emergency_stop())
+        except LinkError as exc:
+            return EmergencyStopped(stopped=False, detail=str(exc))
+
+    actor.serve(keys.DRONE_STOP, stop)
     threading.Thread(target=_watch, args=(actor, drone), name="drone-watch", daemon=True).start()
     actor.log("info", f"drone ready: flies {args.uri}")
     actor.run_until_stopped()

@@ -2,9 +2,16 @@
 ``udp://127.0.0.1:19850`` for the simulated one, with the same code.
 
 cflib's own waits are unbounded over UDP (a SyncCrazyflie waits forever for an answer), so this
-opens the link with the asynchronous API and bounds every wait itself. Telemetry comes from one
-log block at 50 Hz; when it stops for ``link_timeout_s`` the link counts as lost, whichever
-driver is under it.
+opens the link with the asynchronous API and bounds every wait itself: connect_timeout_s for
+anything to answer, then download_timeout_s for a first connect to download the firmware's
+tables over a radio (cflib caches them by their CRC, in cache_dir, for the next). Telemetry comes
+from log blocks at 50 Hz; when it stops for ``link_timeout_s`` the link counts as lost,
+whichever driver is under it.
+
+While the link is up the emergency-stop watchdog is fed (supervisor.c stops a vehicle 1 s after
+the last), so a link that is lost stops the vehicle by itself. While the vehicle flies, every
+wait checks what a flight cannot go on with: the battery, the Lighthouse, the estimate's
+variance and the fence.
 """
 
 from __future__ import annotations
@@ -14,23 +21,48 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from llmdrone.actors.drone.link import BatteryLow, LinkError, PreflightError, VehicleState
+from llmdrone.actors.drone.link import (
+    BatteryLow,
+    BatteryRanLow,
+    InFlightFault,
+    LinkError,
+    PreflightError,
+    VehicleLocked,
+    VehicleState,
+)
 from llmdrone.schemas.messages import Vec3
 
 TELEMETRY = (
     ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw"),
     ("pm.vbat", "pm.state", "stabilizer.thrust", "supervisor.info"),
+    ("lighthouse.status", "kalman.varPX", "kalman.varPY", "kalman.varPZ"),
 )
-"""Two log blocks: a block's values fit in 26 bytes."""
+"""Three log blocks: a block's values fit in 26 bytes."""
 TELEMETRY_PERIOD_MS = 20
 MIN_THRUST_SAMPLES = 10
 MAX_THRUST_WINDOWS = 8
 LOW_POWER = 3
 """pm.state when the firmware has seen the battery below its low voltage for 5 s."""
-ARMED_BIT, FLYING_BIT = 1, 4
+CAN_FLY_BIT, FLYING_BIT, LOCKED_BIT, CRASHED_BIT = 3, 4, 6, 7
+"""supervisor.info's bits, as cflib's Supervisor names them."""
+ARM_TIMEOUT_S = 2.0
+PLATFORM_VERSION_CHANNEL = 1
+ANSWER_WAIT_S = 1.0
+LOG_PORT, LOG_DATA_CHANNEL = 5, 2
+DOWNLOAD_STALL_S = 2.0
+"""A first connect whose tables stop coming this long has lost a request: it starts again."""
+"""How long one try at opening the link waits for any answer before it starts again."""
+WATCHDOG_EVERY_S = 0.25
+"""How often the emergency-stop watchdog is fed: four times within the firmware's 1 s."""
+NEEDED_PARAMS = ("deck.bcLighthouse4", "kalman.resetEstimation", "posCtlPid.thrustBase", "ctrlMel.mass")
+"""The params the drone reads or sets: a stock firmware's (ctrlMel.mass is the Mellinger
+controller's, compiled into every build, and holds the mass the thrust base is for)."""
+MAX_FLIGHT_VARIANCE = 0.01
+"""A position variance (m^2) over this in flight, a 10 cm deviation, means positioning is lost."""
 LIGHTHOUSE_OK = 2
 """lighthouse.status: base station data reaches the estimator."""
 VARIANCE_SETTLED = 0.001
@@ -102,10 +134,16 @@ class CflibLink:
         connect_timeout_s: float = 5.0,
         link_timeout_s: float = 1.0,
         settle_timeout_s: float = 10.0,
+        download_timeout_s: float = 60.0,
     ) -> None:
         self.uri = uri
         self.cache_dir = cache_dir
         self.connect_timeout_s = connect_timeout_s
+        self.download_timeout_s = download_timeout_s
+        self.needed_params = list(NEEDED_PARAMS)
+        """Checked before the first flight; the drone adds magnet.active for a switchable magnet."""
+        self.fence: Callable[[Vec3], bool] = lambda point: True
+        """Whether an estimate is inside the flight volume; the drone sets it."""
         self.link_timeout_s = link_timeout_s
         self.settle_timeout_s = settle_timeout_s
         self._cf: Any = None
@@ -115,21 +153,27 @@ class CflibLink:
         self._clock = _VehicleClock()
         self._thrust: deque[tuple[float, float]] = deque(maxlen=500)
         self._latency_ms = 0.0
+        self.connect_s = 0.0
         self._data = threading.Condition()
+        self._watchdog: threading.Thread | None = None
+        self._in_flight = False
+        """Between a take-off and the end of a landing: the flight checks run."""
 
     # --- connecting ------------------------------------------------------------------------------
 
     def connected(self) -> bool:
         return self._cf is not None and not self._lost and self._fresh()
 
-    def connect(self) -> None:
+    def connect(self, preflight: bool = True) -> None:
         """Connect within connect_timeout_s, trying again while nothing answers yet (a sim still
-        starting refuses UDP at once), then run the pre-flight checks."""
+        starting refuses UDP at once), start the telemetry, then run the pre-flight checks
+        (`drone check` leaves them out, to report on a vehicle that would fail them)."""
         if self.connected():
             return
         self.close()
         _init_drivers()
-        deadline = time.monotonic() + self.connect_timeout_s
+        started = time.monotonic()
+        deadline = started + self.connect_timeout_s
         why = ""
         while True:
             why = self._open(deadline - time.monotonic())
@@ -138,8 +182,11 @@ class CflibLink:
             if time.monotonic() + 0.3 >= deadline:
                 raise LinkError(f"cannot connect to the Crazyflie at {self.uri}: {why}. {_hint(self.uri)}")
             time.sleep(0.3)
+        self.connect_s = time.monotonic() - started
         try:
-            self._preflight()
+            self._start_telemetry()
+            if preflight:
+                self._preflight()
         except (LinkError, PreflightError):
             self.close()
             raise
@@ -153,34 +200,76 @@ class CflibLink:
 
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         cf = Crazyflie(rw_cache=str(self.cache_dir))
-        done = threading.Event()
+        done, answered = threading.Event(), threading.Event()
         failure: list[str] = []
 
         def failed(_uri: str, message: str) -> None:
             failure.append(str(message))
             done.set()
+            answered.set()
 
         cf.fully_connected.add_callback(lambda uri: done.set())
+        cf.link_established.add_callback(lambda uri: answered.set())
         cf.connection_failed.add_callback(failed)
         cf.connection_lost.add_callback(self._on_lost)
         cf.link_statistics.latency_updated.add_callback(self._on_latency)
+        heard = [time.monotonic()]
+
+        def progress(packet: Any) -> None:
+            # Log data is not progress: a vehicle streams an old link's blocks until told not to.
+            if (packet.port, packet.channel) != (LOG_PORT, LOG_DATA_CHANNEL):
+                heard[0] = time.monotonic()
+
+        cf.packet_received.add_callback(progress)
         self._lost = ""
         cf.open_link(self.uri)
-        if done.wait(max(timeout_s, 0.1)) and not failure:
+        # A vehicle still booting drops what it gets, and cflib asks once: try again soon. Once it
+        # answers, the tables and the param values come down: seconds over a radio, which resends
+        # what it loses. cflib asks for each entry once, so a download that stops is started again.
+        why = f"no answer within {self.connect_timeout_s:.0f} s"
+        if answered.wait(min(max(timeout_s, 0.1), ANSWER_WAIT_S)):
+            deadline = time.monotonic() + self.download_timeout_s
+            while not done.wait(0.05):
+                if time.monotonic() - heard[0] > DOWNLOAD_STALL_S:
+                    why = f"its log and param tables stopped coming for {DOWNLOAD_STALL_S:.0f} s"
+                    break
+                if time.monotonic() > deadline:
+                    why = f"its tables did not download within {self.download_timeout_s:.0f} s"
+                    break
+        if done.is_set() and not failure:
             self._cf = cf
+            self._start_watchdog(cf)
             return ""
         _close_leaving_motors(cf)
-        return failure[0].splitlines()[0] if failure else f"no answer within {self.connect_timeout_s:.0f} s"
+        return failure[0].splitlines()[0] if failure else why
+
+    def _start_watchdog(self, cf: Any) -> None:
+        """Feed the emergency-stop watchdog for as long as this link is the one open."""
+
+        def feed() -> None:
+            while self._cf is cf and not self._lost:
+                try:
+                    cf.supervisor.send_emergency_stop_watchdog()
+                except Exception:  # a link closing under it: cflib raises what its driver does
+                    return
+                time.sleep(WATCHDOG_EVERY_S)
+
+        self._watchdog = threading.Thread(target=feed, name="drone-watchdog", daemon=True)
+        self._watchdog.start()
 
     def _preflight(self) -> None:
-        """Before the first flight: the Lighthouse deck and its base stations, a settled estimate,
-        the battery, and arming."""
-        cf = self._cf
+        """Before the first flight: the params the drone needs, the Lighthouse deck and its base
+        stations, a settled estimate and the battery. Arming is before each take-off (arm)."""
+        missing = [name for name in self.needed_params if not self.has_param(name)]
+        if missing:
+            raise PreflightError(
+                f"the firmware of the Crazyflie at {self.uri} has no {', '.join(missing)}: "
+                "is it a stock firmware of 2023 or later, and, for --magnet switchable, the magnet deck's?"
+            )
         if self._param("deck.bcLighthouse4") != 1:
             raise PreflightError(
                 "no Lighthouse deck on the Crazyflie (deck.bcLighthouse4 is 0): fit it and restart"
             )
-        self._start_telemetry()
         status = self._log_once("lighthouse.status", "uint8_t")
         if status != LIGHTHOUSE_OK:
             raise PreflightError(
@@ -193,12 +282,102 @@ class CflibLink:
         volts = self.state().battery_v
         if volts < 3.7:
             raise BatteryLow.at(volts)
-        cf.supervisor.send_arming_request(True)
-        deadline = time.monotonic() + 2.0
-        while not int(self._latest.get("supervisor.info", 0)) >> ARMED_BIT & 1:
+
+    def has_param(self, name: str) -> bool:
+        return self._cf.param.toc.get_element_by_complete_name(name) is not None
+
+    def arm(self) -> None:
+        """Before each take-off. A Crazyflie 2.1 Brushless disarms 3 s after every landing and
+        30 s after arming without a take-off, and its high-level commander drops a take-off
+        while the supervisor says it cannot fly (supervisor.c, crtp_commander_high_level.c)."""
+        self._check_link()
+        bits = self._supervisor_bits()
+        if bits >> LOCKED_BIT & 1:
+            raise VehicleLocked(
+                f"the Crazyflie at {self.uri} is locked by its supervisor (an emergency stop, a lost "
+                "link's watchdog, or a free fall): only a reboot frees it; the drone reboots it "
+                "when it has landed, or power-cycle it by hand"
+            )
+        if bits >> CRASHED_BIT & 1:
+            self._cf.supervisor.send_crash_recovery_request()
+        if not bits >> CAN_FLY_BIT & 1:
+            self._cf.supervisor.send_arming_request(True)
+        deadline = time.monotonic() + ARM_TIMEOUT_S
+        while not self._supervisor_bits() >> CAN_FLY_BIT & 1:
             if time.monotonic() > deadline:
-                raise PreflightError("the Crazyflie did not arm: is it upright and is positioning working?")
-            self._wait(0.05)
+                crashed = self._supervisor_bits() >> CRASHED_BIT & 1
+                raise PreflightError(
+                    f"the Crazyflie at {self.uri} cannot fly: "
+                    + (
+                        "it still reads as crashed after a recovery request; is it upright?"
+                        if crashed
+                        else f"it did not arm within {ARM_TIMEOUT_S:.0f} s; is it upright and still?"
+                    )
+                )
+            time.sleep(0.02)
+
+    def platform_text(self, command: int) -> str:
+        """What the platform service answers to a version command: 1 the firmware's tag, 2 the
+        device type (CF21 for a Crazyflie 2.1, C21B for a Brushless); "" when nothing comes."""
+        from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
+
+        got: list[str] = []
+        done = threading.Event()
+
+        def answered(packet: Any) -> None:
+            if packet.channel == PLATFORM_VERSION_CHANNEL and packet.data[:1] == bytes((command,)):
+                got.append(bytes(packet.data[1:]).decode("utf-8", "replace").rstrip("\0"))
+                done.set()
+
+        self._check_link()
+        self._cf.add_port_callback(CRTPPort.PLATFORM, answered)
+        try:
+            packet = CRTPPacket()
+            packet.set_header(CRTPPort.PLATFORM, PLATFORM_VERSION_CHANNEL)
+            packet.data = (command,)
+            self._cf.send_packet(packet)
+            done.wait(self.connect_timeout_s)
+        finally:
+            self._cf.remove_port_callback(CRTPPort.PLATFORM, answered)
+        return got[0] if got else ""
+
+    def params_named(self, group: str) -> list[str]:
+        """Every param of a group that the firmware lists."""
+        return sorted(f"{group}.{name}" for name in self._cf.param.toc.toc.get(group, {}))
+
+    def telemetry(self) -> dict[str, float]:
+        """The latest value of every telemetry variable."""
+        with self._data:
+            return dict(self._latest)
+
+    def _supervisor_bits(self) -> int:
+        with self._data:
+            return int(self._latest.get("supervisor.info", 0))
+
+    def reboot(self) -> None:
+        """Power-cycle the vehicle's main processor, as cflib's PowerSwitch does through a
+        Crazyradio (its nRF stays on and takes the bootloader's command), and connect again."""
+        from cflib.utils.power_switch import PowerSwitch
+
+        self.close()
+        switch = PowerSwitch(self.uri)
+        try:
+            switch.stm_power_cycle()
+        except Exception as exc:  # cflib raises a bare Exception when nothing acknowledges
+            raise LinkError(f"could not reboot the Crazyflie at {self.uri}: {exc}") from exc
+        finally:
+            switch.close()
+        self.connect()
+
+    def get_param(self, name: str) -> float:
+        self._check_link()
+        return self._param(name)
+
+    def emergency_stop(self) -> None:
+        cf = self._cf
+        if cf is None:
+            raise LinkError(f"not connected to the Crazyflie at {self.uri}")
+        cf.supervisor.send_emergency_stop()
 
     def _param(self, name: str) -> float:
         try:
@@ -308,6 +487,7 @@ class CflibLink:
 
     def takeoff(self, height_m: float, duration_s: float) -> None:
         self._hl().takeoff(height_m, duration_s)
+        self._in_flight = True
         self._wait(duration_s)
         x, y, _ = self.state().position_m
         self._settle((x, y, height_m), 0.02, 2.0)
@@ -321,8 +501,11 @@ class CflibLink:
     def hover(self, seconds: float) -> None:
         self._wait(seconds)
 
-    def land(self, duration_s: float) -> None:
-        self._hl().land(0.0, duration_s)
+    def land(self, duration_s: float, height_m: float = 0.0) -> None:
+        """Down to height_m (the floor's height of the reference point), then motors off. No
+        flight checks on the way: this is what a fault ends with."""
+        self._in_flight = False
+        self._hl().land(height_m, duration_s)
         self._wait(duration_s + 0.3)
         self._hl().stop()
 
@@ -357,6 +540,8 @@ class CflibLink:
             d = dict(self._latest)
         info = int(d.get("supervisor.info", 0))
         return VehicleState(
+            can_fly=bool(info >> CAN_FLY_BIT & 1),
+            locked=bool(info >> LOCKED_BIT & 1),
             position_m=(
                 d.get("stateEstimate.x", 0.0),
                 d.get("stateEstimate.y", 0.0),
@@ -400,14 +585,54 @@ class CflibLink:
             )
 
     def _wait(self, seconds: float) -> None:
-        """Let the vehicle's own clock run on by some seconds, checking the link every 20 ms."""
+        """Let the vehicle's own clock run on by some seconds, checking the link, and in flight
+        the vehicle, every 20 ms."""
         deadline = self._clock.now_s + seconds
         while True:
             self._check_link()
+            if self._in_flight:
+                self._check_flight()
             left = deadline - self._clock.now_s
             if left <= 0:
                 return
             time.sleep(min(left, 0.02))
+
+    def _check_flight(self) -> None:
+        """Raise InFlightFault for what a flight cannot go on with. The firmware itself only
+        shuts down on a battery critical for 5 s (pm_stm32f4.c), wherever the vehicle is."""
+        with self._data:
+            d = dict(self._latest)
+        if int(d.get("pm.state", 0)) == LOW_POWER:
+            self._in_flight = False
+            raise BatteryRanLow(
+                f"the battery ran low in flight ({d.get('pm.vbat', 0.0):.2f} V, under the firmware's "
+                "low voltage for 5 s)"
+            )
+        if int(d.get("lighthouse.status", LIGHTHOUSE_OK)) != LIGHTHOUSE_OK:
+            self._in_flight = False
+            raise InFlightFault(
+                "the Lighthouse base stations went out of view in flight (lighthouse.status "
+                f"{d.get('lighthouse.status', 0):.0f})",
+                land_in_place=True,
+            )
+        variance = max(d.get(f"kalman.varP{axis}", 0.0) for axis in "XYZ")
+        if variance > MAX_FLIGHT_VARIANCE:
+            self._in_flight = False
+            raise InFlightFault(
+                f"the position estimate's variance rose to {variance:.3g} m^2 in flight "
+                f"(over {MAX_FLIGHT_VARIANCE:g}): positioning is not to be trusted",
+                land_in_place=True,
+            )
+        if int(d.get("supervisor.info", 0)) >> LOCKED_BIT & 1:
+            self._in_flight = False
+            raise InFlightFault(
+                "the vehicle was stopped in flight: its supervisor locked the motors (an emergency stop)",
+                land_in_place=True,
+            )
+        here = (d.get("stateEstimate.x", 0.0), d.get("stateEstimate.y", 0.0), d.get("stateEstimate.z", 0.0))
+        if not self.fence(here):
+            self._in_flight = False
+            raise InFlightFault(f"the drone left the flight volume, at {here}", land_in_place=True)
 
     def _wait_until(self, done: Any, seconds: float, what: str) -> None:
         deadline = time.monotonic() + seconds

@@ -6,7 +6,8 @@ pad. So the drone only flies, and checks what it carries by the thrust it needs 
 block of 5 g on a 30 g drone takes about 17% more.
 
 Safety is the drone's own, whoever asks: every setpoint inside the flight volume, nothing new on
-a low battery, and each action key flown once (FlightRecord).
+a low battery, the vehicle armed before each take-off, a fault in flight (battery, positioning,
+the fence) ended by landing, and each action key flown once (FlightRecord).
 """
 
 from __future__ import annotations
@@ -18,7 +19,14 @@ from typing import Literal
 
 import msgspec
 
-from llmdrone.actors.drone.link import BatteryLow, DroneLink, LinkError, PreflightError
+from llmdrone.actors.drone.link import (
+    BatteryLow,
+    BatteryRanLow,
+    DroneLink,
+    InFlightFault,
+    LinkError,
+    PreflightError,
+)
 from llmdrone.actors.drone.profile import FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.runtime import Bus
@@ -35,10 +43,15 @@ from llmdrone.schemas.messages import (
 )
 from llmdrone.schemas.pad import PadLayout
 
-DRONE_MASS_KG = 0.0297
-"""A Crazyflie 2.1 with its Lighthouse deck, as sim/flight.py takes it."""
-FIRMWARE_THRUST_BASE = 36000
-"""posCtlPid.thrustBase of a Crazyflie 2.1: the firmware's default, for 29 g."""
+STOCK_THRUST_BASE = "stock thrust base"
+"""The flight record's name for the vehicle's own posCtlPid.thrustBase, before the drone set it."""
+REST_HEIGHT = "rest height"
+"""The flight record's name for the last resting height measured."""
+ON_THE_FLOOR_M = (-0.05, 0.15)
+"""The heights a landed drone's estimate may read: anything else is not a drone on the floor."""
+AIRBORNE_ABOVE_M = 0.02
+"""The supervisor says "flying" for 2 s after the motors stop; a drone this close to its resting
+height is on the floor, whatever the flag says."""
 TRAY_SPOTS_M = (0.0, 0.015, -0.015)
 """Where in the tray, along y from its middle, the drone lowers a block, one try after another."""
 LINK_LOST = "the link to the vehicle"
@@ -79,6 +92,10 @@ class Drone:
         self.magnet = magnet
         self._lock = threading.RLock()
         self._empty_thrust: float | None = None
+        self._mass_kg = 0.0
+        """The vehicle's mass, as its firmware holds it (ctrlMel.mass); read on connecting."""
+        self._rest_m = record.recalled(REST_HEIGHT) or self.profile.rest_height_m
+        link.fence = self._inside_fence
         self._hover_thrust = 0.0
         """The thrust to hover that the last hold check measured."""
         self._idle_since = time.monotonic()
@@ -116,6 +133,13 @@ class Drone:
                 self.record.mark(key, "failed")
                 self._wait_for_battery(exc)
                 return self._refuse(target, str(exc), "battery", quiet=True)
+            except InFlightFault as exc:
+                self.record.mark(key, "failed")
+                ended = self._end_flight(exc)
+                if isinstance(exc, BatteryRanLow):
+                    self._wait_for_battery(BatteryLow.at(self.link.state().battery_v))
+                    return self._refuse(target, f"{exc}; {ended}", "battery")
+                return self._refuse(target, f"{exc}; {ended}")
             except SupplyEmpty as exc:
                 self.record.mark(key, "failed")
                 return self._refuse(target, str(exc), "supply")
@@ -137,6 +161,16 @@ class Drone:
             self.ready()
             state, recorded = self.record.state(key)
         return recorded if state == "done" else None
+
+    def emergency_stop(self) -> str:
+        """Stop the motors now, whatever is being flown: not under the flight lock, which a
+        flight holds. The supervisor locks the vehicle; the next take-off reboots it."""
+        self.link.emergency_stop()
+        self.actor.log("warning", "emergency stop: the vehicle's motors are stopped, and it is locked")
+        return (
+            "the vehicle's motors are stopped; it is locked until the drone reboots it before its "
+            "next take-off"
+        )
 
     def refill(self, request: SupplyRefill) -> SupplyState:
         self.record.refill()
@@ -170,9 +204,10 @@ class Drone:
                 return
             self.link.connect()
             self._empty_thrust = None
+            self._mass_kg = self.link.get_param("ctrlMel.mass")
             self._set_thrust_base()
             held = False
-            if self.link.state().flying:
+            if self._airborne():
                 self.actor.log(
                     "warning",
                     "the vehicle is in the air: leaving anything it holds in the tray, then landing",
@@ -207,10 +242,10 @@ class Drone:
         """Land if flying, then let go of the link."""
         with self._lock:
             try:
-                if self.link.connected() and self.link.state().flying:
+                if self.link.connected() and self._airborne():
                     self._land()
-            except LinkError as exc:
-                self.actor.log("warning", f"could not land before stopping: {_link_message(exc)}")
+            except (LinkError, InFlightFault) as exc:
+                self.actor.log("warning", f"could not land before stopping: {exc}")
             self.link.close()
 
     def land_if_idle(self) -> None:
@@ -220,11 +255,11 @@ class Drone:
         if not self._lock.acquire(blocking=False):
             return
         try:
-            if self.link.connected() and self.link.state().flying:
+            if self.link.connected() and self._airborne():
                 self.actor.log("info", "idle: landing at home")
                 self._land()
-        except LinkError as exc:
-            self.actor.log("warning", f"could not land when idle: {_link_message(exc)}")
+        except (LinkError, InFlightFault) as exc:
+            self.actor.log("warning", f"could not land when idle: {exc}")
         finally:
             self._lock.release()
 
@@ -233,7 +268,7 @@ class Drone:
     def _fly(self, target: DroneTarget, key: str) -> None:
         self.ready()
         p = self.profile
-        if not self.link.state().flying:
+        if not self._airborne():
             self._takeoff()
         slot = self._pick_from_supply()
         above_slot = self._above(self.layout.supply_slot_m(slot))
@@ -256,7 +291,7 @@ class Drone:
         for attempt in range(1, p.drop_tries + 1):
             # Hover over the cell until the block stops swinging: let go while it swings, and it
             # lands ahead of the drone, where the swing carried it.
-            self._fly_to((x, y, p.cruise_z_m), tolerance_m=p.settle_tolerance_m)
+            self._arrive((x, y, p.cruise_z_m), f"the cell at {_fmt(target.drop_m)}")
             self.link.hover(p.swing_settle_s)
             self._descend(point)
             if self.magnet == "switchable":
@@ -314,7 +349,7 @@ class Drone:
         sx, sy, sz = self.layout.supply_slot_m(slot)
         pick_z = sz + self.layout.block_m + self.layout.tether_m + p.pick_clearance_m
         for attempt in range(1, p.pickup_tries + 1):
-            self._fly_to((sx, sy, p.cruise_z_m))
+            self._arrive((sx, sy, p.cruise_z_m), f"supply slot {slot}")
             if self._empty_thrust is None:
                 self._empty_thrust = self.link.mean_thrust(p.hold_check_s)
             if self.magnet == "switchable":
@@ -341,9 +376,18 @@ class Drone:
     def _set_thrust_base(self) -> None:
         """posCtlPid.thrustBase for the drone with half a block: as the firmware's comment says,
         more weight takes a higher base. Set once, it halves both the sag when a block is
-        caught and the leap when it is let go."""
-        base = FIRMWARE_THRUST_BASE * (1 + self.layout.block_kg / DRONE_MASS_KG / 2)
-        self.link.set_param("posCtlPid.thrustBase", round(base))
+        caught and the leap when it is let go. It is set from the vehicle's own base (36000 on
+        a Crazyflie 2.1, 30000 on a Brushless), which the record keeps: a restarted drone actor
+        reads back the base it set, until the vehicle reboots."""
+        read = self.link.get_param("posCtlPid.thrustBase")
+        stock = self.record.recalled(STOCK_THRUST_BASE)
+        if stock is None or round(read) != self._base_with_half_a_block(stock):
+            stock = read
+            self.record.remember(STOCK_THRUST_BASE, stock)
+        self.link.set_param("posCtlPid.thrustBase", self._base_with_half_a_block(stock))
+
+    def _base_with_half_a_block(self, stock: float) -> int:
+        return round(stock * (1 + self.layout.block_kg / self._mass_kg / 2))
 
     def _holding(self) -> bool:
         """Whether a block hangs under the drone, from the thrust it takes to hover."""
@@ -357,7 +401,7 @@ class Drone:
     def _held(self, thrust: float, empty: float | None = None) -> bool:
         """Whether this thrust to hover is the empty drone's plus at least half a block's."""
         empty = empty or self._empty_thrust or thrust
-        extra = self.layout.block_kg / DRONE_MASS_KG
+        extra = self.layout.block_kg / self._mass_kg
         return thrust > empty * (1 + extra / 2)
 
     def _leave_in_tray(self) -> bool:
@@ -391,20 +435,60 @@ class Drone:
         )
 
     def _takeoff(self) -> None:
+        """Check the battery, measure the resting height, arm, and take off. A vehicle locked
+        by its supervisor (an emergency stop, a lost link) is rebooted first: it is on the floor."""
         p = self.profile
         state = self.link.state()
+        if state.locked:
+            self.actor.log("warning", "the vehicle is locked by its supervisor: rebooting it")
+            self.link.reboot()
+            self._set_thrust_base()
+            state = self.link.state()
         if state.battery_low or state.battery_v < p.min_takeoff_v:
             raise BatteryLow.at(state.battery_v)
+        rest = state.position_m[2]
+        low, high = ON_THE_FLOOR_M
+        if not low <= rest <= high:
+            raise PreflightError(
+                f"the drone's estimate reads z = {rest:.3f} m before take-off, where a drone on the "
+                f"floor reads {low:g} to {high:g} m: is the Lighthouse origin on the floor?"
+            )
+        self._rest_m = rest
+        self.record.remember(REST_HEIGHT, rest)
         home = self.layout.home_m
         if math.dist(state.position_m[:2], home[:2]) > 0.05:
             self.actor.log("warning", f"the drone takes off at {_fmt(state.position_m)}, away from its home")
-        self.link.takeoff(p.cruise_z_m, p.takeoff_s)
+        self.link.arm()
+        self.link.takeoff(p.cruise_z_m + self._rest_m, p.takeoff_s)
         self._empty_thrust = None
 
     def _land(self) -> None:
         p = self.profile
         self._fly_to(self._above(self.layout.home_m))
-        self.link.land(p.land_s)
+        self.link.land(p.land_s, self._rest_m)
+
+    def _inside_fence(self, estimate_m: Vec3) -> bool:
+        """The fence's floor is the floor: an estimate a little under it (noise, on the floor) is in."""
+        x, y, z = estimate_m
+        return self.layout.in_flight_volume((x, y, max(z - self._rest_m, 0.0)))
+
+    def _airborne(self) -> bool:
+        state = self.link.state()
+        return state.flying and state.position_m[2] > self._rest_m + AIRBORNE_ABOVE_M
+
+    def _end_flight(self, fault: InFlightFault) -> str:
+        """After a fault in flight: straight down when positioning is lost, else the block (if
+        any) to the tray and home. What it did, for the action's error."""
+        try:
+            if fault.land_in_place:
+                self.link.land(self.profile.land_s, self._rest_m)
+                return "the drone landed where it was"
+            left = self._leave_in_tray()
+            self._land()
+            return "the drone left its block in the tray and landed at home" if left else "it landed at home"
+        except (LinkError, FlightError, InFlightFault) as exc:
+            self.actor.log("error", f"after {fault}: could not land: {exc}")
+            return f"and it could not land: {exc}"
 
     def _land_if_battery_low(self) -> None:
         state = self.link.state()
@@ -447,10 +531,33 @@ class Drone:
         p = self.profile
         if not self.layout.in_flight_volume(point):
             raise Geofenced(self._outside(point))
-        here = self.link.state().position_m
+        x, y, z = point
+        ex, ey, ez = self.link.state().position_m
+        here = (ex, ey, ez - self._rest_m)
         duration = p.duration_s(math.dist(here, point), speed or p.transit_speed_m_s)
-        return self.link.go_to(
-            point, duration, tolerance_m or p.waypoint_tolerance_m, settle_s or p.settle_timeout_s
+        tolerance, settle = tolerance_m or p.waypoint_tolerance_m, settle_s or p.settle_timeout_s
+        ax, ay, az = self.link.go_to((x, y, z + self._rest_m), duration, tolerance, settle)
+        return (ax, ay, az - self._rest_m)
+
+    def _arrive(self, point: Vec3, what: str) -> None:
+        """Settle over a slot or a cell before coming down, within the profile's arrival
+        tolerance across; a drone that does not is not let come down there."""
+        p = self.profile
+        off = 0.0
+        for attempt in range(1, p.arrival_tries + 1):
+            at = self._fly_to(point, tolerance_m=p.settle_tolerance_m)
+            off = math.dist(at[:2], point[:2])
+            if off <= p.arrival_tolerance_m:
+                return
+            self.actor.log(
+                "warning",
+                f"the drone settled {1000 * off:.1f} mm across from {what} (try {attempt} of "
+                f"{p.arrival_tries}; it comes down within {1000 * p.arrival_tolerance_m:.0f} mm)",
+            )
+        raise FlightError(
+            f"the drone did not settle over {what} within {1000 * p.arrival_tolerance_m:.0f} mm in "
+            f"{p.arrival_tries} tries (last {1000 * off:.1f} mm off): too much wind, or a poor "
+            "position estimate; it did not come down"
         )
 
     def _descend(self, point: Vec3) -> None:

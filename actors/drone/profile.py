@@ -22,7 +22,12 @@ class ProfileError(LlmDroneError):
 
 class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     cruise_z_m: float = 0.15
-    """Height of the drone's centre when it flies between supply and pad, above any stack."""
+    """How high the drone flies between supply and pad, above any stack: every height here is
+    of the airframe's underside, where the tether hangs, above the floor. The drone adds its
+    resting height, measured before each take-off, to fly its reference point (the Lighthouse
+    deck) there."""
+    rest_height_m: float = 0.03
+    """Where the Lighthouse deck sits above the floor, until the drone has measured it."""
     takeoff_s: float = 2.0
     land_s: float = 2.0
     transit_speed_m_s: float = 0.2
@@ -44,6 +49,10 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     """How close the drone must come to a point it only passes through, above the supply or a cell."""
     settle_tolerance_m: float = 0.005
     """How close it must come before the slow last stretch of a descent."""
+    arrival_tolerance_m: float = 0.008
+    """How far across from a slot or a cell the drone may be, once it has settled over it, and
+    still come down; farther, it tries to settle again, then fails the action."""
+    arrival_tries: int = 3
     settle_timeout_s: float = 3.0
     climb_timeout_s: float = 6.0
     """After a pickup: how long to wait for the drone, slowed by the block, to regain its height."""

@@ -23,6 +23,7 @@ class FlightRecord:
             "CREATE TABLE IF NOT EXISTS supply (id INTEGER PRIMARY KEY CHECK (id = 0), used INTEGER)"
         )
         self._db.execute("INSERT OR IGNORE INTO supply VALUES (0, 0)")
+        self._db.execute("CREATE TABLE IF NOT EXISTS vehicle (name TEXT PRIMARY KEY, value REAL)")
         self._lock = threading.Lock()
 
     def state(self, key: str) -> tuple[str, PlaceResult | None]:
@@ -42,6 +43,16 @@ class FlightRecord:
             return self._db.execute(
                 "SELECT key, state FROM flights WHERE state IN ('flying', 'releasing')"
             ).fetchall()
+
+    def remember(self, name: str, value: float) -> None:
+        """A fact about the vehicle that outlives this actor: its thrust base, its resting height."""
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO vehicle VALUES (?, ?)", (name, value))
+
+    def recalled(self, name: str) -> float | None:
+        with self._lock:
+            row = self._db.execute("SELECT value FROM vehicle WHERE name = ?", (name,)).fetchone()
+        return None if row is None else float(row[0])
 
     def slots_used(self) -> int:
         with self._lock:
