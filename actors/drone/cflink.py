@@ -33,6 +33,7 @@ from llmdrone.actors.drone.link import (
     PreflightError,
     VehicleLocked,
     VehicleState,
+    VehicleStopped,
 )
 from llmdrone.schemas.messages import Vec3
 
@@ -244,15 +245,21 @@ class CflibLink:
         return failure[0].splitlines()[0] if failure else why
 
     def _start_watchdog(self, cf: Any) -> None:
-        """Feed the emergency-stop watchdog for as long as this link is the one open."""
+        """Feed the emergency-stop watchdog for as long as this link is the one open: every
+        WATCHDOG_EVERY_S of the vehicle's clock or of the wall's, whichever comes first, since
+        its 1 s runs on the vehicle's clock, which a sim may run faster than real time."""
 
         def feed() -> None:
+            fed_wall, fed_vehicle = -math.inf, -math.inf
             while self._cf is cf and not self._lost:
-                try:
-                    cf.supervisor.send_emergency_stop_watchdog()
-                except Exception:  # a link closing under it: cflib raises what its driver does
-                    return
-                time.sleep(WATCHDOG_EVERY_S)
+                wall, vehicle = time.monotonic(), self._clock.now_s
+                if max(wall - fed_wall, vehicle - fed_vehicle) >= WATCHDOG_EVERY_S:
+                    try:
+                        cf.supervisor.send_emergency_stop_watchdog()
+                    except Exception:  # a link closing under it: cflib raises what its driver does
+                        return
+                    fed_wall, fed_vehicle = wall, vehicle
+                time.sleep(0.01)
 
         self._watchdog = threading.Thread(target=feed, name="drone-watchdog", daemon=True)
         self._watchdog.start()
@@ -625,9 +632,9 @@ class CflibLink:
             )
         if int(d.get("supervisor.info", 0)) >> LOCKED_BIT & 1:
             self._in_flight = False
-            raise InFlightFault(
-                "the vehicle was stopped in flight: its supervisor locked the motors (an emergency stop)",
-                land_in_place=True,
+            raise VehicleStopped(
+                "the vehicle was stopped in flight: its supervisor locked the motors (an emergency "
+                "stop, or its watchdog after a lost link)"
             )
         here = (d.get("stateEstimate.x", 0.0), d.get("stateEstimate.y", 0.0), d.get("stateEstimate.z", 0.0))
         if not self.fence(here):

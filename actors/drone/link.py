@@ -33,6 +33,14 @@ class InFlightFault(LlmDroneError):
         """Without positioning the vehicle cannot fly anywhere: it comes straight down."""
 
 
+class VehicleStopped(InFlightFault):
+    """The supervisor stopped the motors in flight and locked the vehicle: an emergency stop, or
+    its watchdog after the link was lost for a second."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, land_in_place=True)
+
+
 class BatteryRanLow(InFlightFault):
     """The firmware says the battery is low in flight: the drone leaves its block in the tray,
     lands at home, and waits for a fresh one."""

@@ -26,6 +26,7 @@ from llmdrone.actors.drone.link import (
     InFlightFault,
     LinkError,
     PreflightError,
+    VehicleStopped,
 )
 from llmdrone.actors.drone.profile import FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
@@ -92,6 +93,8 @@ class Drone:
         self.magnet = magnet
         self._lock = threading.RLock()
         self._empty_thrust: float | None = None
+        self._stop_asked = False
+        """An operator's emergency stop, until the next take-off: the action it stopped fails."""
         self._mass_kg = 0.0
         """The vehicle's mass, as its firmware holds it (ctrlMel.mass); read on connecting."""
         self._rest_m = record.recalled(REST_HEIGHT) or self.profile.rest_height_m
@@ -139,6 +142,11 @@ class Drone:
                 if isinstance(exc, BatteryRanLow):
                     self._wait_for_battery(BatteryLow.at(self.link.state().battery_v))
                     return self._refuse(target, f"{exc}; {ended}", "battery")
+                if isinstance(exc, VehicleStopped) and not self._stop_asked:
+                    # Not the operator's stop: the watchdog's, after the link dropped for a
+                    # second. The vehicle is rebooted before its next take-off; the action may
+                    # fly again.
+                    return self._refuse(target, f"{LINK_LOST} was lost for long enough that {exc}")
                 return self._refuse(target, f"{exc}; {ended}")
             except SupplyEmpty as exc:
                 self.record.mark(key, "failed")
@@ -165,6 +173,7 @@ class Drone:
     def emergency_stop(self) -> str:
         """Stop the motors now, whatever is being flown: not under the flight lock, which a
         flight holds. The supervisor locks the vehicle; the next take-off reboots it."""
+        self._stop_asked = True
         self.link.emergency_stop()
         self.actor.log("warning", "emergency stop: the vehicle's motors are stopped, and it is locked")
         return (
@@ -268,8 +277,9 @@ class Drone:
     def _fly(self, target: DroneTarget, key: str) -> None:
         self.ready()
         p = self.profile
-        if not self._airborne():
-            self._takeoff()
+        if not self._airborne() and self._takeoff():
+            # It was stopped in flight and dropped to the floor, maybe with a block on its magnet.
+            self._leave_in_tray()
         slot = self._pick_from_supply()
         above_slot = self._above(self.layout.supply_slot_m(slot))
         self._event(target, "picked", above_slot)
@@ -434,12 +444,14 @@ class Drone:
             "drone: land the drone, take the block off its magnet and empty the tray"
         )
 
-    def _takeoff(self) -> None:
+    def _takeoff(self) -> bool:
         """Check the battery, measure the resting height, arm, and take off. A vehicle locked
-        by its supervisor (an emergency stop, a lost link) is rebooted first: it is on the floor."""
+        by its supervisor (an emergency stop, a lost link) is rebooted first: it is on the
+        floor. Whether it was."""
         p = self.profile
         state = self.link.state()
-        if state.locked:
+        rebooted = state.locked
+        if rebooted:
             self.actor.log("warning", "the vehicle is locked by its supervisor: rebooting it")
             self.link.reboot()
             self._set_thrust_base()
@@ -459,8 +471,10 @@ class Drone:
         if math.dist(state.position_m[:2], home[:2]) > 0.05:
             self.actor.log("warning", f"the drone takes off at {_fmt(state.position_m)}, away from its home")
         self.link.arm()
+        self._stop_asked = False
         self.link.takeoff(p.cruise_z_m + self._rest_m, p.takeoff_s)
         self._empty_thrust = None
+        return rebooted
 
     def _land(self) -> None:
         p = self.profile
