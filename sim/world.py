@@ -229,8 +229,11 @@ class Drone:
 
     @property
     def body_m(self) -> Vec3:
-        """The centre of the airframe's box as drawn, which sits on its anchor."""
-        x, y, z = self.anchor_m + np.array([0.0, 0.0, DRONE_BODY_M[2] / 2])
+        """The centre of the airframe's box as drawn: at its anchor. Landed, half the box is under
+        the floor, where no camera sees it; drawn standing on the floor instead, its box covers
+        supply blocks beside it, and the sim's painter's renderer (sim/render.py), which orders
+        boxes by their centres, draws that cover unlike pybullet's depth buffer."""
+        x, y, z = self.anchor_m
         return (float(x), float(y), float(z))
 
     def magnet_m(self, tether_m: float) -> np.ndarray:
@@ -436,7 +439,7 @@ class World:
         if capacity_ah is not None:
             vehicle.battery.capacity_ah = capacity_ah
         drone = Drone(vehicle, home, magnet=magnet, magnet_on=magnet == "passive")
-        drone.body = self._box(DRONE_BODY_M, DRONE_COLOUR, home, mass=0.0)
+        drone.body = self._box(DRONE_BODY_M, DRONE_COLOUR, drone.body_m, mass=0.0)
         return drone
 
     @property

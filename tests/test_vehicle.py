@@ -12,13 +12,21 @@ import time
 import pytest
 
 from llmdrone.actors.drone.cflink import CflibLink
-from llmdrone.actors.drone.link import BatteryRanLow, PreflightError
+from llmdrone.actors.drone.link import BatteryRanLow, InFlightFault, PreflightError
+from llmdrone.actors.drone.mission import Drone
+from llmdrone.actors.drone.profile import PROFILES
+from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.pad import PadLayout
+from llmdrone.sim.direct import DirectLink
+from llmdrone.sim.flight import Errors
 from llmdrone.sim.models import MODELS
+from llmdrone.sim.world import World
 from tests.conftest import actor, free_endpoint, llmdrone, llmdrone_up, wait_until
+from tests.fakes import FakeBus, FakeNetwork
 from tests.test_crazyflie_sim import HOST, bounded, free_udp_ports, sim_process, wait_for
 
 pytestmark = pytest.mark.integration
@@ -127,6 +135,44 @@ def test_a_battery_that_sags_in_flight_ends_the_flight_with_the_fault_named(rout
             assert wait_for(lambda: truths[-1].drone_m[2] < rest + 0.005, 5), "it did not land"
         finally:
             link.close()
+
+
+@pytest.mark.timeout(120)
+def test_positioning_lost_in_flight_ends_the_flight_with_the_fault_named(router, site, tmp_path):
+    # Lighthouse status and the estimator's variance were checked before a flight, never in one.
+    port = free_udp_ports(1)
+    with sim_process(router, site, tmp_path / "sim.log", port, 1, 1.0, "--lose-lighthouse", "8"):
+        link = CflibLink(f"udp://{HOST}:{port}", tmp_path / "cache", connect_timeout_s=20)
+        bounded(30, "connecting", link.connect)
+        try:
+            bounded(5, "arming", link.arm)
+            link.takeoff(0.2, 1.0)
+            with pytest.raises(InFlightFault, match="Lighthouse base stations went out of view") as caught:
+                bounded(30, "flying until the base stations go", lambda: link.hover(20.0))
+            assert caught.value.land_in_place, "without positioning it comes straight down"
+        finally:
+            link.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_drone_that_cannot_settle_over_a_slot_in_a_gale_never_comes_down(tmp_path):
+    # _settle returned its error on a timeout, and the mission came down anyway, off target.
+    # In-process, the mission flies the sim's physics (sim/direct.py), in gusts of 20 mN.
+    layout = PadLayout(cells=4)
+    world = World(layout, errors=Errors(gust_n=0.02, gust_tau_s=5.0), seed=1)
+    network = FakeNetwork()
+    record = FlightRecord(tmp_path / "drone.sqlite")
+    link = DirectLink(world, world.drones[0])
+    drone = Drone(FakeBus("drone", network), link, layout, record, PROFILES["fast"])
+    try:
+        x, y = layout.cell_centre_m((1, 1))
+        result = drone.place(m.DroneTarget(build_id="b", action_id=0, drop_m=(x, y, 0.0)))
+        assert not result.ok and "did not settle over supply slot 0 within 8 mm in 3 tries" in result.error
+        assert world.drones[0].held is None and world.supply_left() == layout.supply_slots, "nothing caught"
+        settles = [text for _, _, text in network.logs if "settled" in text]
+        assert len(settles) == 3, settles
+    finally:
+        world.close()
 
 
 @pytest.mark.timeout(120)
