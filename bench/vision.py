@@ -34,6 +34,7 @@ import argparse
 import json
 import time
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -333,8 +334,10 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
         near = height_corrected(points["homography"], camera.centre_m, HEIGHT_AT * layout.block_m)
         before = decode_jpeg(scene.before_jpeg)
         assert before is not None
-        classified_at = time.perf_counter()
-        model = classify(
+
+        # One view, then the same with the oblique camera's.
+        classified = partial(
+            classify,
             region,
             before,
             camera,
@@ -344,22 +347,14 @@ def judge(setup: Setup, scenes: list[Scene], limits: Thresholds) -> list[Trial]:
             lone_px,
             limits.stack_small,
         )
+        classified_at = time.perf_counter()
+        model = classified()
         trial.classify_s, trial.find_s = time.perf_counter() - classified_at, scene.find_s
         if scene.truth_xy is not None and model.block is not None:
             measured.append((scene.truth_xy, model.block))
         cells["model"] = model.cell
         trial.level_model = model.level
-        both = classify(
-            region,
-            before,
-            camera,
-            layout,
-            believed,
-            points["homography"],
-            lone_px,
-            limits.stack_small,
-            [other_view(setup, scene)],
-        )
+        both = classified([other_view(setup, scene)])
         cells["model+oblique"] = both.cell
         trial.level_two_views = both.level
         paper = paper_level(

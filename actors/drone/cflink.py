@@ -156,7 +156,6 @@ class CflibLink:
         self._latency_ms = 0.0
         self.connect_s = 0.0
         self._data = threading.Condition()
-        self._watchdog: threading.Thread | None = None
         self._in_flight = False
         """Between a take-off and the end of a landing: the flight checks run."""
 
@@ -261,8 +260,7 @@ class CflibLink:
                     fed_wall, fed_vehicle = wall, vehicle
                 time.sleep(0.01)
 
-        self._watchdog = threading.Thread(target=feed, name="drone-watchdog", daemon=True)
-        self._watchdog.start()
+        threading.Thread(target=feed, name="drone-watchdog", daemon=True).start()
 
     def _preflight(self) -> None:
         """Before the first flight: the params the drone needs, the Lighthouse deck and its base

@@ -300,6 +300,15 @@ class Vision:
     def _other_doubts(self, name: str, believed: dict[Cell, int], stamp_ns: int) -> list[CellDoubt] | str:
         """Another camera's judgement of a belief, in its first frame after stamp_ns, or why there
         is none."""
+        seen = self._other_image_after(name, stamp_ns)
+        if isinstance(seen, str):
+            return seen
+        image, camera = seen
+        return verify(image, camera, self.layout, believed)
+
+    def _other_image_after(self, name: str, stamp_ns: int) -> tuple[np.ndarray, PadCamera] | str:
+        """Another camera's first frame after stamp_ns, decoded, with the camera's pose on the pad
+        found in it; or why there is none."""
         info = self._others_info.get(name)
         if info is None:
             return "no CameraInfo from it yet"
@@ -315,7 +324,7 @@ class Vision:
         pose = self.sync.pad_in_camera(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), info)
         if isinstance(pose, str):
             return pose
-        return verify(image, PadCamera.from_pose(info, to_pose(pose)), self.layout, believed)
+        return image, PadCamera.from_pose(info, to_pose(pose))
 
     # --- pickups and drop-offs ---------------------------------------------------------------------
 
@@ -451,19 +460,13 @@ class Vision:
         return views
 
     def _other_view(self, name: str, before: Frame, stamp_ns: int) -> OtherView | str:
-        info = self._others_info.get(name)
-        if info is None:
-            return "no CameraInfo from it yet"
-        frame = self._other_frame_after(name, stamp_ns)
-        if isinstance(frame, str):
-            return frame
-        old, new = (self._decode(f, cv2.IMREAD_COLOR) for f in (before, frame))
-        if old is None or new is None or old.shape != new.shape:
-            return "its frames are not valid images of one size"
-        pose = self.sync.pad_in_camera(cv2.cvtColor(new, cv2.COLOR_BGR2GRAY), info)
-        if isinstance(pose, str):
-            return pose
-        camera = PadCamera.from_pose(info, to_pose(pose))
+        seen = self._other_image_after(name, stamp_ns)
+        if isinstance(seen, str):
+            return seen
+        new, camera = seen
+        old = self._decode(before, cv2.IMREAD_COLOR)
+        if old is None or old.shape != new.shape:
+            return f"its frame {before.seq} from before is not a valid image of the same size"
         changed = np.zeros(new.shape[:2], bool)
         for region in changed_regions(old, new, pad_roi(camera, self.layout, new.shape)):
             changed |= region.mask
