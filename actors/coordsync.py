@@ -62,6 +62,13 @@ def pad_to_world_point(pose: Pose, point_m: Vec3) -> Vec3:
     )
 
 
+def heading_deg(pose: Pose) -> float:
+    """A pose's turn about the world's z: where its x axis points, seen from above."""
+    turned = Pose(translation_m=(0.0, 0.0, 0.0), rotation_xyzw=pose.rotation_xyzw)
+    x, y, _ = pad_to_world_point(turned, (1.0, 0.0, 0.0))
+    return math.degrees(math.atan2(y, x))
+
+
 def cell_to_world_by_pose(layout: PadLayout, cell: Cell, pose: Pose) -> Vec3:
     """The world point at the centre of a cell, on the pad's surface, for a pad at a pose."""
     x, y = layout.cell_centre_m(cell)
@@ -103,25 +110,29 @@ class CoordSync:
                 tags=",".join(str(t) for t in pose.tags_seen),
             )
 
-    def world_point(self, cell: Cell) -> Vec3 | None:
-        """Where a cell is in the world; None while the apriltag method has no pose yet."""
+    def drop_point(self, cell: Cell) -> tuple[Vec3, float] | None:
+        """Where a cell is in the world, and the pad's turn about z there; None while the apriltag
+        method has no pose yet."""
         if self.sync != "apriltag":
-            return cell_to_world(self.layout, cell, self.pad_origin_m, self.pad_yaw_deg)
+            return cell_to_world(self.layout, cell, self.pad_origin_m, self.pad_yaw_deg), self.pad_yaw_deg
         with self._lock:
             pose = self.pose
         if pose is None:
             return None
         x, y, z = cell_to_world_by_pose(self.layout, cell, pose.pad_to_world)
-        return (x, y, 0.0 if -FLOOR_TOLERANCE_M < z < 0 else z)
+        return (x, y, 0.0 if -FLOOR_TOLERANCE_M < z < 0 else z), heading_deg(pose.pad_to_world)
 
     def place(self, request: PlaceRequest) -> PlaceResult:
         if not self.layout.contains(request.cell):
             n = self.layout.cells
             return self._fail(request, f"cell {request.cell} is off the {n}x{n} pad")
-        point = self.world_point(request.cell)
-        if point is None:
+        drop = self.drop_point(request.cell)
+        if drop is None:
             return self._fail(request, NO_POSE)
-        target = DroneTarget(build_id=request.build_id, action_id=request.action_id, drop_m=point)
+        point, yaw_deg = drop
+        target = DroneTarget(
+            build_id=request.build_id, action_id=request.action_id, drop_m=point, drop_yaw_deg=yaw_deg
+        )
         try:
             return self.actor.query(keys.DRONE_PLACE, target, timeout_s=PLACE_TIMEOUT_S)
         except QueryError as exc:

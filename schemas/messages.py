@@ -209,6 +209,9 @@ class DroneTarget(Message, frozen=True):
     build_id: str
     action_id: int
     drop_m: Vec3
+    drop_yaw_deg: float = 0.0
+    """The cell's heading in the world, the pad's turn about z: the drone turns its block to it
+    before coming down, so that the block's sides meet the cell's."""
 
 
 FailureKind = Literal["", "in_the_way", "battery", "supply"]

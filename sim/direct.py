@@ -51,8 +51,10 @@ class DirectLink:
         self.vehicle.takeoff(height_m, None, duration_s)
         self._run(duration_s)
 
-    def go_to(self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> Vec3:
-        self.vehicle.go_to((*point_m, 0.0), duration_s, relative=False, linear=False)
+    def go_to(
+        self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float, yaw_deg: float = 0.0
+    ) -> Vec3:
+        self.vehicle.go_to((*point_m, math.radians(yaw_deg)), duration_s, relative=False, linear=False)
         self._run(duration_s)
         waited = 0.0
         while math.dist(self._estimate(), point_m) > tolerance_m and waited < settle_s:

@@ -179,7 +179,8 @@ class Block:
     placed_at_s: float = 0.0
     """Sim time it was let go."""
     caught_yaw: float = 0.0
-    """Its heading when the magnet caught it, which the string's twist holds it to."""
+    """Its heading from the drone's when the magnet caught it, which the string's twist holds it
+    to: a drone that turns turns its block."""
     hold: Hold | None = None
     """The magnets that hold it seated, once it is."""
 
@@ -612,7 +613,7 @@ class World:
         c = self.client
         position, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=c)
         velocity, spin = p.getBaseVelocity(block.body, physicsClientId=c)
-        self._untwist(block, orientation, spin)
+        self._untwist(block, orientation, spin, drone.vehicle.yaw_rad)
         rotation = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
         arm = rotation @ np.array([0.0, 0.0, self.layout.block_m / 2])
         top = np.asarray(position) + arm
@@ -634,11 +635,14 @@ class World:
         p.applyExternalForce(block.body, -1, pull.tolist(), top.tolist(), p.WORLD_FRAME, physicsClientId=c)
         return -pull
 
-    def _untwist(self, block: Block, orientation: tuple[float, ...], spin: tuple[float, ...]) -> None:
-        """The string resists twisting: a held block turns back towards the heading it was caught
-        at, or its corners, wider than its sides, would not fit between its neighbours."""
+    def _untwist(
+        self, block: Block, orientation: tuple[float, ...], spin: tuple[float, ...], drone_yaw: float
+    ) -> None:
+        """The string resists twisting: a held block turns back towards the heading from the
+        drone's it was caught at, or its corners, wider than its sides, would not fit between its
+        neighbours."""
         yaw = p.getEulerFromQuaternion(orientation)[2]
-        twist = math.remainder(yaw - block.caught_yaw, 2 * math.pi)
+        twist = math.remainder(yaw - drone_yaw - block.caught_yaw, 2 * math.pi)
         torque = -STRING_TWIST_N_M_RAD * twist - STRING_TWIST_DAMPING * spin[2]
         p.applyExternalTorque(block.body, -1, [0.0, 0.0, torque], p.WORLD_FRAME, physicsClientId=self.client)
 
@@ -704,7 +708,7 @@ class World:
         )
         block.held_by, block.slot = self.drones.index(drone), None
         _, orientation = p.getBasePositionAndOrientation(block.body, physicsClientId=self.client)
-        block.caught_yaw = p.getEulerFromQuaternion(orientation)[2]
+        block.caught_yaw = p.getEulerFromQuaternion(orientation)[2] - drone.vehicle.yaw_rad
         drone.held = block
         drone.pickups += 1
         drone.misplacing = drone.pickups == self.faults.misplace_block

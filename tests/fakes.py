@@ -135,8 +135,10 @@ class FakeDroneLink:
         self.flying = True
         self.position_m = (self.position_m[0], self.position_m[1], height_m)
 
-    def go_to(self, point_m: m.Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> m.Vec3:
-        self._do("go_to", point_m)
+    def go_to(
+        self, point_m: m.Vec3, duration_s: float, tolerance_m: float, settle_s: float, yaw_deg: float = 0.0
+    ) -> m.Vec3:
+        self._do("go_to", point_m, yaw_deg)
         self._go_tos += 1
         if self.fault is not None and self._go_tos == self.fault_at_go_to:
             raise self.fault

@@ -59,6 +59,7 @@ def test_hardcoded_coordsync_sends_the_turned_cell():
     sync.start()
     assert sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(2, 3))).ok
     assert targets[0].drop_m == pytest.approx(cell_to_world(LAYOUT, (2, 3), (0.1, 0.0, 0.0), 30.0))
+    assert targets[0].drop_yaw_deg == 30.0, "the drone turns its block square to the cell"
 
 
 def pad_pose(world_pad: np.ndarray, method: Literal["apriltag", "hardcoded"] = "apriltag") -> m.PadPose:
@@ -86,6 +87,7 @@ def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_l
     x, y = LAYOUT.cell_centre_m((1, 2))
     assert targets[-1].drop_m == pytest.approx(tuple(T.apply(first, [x, y, 0.0])))
     assert targets[-1].drop_m[2] == pytest.approx(0.004 + 0.0, abs=1e-12), "the pad's height"
+    assert targets[-1].drop_yaw_deg == pytest.approx(20.0), "the pose's turn about z"
 
     below = T.se3(T.rot_z(3), (0.0, 0.0, -0.0004))
     vision.publish(keys.VISION_PAD, pad_pose(below))
@@ -96,6 +98,7 @@ def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_l
     vision.publish(keys.VISION_PAD, pad_pose(second))
     assert sync.place(m.PlaceRequest(build_id="b", action_id=3, cell=(1, 2))).ok
     assert targets[-1].drop_m == pytest.approx(tuple(T.apply(second, [x, y, 0.0])))
+    assert targets[-1].drop_yaw_deg == pytest.approx(-10.0)
     assert next(text for _, level, text in network.logs if level == "info").startswith("pad pose from vision")
 
 

@@ -171,9 +171,11 @@ def test_a_build_of_touching_blocks_never_ends_ok_on_a_pad_the_sim_does_not_hold
         # in the way, vision can keep doubting the pad, find a block nowhere (one CI run: block 2
         # of the 3 by 1, cause unknown then), or see a drop-off move more than its block (the next
         # clean-clone run, the same build: its third drop-off changed 2.2 times its block's
-        # image): the build must then stop, clearly.
+        # image), or, in a draught, not settle over a cell within the arrival tolerance (one CI
+        # run: 8.7 mm off on the third try): the build must then stop, clearly.
         clear_stops = (
             "caught no block at supply slot",
+            "did not settle over",
             "were blocked",
             "is not what the build placed",
             "vision did not see block",

@@ -5,6 +5,7 @@ it carries, retries, the supply, the battery, the geofence, its record and its r
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import pytest
@@ -161,6 +162,17 @@ def test_a_repeated_action_is_answered_from_the_record_and_not_flown_twice(tmp_p
     again, _, _ = drone_with(tmp_path, link)  # a restarted actor, the same record
     answer = again.place(target(1))
     assert answer.ok and answer.from_record and len(link.calls) == flown
+
+
+def test_over_a_turned_pad_the_drone_turns_its_block_the_least_way_and_back_for_the_supply(tmp_path):
+    drone, link, _ = drone_with(tmp_path)
+    x, y = LAYOUT.cell_centre_m((1, 2))
+    assert drone.place(m.DroneTarget(build_id="b", action_id=0, drop_m=(x, y, 0.0), drop_yaw_deg=110.0)).ok
+    flown = [(c[1], c[2]) for c in link.calls if c[0] == "go_to"]
+    over_cell = {yaw for (px, py, _), yaw in flown if math.hypot(px - x, py - y) < 1e-9}
+    elsewhere = {yaw for (px, py, _), yaw in flown if math.hypot(px - x, py - y) > 0.02}
+    assert over_cell == {20.0}, "a square block fits at any quarter turn: 110 degrees is 20"
+    assert elsewhere == {0.0}, "square to the supply again for the next block"
 
 
 def test_a_restarted_drone_flies_again_what_it_cut_short_before_the_drop_off(tmp_path):

@@ -1,5 +1,6 @@
 """Real pybullet renders read by the real vision pipeline."""
 
+import math
 from pathlib import Path
 
 import cv2
@@ -20,7 +21,7 @@ from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer
-from llmdrone.sim.world import PHYSICS_HZ, Faults, World
+from llmdrone.sim.world import PHYSICS_HZ, Faults, PadPlacement, World
 from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
@@ -302,6 +303,29 @@ def test_on_the_papers_pad_a_block_set_a_few_millimetres_off_slides_into_its_cel
             else:
                 assert off < settles_within_m, f"level {truth.level} rests {1000 * off:.1f} mm off"
                 assert abs(truth.position_m[2] - z * layout.block_m) < 3e-4
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("pad_yaw_deg", [20.0, 70.0])
+def test_on_a_turned_pad_the_drone_turns_its_block_square_to_the_cell_and_it_seats(tmp_path, pad_yaw_deg):
+    """The supply is square to the world and the pad is not: a block brought 20 degrees askew
+    stands on its cell's hump, out of the pad magnet's reach (one CI run: two cells "blocked" on
+    a pad turned 20 degrees). The drone turns it the least way (70 degrees: -20) and it seats."""
+    layout = PadLayout(cells=6)
+    world = World(layout, pad_pose=PadPlacement(0.03, 0.0, pad_yaw_deg))
+    try:
+        pilot = fast_pilot(world, tmp_path)
+        for action, cell in enumerate([(1, 2), (2, 2)]):
+            drop = cell_to_world(layout, cell, (0.03, 0.0, 0.0), pad_yaw_deg)
+            target = m.DroneTarget(build_id="b", action_id=action, drop_m=drop, drop_yaw_deg=pad_yaw_deg)
+            result = pilot.place(target)
+            assert result.ok, result.error
+        seated = [t for t in world.truth() if t.cell is not None]
+        assert sorted((t.cell, t.level) for t in seated) == [((1, 2), 0), ((2, 2), 0)]
+        for truth in seated:
+            yaw = math.degrees(p.getEulerFromQuaternion(truth.orientation_xyzw)[2])
+            assert abs(math.remainder(yaw - pad_yaw_deg, 90.0)) < 2.0, f"{truth.cell} rests {yaw:.1f} deg"
     finally:
         world.close()
 

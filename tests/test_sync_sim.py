@@ -106,5 +106,6 @@ def test_a_build_on_the_moved_pad_through_apriltag_sync_lands_in_the_right_cells
         p.stop()
     assert result.ok, f"{result.error}\n{p.log('coordsync')}"
     assert result.misplaced == 0 and result.final_cells == result.final_target
+    assert "is blocked" not in p.log("planner"), "the drone turns its blocks square to the turned pad"
     assert truth[-1].blocks_on_pad == result.final_cells, "the sim's truth, in the moved pad's cells"
     assert "pad pose from vision" in p.log("coordsync")

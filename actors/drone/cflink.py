@@ -497,9 +497,11 @@ class CflibLink:
         x, y, _ = self.state().position_m
         self._settle((x, y, height_m), 0.02, 2.0)
 
-    def go_to(self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> Vec3:
+    def go_to(
+        self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float, yaw_deg: float = 0.0
+    ) -> Vec3:
         x, y, z = point_m
-        self._hl().go_to(x, y, z, 0.0, duration_s)
+        self._hl().go_to(x, y, z, math.radians(yaw_deg), duration_s)
         self._wait(duration_s)
         return self._settle(point_m, tolerance_m, settle_s)
 

@@ -94,8 +94,11 @@ class DroneLink(Protocol):
 
     def takeoff(self, height_m: float, duration_s: float) -> None: ...
 
-    def go_to(self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float) -> Vec3:
-        """Fly to a point, wait until within tolerance (or settle_s is up); the estimate there."""
+    def go_to(
+        self, point_m: Vec3, duration_s: float, tolerance_m: float, settle_s: float, yaw_deg: float = 0.0
+    ) -> Vec3:
+        """Fly to a point, turning to yaw_deg on the way, and wait until within tolerance (or
+        settle_s is up); the estimate there."""
         ...
 
     def land(self, duration_s: float, height_m: float = 0.0) -> None:

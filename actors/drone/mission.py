@@ -298,16 +298,24 @@ class Drone:
         on a neighbour's edge stays on the drone: it is tried again, a bounded number of times."""
         p = self.profile
         x, y, _ = point
+        # The block hangs as it was caught, square to the supply (the world's axes); a square
+        # block fits its cell at any quarter turn, so the drone turns it the least way.
+        yaw = math.remainder(target.drop_yaw_deg, 90.0)
         for attempt in range(1, p.drop_tries + 1):
             # Hover over the cell until the block stops swinging: let go while it swings, and it
             # lands ahead of the drone, where the swing carried it.
-            self._arrive((x, y, p.cruise_z_m), f"the cell at {_fmt(target.drop_m)}")
+            self._arrive((x, y, p.cruise_z_m), f"the cell at {_fmt(target.drop_m)}", yaw)
             self.link.hover(p.swing_settle_s)
-            self._descend(point)
+            self._descend(point, yaw)
             if self.magnet == "switchable":
                 self.link.set_param("magnet.active", 0)
             # Settled, so that the thrust says what hangs under the drone and not how it climbs.
-            self._fly_to((x, y, p.cruise_z_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
+            self._fly_to(
+                (x, y, p.cruise_z_m),
+                speed=p.vertical_speed_m_s,
+                tolerance_m=p.settle_tolerance_m,
+                yaw_deg=yaw,
+            )
             if not self._holding():
                 return
             self.actor.log(
@@ -541,6 +549,7 @@ class Drone:
         speed: float | None = None,
         settle_s: float | None = None,
         tolerance_m: float | None = None,
+        yaw_deg: float = 0.0,
     ) -> Vec3:
         p = self.profile
         if not self.layout.in_flight_volume(point):
@@ -550,16 +559,16 @@ class Drone:
         here = (ex, ey, ez - self._rest_m)
         duration = p.duration_s(math.dist(here, point), speed or p.transit_speed_m_s)
         tolerance, settle = tolerance_m or p.waypoint_tolerance_m, settle_s or p.settle_timeout_s
-        ax, ay, az = self.link.go_to((x, y, z + self._rest_m), duration, tolerance, settle)
+        ax, ay, az = self.link.go_to((x, y, z + self._rest_m), duration, tolerance, settle, yaw_deg)
         return (ax, ay, az - self._rest_m)
 
-    def _arrive(self, point: Vec3, what: str) -> None:
+    def _arrive(self, point: Vec3, what: str, yaw_deg: float = 0.0) -> None:
         """Settle over a slot or a cell before coming down, within the profile's arrival
         tolerance across; a drone that does not is not let come down there."""
         p = self.profile
         off = 0.0
         for attempt in range(1, p.arrival_tries + 1):
-            at = self._fly_to(point, tolerance_m=p.settle_tolerance_m)
+            at = self._fly_to(point, tolerance_m=p.settle_tolerance_m, yaw_deg=yaw_deg)
             off = math.dist(at[:2], point[:2])
             if off <= p.arrival_tolerance_m:
                 return
@@ -574,13 +583,22 @@ class Drone:
             "position estimate; it did not come down"
         )
 
-    def _descend(self, point: Vec3) -> None:
+    def _descend(self, point: Vec3, yaw_deg: float = 0.0) -> None:
         """Down to a point, the last approach_m slowly."""
         p = self.profile
         x, y, z = point
-        self._fly_to((x, y, z + p.approach_m), speed=p.vertical_speed_m_s, tolerance_m=p.settle_tolerance_m)
         self._fly_to(
-            point, speed=p.approach_speed_m_s, settle_s=p.touch_timeout_s, tolerance_m=p.touch_tolerance_m
+            (x, y, z + p.approach_m),
+            speed=p.vertical_speed_m_s,
+            tolerance_m=p.settle_tolerance_m,
+            yaw_deg=yaw_deg,
+        )
+        self._fly_to(
+            point,
+            speed=p.approach_speed_m_s,
+            settle_s=p.touch_timeout_s,
+            tolerance_m=p.touch_tolerance_m,
+            yaw_deg=yaw_deg,
         )
 
     def _outside(self, point: Vec3) -> str:
