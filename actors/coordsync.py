@@ -21,7 +21,16 @@ from typing import Any
 from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor, Bus, QueryError
 from llmdrone.schemas import keys
-from llmdrone.schemas.messages import Cell, DroneTarget, PadPose, PlaceRequest, PlaceResult, Pose, Vec3
+from llmdrone.schemas.messages import (
+    Cell,
+    DroneTarget,
+    Failure,
+    PadPose,
+    PlaceRequest,
+    PlaceResult,
+    Pose,
+    Vec3,
+)
 from llmdrone.schemas.pad import PadLayout
 
 PLACE_TIMEOUT_S = 120.0
@@ -136,11 +145,13 @@ class CoordSync:
         try:
             return self.actor.query(keys.DRONE_PLACE, target, timeout_s=PLACE_TIMEOUT_S)
         except QueryError as exc:
-            return self._fail(request, str(exc))
+            return self._fail(request, str(exc), exc.failure)
 
-    def _fail(self, request: PlaceRequest, error: str) -> PlaceResult:
+    def _fail(self, request: PlaceRequest, error: str, failure: Failure = Failure.REFUSED) -> PlaceResult:
         self.actor.log("error", f"cannot place action {request.action_id}: {error}")
-        return PlaceResult(build_id=request.build_id, action_id=request.action_id, ok=False, error=error)
+        return PlaceResult(
+            build_id=request.build_id, action_id=request.action_id, ok=False, error=error, failure=failure
+        )
 
 
 def parse_point(text: str) -> Vec3:

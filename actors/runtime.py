@@ -51,7 +51,12 @@ NOT_SERVING_RETRY_S = 0.2
 
 
 class QueryError(LlmDroneError):
-    """A query that got no valid answer: nobody answered, the answer was an error, or garbage."""
+    """A query that got no valid answer: nobody answered (UNREACHABLE: ask again once the actor
+    is back), or the answer was an error or garbage (REFUSED)."""
+
+    def __init__(self, message: str, failure: m.Failure) -> None:
+        super().__init__(message)
+        self.failure = failure
 
 
 class Bus(Protocol):
@@ -437,7 +442,8 @@ class Actor:
         if self.wait_for([topic.actor], min(STARTUP_WAIT_S, timeout_s)):
             raise QueryError(
                 f"no {topic.actor} actor is running on site {self.site!r} (waited "
-                f"{time.monotonic() - start:.1f} s for its liveliness token)"
+                f"{time.monotonic() - start:.1f} s for its liveliness token)",
+                m.Failure.UNREACHABLE,
             )
         deadline = start + timeout_s
         while True:
@@ -446,21 +452,23 @@ class Actor:
             for reply in replies:
                 if reply.ok is None:
                     detail = _text(reply.err.payload) if reply.err is not None else "no detail"
-                    raise QueryError(f"{key} answered with an error: {detail}")
+                    raise QueryError(f"{key} answered with an error: {detail}", m.Failure.REFUSED)
                 try:
                     return codec.decode(reply.ok.payload.to_bytes(), topic.reply)
                 except codec.DecodeError as exc:
-                    raise QueryError(f"{key} answered with garbage: {exc}") from exc
+                    raise QueryError(f"{key} answered with garbage: {exc}", m.Failure.REFUSED) from exc
             now = time.monotonic()
             if now >= deadline - 0.05:
                 raise QueryError(
-                    f"no answer on {key} within {now - start:.0f} s: is the {topic.actor} actor stuck?"
+                    f"no answer on {key} within {now - start:.0f} s: is the {topic.actor} actor stuck?",
+                    m.Failure.UNREACHABLE,
                 )
             # No reply at once: no queryable matched. The actor holds its token but does not
             # serve yet (it is starting), or it went away; the request was never handled.
             if not self.alive(topic.actor):
                 raise QueryError(
-                    f"no answer on {key}: the {topic.actor} actor went away after {now - start:.1f} s"
+                    f"no answer on {key}: the {topic.actor} actor went away after {now - start:.1f} s",
+                    m.Failure.UNREACHABLE,
                 )
             time.sleep(NOT_SERVING_RETRY_S)
 

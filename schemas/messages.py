@@ -7,6 +7,7 @@ of the pad, ``x`` growing to the right and ``y`` growing up.
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Literal
 
 import msgspec
@@ -214,11 +215,36 @@ class DroneTarget(Message, frozen=True):
     before coming down, so that the block's sides meet the cell's."""
 
 
-FailureKind = Literal["", "in_the_way", "battery", "supply"]
-"""Why an action failed, for the planner to act on: "in_the_way", the block met something over
-its cell (a misplaced neighbour, a block left leaning) and the drone left it in the tray;
-"battery", the drone waits on the ground for a fresh battery; "supply", every supply slot is
-used, and the drone waits for a refill. After those two the same action may be sent again."""
+class Failure(StrEnum):
+    """Why an action or a query failed, for whoever asked to act on; never its message's words,
+    which are for people. On the wire, its value."""
+
+    NONE = ""
+    UNREACHABLE = "unreachable"
+    """An actor on the way did not answer, or went away: nothing was done; ask again once it is
+    back."""
+    LINK_LOST = "link_lost"
+    """The link to the vehicle dropped, or its watchdog stopped it after a lost link: the same
+    action may fly again once the link is back."""
+    IN_THE_WAY = "in_the_way"
+    """The block met something over its cell (a misplaced neighbour, a block left leaning); the
+    drone left it in the tray."""
+    BATTERY = "battery"
+    """The drone waits on the ground for a fresh battery; then the same action may fly."""
+    SUPPLY = "supply"
+    """Every supply slot is used; the drone waits for a refill, then the same action may fly."""
+    NO_BLOCK = "no_block"
+    """The magnet caught no block from the supply."""
+    FENCED = "fenced"
+    """The point is outside the flight volume, or the vehicle left it."""
+    FLIGHT_FAULT = "flight_fault"
+    """The flight could not go on: positioning lost, an operator's stop, no settling over the
+    target; the vehicle landed."""
+    PREFLIGHT = "preflight"
+    """The vehicle answers but must not fly: locked, no positioning."""
+    REFUSED = "refused"
+    """The request is not one the actor can carry out as it stands: a cell off the pad, no pad
+    pose yet, an error in its handling."""
 
 
 class PlaceResult(Message, frozen=True):
@@ -226,7 +252,7 @@ class PlaceResult(Message, frozen=True):
     action_id: int
     ok: bool
     error: str = ""
-    failure: FailureKind = ""
+    failure: Failure = Failure.NONE
     from_record: bool = False
     """Answered from the drone's flight record: the action was flown before, nothing flew now."""
 

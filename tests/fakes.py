@@ -67,12 +67,17 @@ class FakeBus:
         key = topic.key(self.site)
         served = self.network.servers.get(key)
         if served is None:
-            raise QueryError(f"no {topic.actor} actor is running on site {self.site!r} (a fake: no wait)")
+            raise QueryError(
+                f"no {topic.actor} actor is running on site {self.site!r} (a fake: no wait)",
+                m.Failure.UNREACHABLE,
+            )
         _, handler = served
         try:
             reply = handler(codec.decode(codec.encode(request), topic.message))
         except Exception as exc:
-            raise QueryError(f"{key} answered with an error: {topic.actor} failed: {exc}") from exc
+            raise QueryError(
+                f"{key} answered with an error: {topic.actor} failed: {exc}", m.Failure.REFUSED
+            ) from exc
         assert topic.reply is not None
         return codec.decode(codec.encode(reply), topic.reply)
 

@@ -27,10 +27,14 @@ from llmdrone.supervisor import Supervisor, _Child
 from tests.fakes import FakeBus, FakeNetwork, judged_scene
 from tests.foxglove_client import decode_view
 
-WAITING = {
-    "battery": "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one",
-    "supply": "the supply is empty: all 15 pickup slots are used; refill it",
+REFUSALS = {
+    m.Failure.BATTERY: "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one",
+    m.Failure.SUPPLY: "the supply is empty: all 15 pickup slots are used; refill it",
+    m.Failure.LINK_LOST: "the radio dropped for a moment",
+    m.Failure.FLIGHT_FAULT: "no answer on drone/place: the drone actor went away; the link to the vehicle",
 }
+"""What the drone says with each failure: the last two have each other's words, as the planner
+once matched them."""
 Lands = Callable[[int, m.Cell], m.Cell | None]
 """Where the block of an action that was meant for a cell lands (None: vision sees nothing)."""
 
@@ -48,16 +52,17 @@ def world(
     existing: Sequence[m.Cell] = (),
     pad: Counter[m.Cell] | None = None,
     in_the_way: Sequence[m.Cell] = (),
-    operator_answers: tuple[m.FailureKind, int] = ("", 0),
+    refusals: tuple[m.Failure, int] = (m.Failure.NONE, 0),
     unseen_drop_offs: Sequence[int] = (),
     disturbing_drop_offs: Sequence[int] = (),
 ) -> list[m.PlaceRequest]:
     """Coordsync, drone and vision in one: every place request lands where `lands` says, at the
     level `stacks` says; vision sees its block leave the supply unless `picks` says not, and
     judges the whole pad by where the blocks are (pad, when given, is that pad). A block for a
-    cell of in_the_way meets something there, and goes to the tray. The first
-    operator_answers: (kind, n), the first n requests find the drone waiting for the operator, for a
-    fresh battery or a refilled supply. The drop-offs of unseen_drop_offs (action ids) land, but
+    cell of in_the_way meets something there, and goes to the tray. With
+    refusals (kind, n) the drone refuses the first n requests with that failure kind and its
+    words in REFUSALS: waiting for the operator, for a fresh battery or a refilled supply, or a
+    flight that failed. The drop-offs of unseen_drop_offs (action ids) land, but
     vision's observation of them finds nothing, as when the camera was re-synced meanwhile; those
     of disturbing_drop_offs change half as much again as their block's image."""
     bus = FakeBus("coordsync", network)
@@ -70,17 +75,18 @@ def world(
     def place(request: m.PlaceRequest) -> m.PlaceResult:
         asked.append(request)
 
-        def refused(error: str, failure: m.FailureKind) -> m.PlaceResult:
+        def refused(error: str, failure: m.Failure) -> m.PlaceResult:
             return m.PlaceResult(
                 build_id=request.build_id, action_id=request.action_id, ok=False, error=error, failure=failure
             )
 
-        waiting, answers = operator_answers
+        waiting, answers = refusals
         if len(asked) <= answers:
-            return refused(WAITING[waiting], waiting)
+            return refused(REFUSALS[waiting], waiting)
         if request.cell in in_the_way:
             return refused(
-                "the block is still under the drone after 2 drop-offs: left it in the tray", "in_the_way"
+                "the block is still under the drone after 2 drop-offs: left it in the tray",
+                m.Failure.IN_THE_WAY,
             )
         if ok:
             picked = picks(request.action_id)
@@ -680,22 +686,31 @@ def test_a_plan_is_flown_so_that_no_block_goes_between_two_placed_ones_unless_th
     assert flown(PlannerConfig(prompt="paper")) == order, "the paper's prompt keeps the model's order"
 
 
-@pytest.mark.parametrize("waiting", ["battery", "supply"])
+@pytest.mark.parametrize("waiting", [m.Failure.BATTERY, m.Failure.SUPPLY])
 def test_a_drone_waiting_for_the_operator_pauses_the_build_which_then_goes_on(monkeypatch, waiting):
     monkeypatch.setattr("llmdrone.actors.planner.loop.OPERATOR_POLL_S", 0.01)
-    result, network, asked = build("a 3 by 1 rectangle", 4, operator_answers=(waiting, 7))
+    result, network, asked = build("a 3 by 1 rectangle", 4, refusals=(waiting, 7))
     assert result.ok, result.error
     assert [r.cell for r in asked] == [(0, 1)] * 8 + [(1, 1), (2, 1)], "the same action, until it flies"
     assert len({r.action_id for r in asked}) == 3, "each cell is one action: it flew once"
     texts = [p.text for p in network.of(keys.PLANNER_PROGRESS)]
-    assert sum(t == f"paused: {WAITING[waiting]}" for t in texts) == 1, "said once, not per ask"
+    assert sum(t == f"paused: {REFUSALS[waiting]}" for t in texts) == 1, "said once, not per ask"
     assert any("waiting for the operator" in t for t in texts)
+
+
+def test_a_failed_action_is_sent_again_by_its_failure_kind_never_by_its_words():
+    result, _, asked = build("a 2 by 1 rectangle", 4, refusals=(m.Failure.LINK_LOST, 1))
+    assert result.ok, result.error
+    assert [r.action_id for r in asked] == [0, 0, 1], "a lost link: the same action again"
+    result, _, asked = build("a 2 by 1 rectangle", 4, refusals=(m.Failure.FLIGHT_FAULT, 1))
+    assert not result.ok and REFUSALS[m.Failure.FLIGHT_FAULT] in result.error
+    assert len(asked) == 1, "a flight fault ends the build, whatever its words"
 
 
 def test_a_drone_that_never_gets_a_fresh_battery_fails_the_build_after_the_pause_limit(monkeypatch):
     monkeypatch.setattr("llmdrone.actors.planner.loop.OPERATOR_POLL_S", 0.01)
     monkeypatch.setattr("llmdrone.actors.planner.loop.PAUSE_LIMIT_S", 0.2)
-    result, _, asked = build("a 3 by 1 rectangle", 4, operator_answers=("battery", 10_000))
+    result, _, asked = build("a 3 by 1 rectangle", 4, refusals=(m.Failure.BATTERY, 10_000))
     assert not result.ok and "waited 0 s, and is still waiting: the battery is low" in result.error
     assert 5 < len(asked) < 1000 and result.final_cells == []
 

@@ -74,7 +74,7 @@ def test_a_target_outside_the_flight_volume_is_refused_and_nothing_flies(tmp_pat
     drone, link, _ = drone_with(tmp_path)
     result = drone.place(m.DroneTarget(build_id="b", action_id=2, drop_m=(5.0, 0.1, 0.0)))
     assert not result.ok and "outside the flight volume" in result.error
-    assert link.calls == []
+    assert result.failure == m.Failure.FENCED and link.calls == []
 
 
 def test_a_missed_catch_is_retried_and_a_block_that_never_comes_fails_clearly(tmp_path):
@@ -87,6 +87,7 @@ def test_a_missed_catch_is_retried_and_a_block_that_never_comes_fails_clearly(tm
     stubborn, _, _ = drone_with(other, FakeDroneLink(layout=LAYOUT, misses=9))
     failed = stubborn.place(target(5))
     assert not failed.ok and "caught no block at supply slots 0 and 1, 3 tries each" in failed.error
+    assert failed.failure == m.Failure.NO_BLOCK
     assert "llmdrone drone refill" in failed.error
     assert stubborn.supply().next_slot == 2, "both slots tried count as used"
 
@@ -108,17 +109,17 @@ def test_an_empty_supply_refuses_with_how_to_refill_and_a_refill_goes_on(tmp_pat
     assert drone.place(target(0, (0, 0))).ok and drone.place(target(1, (1, 1))).ok
     flown = len(link.calls)
     empty = drone.place(target(2, (2, 2)))
-    assert not empty.ok and empty.failure == "supply", "the planner waits for a refill"
+    assert not empty.ok and empty.failure == m.Failure.SUPPLY, "the planner waits for a refill"
     assert "the supply is empty" in empty.error and "llmdrone drone refill" in empty.error
     assert len(link.calls) == flown, "nothing flew"
     assert drone.refill(m.SupplyRefill()).left == 2
     assert drone.place(target(2, (2, 2))).ok
 
 
-def test_a_link_failure_fails_the_action_with_a_message_the_planner_sends_again(tmp_path):
+def test_a_link_failure_fails_the_action_as_one_the_planner_sends_again(tmp_path):
     drone, _, _network = drone_with(tmp_path, FakeDroneLink(layout=LAYOUT, fail_on="takeoff"))
     result = drone.place(target())
-    assert not result.ok and result.error.startswith(LINK_LOST)
+    assert not result.ok and result.failure == m.Failure.LINK_LOST and result.error.startswith(LINK_LOST)
     assert drone.record.state("b/0")[0] == "failed"
 
 
@@ -298,7 +299,7 @@ def test_positioning_lost_in_flight_lands_where_it_is_and_names_the_fault(tmp_pa
     drone, _, _ = drone_with(tmp_path, link)
     result = drone.place(target())
     assert not result.ok and "Lighthouse base stations went out of view" in result.error
-    assert "landed where it was" in result.error
+    assert "landed where it was" in result.error and result.failure == m.Failure.FLIGHT_FAULT
     gone_to = len(points(link))
     assert link.calls[-1][0] == "land" and gone_to == 3, "straight down: no flight without positioning"
     assert drone.record.state("b/0")[0] == "failed"

@@ -8,15 +8,19 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from llmdrone.errors import LlmDroneError
-from llmdrone.schemas.messages import Vec3
+from llmdrone.schemas.messages import Failure, Vec3
 
 
 class LinkError(LlmDroneError):
     """The vehicle cannot be reached, or stopped answering."""
 
+    failure = Failure.LINK_LOST
+
 
 class PreflightError(LlmDroneError):
     """The vehicle answers but must not fly: no positioning, a flat battery, not armed."""
+
+    failure = Failure.PREFLIGHT
 
 
 class VehicleLocked(PreflightError):
@@ -26,6 +30,8 @@ class VehicleLocked(PreflightError):
 
 class InFlightFault(LlmDroneError):
     """Something a flight cannot go on with: positioning lost, the fence left, a flat battery."""
+
+    failure = Failure.FLIGHT_FAULT
 
     def __init__(self, message: str, land_in_place: bool) -> None:
         super().__init__(message)
@@ -45,12 +51,16 @@ class BatteryRanLow(InFlightFault):
     """The firmware says the battery is low in flight: the drone leaves its block in the tray,
     lands at home, and waits for a fresh one."""
 
+    failure = Failure.BATTERY
+
     def __init__(self, message: str) -> None:
         super().__init__(message, land_in_place=False)
 
 
 class BatteryLow(PreflightError):
     """The battery is too low to fly on: the vehicle waits on the ground for a fresh one."""
+
+    failure = Failure.BATTERY
 
     @classmethod
     def at(cls, volts: float) -> BatteryLow:

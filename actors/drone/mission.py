@@ -36,7 +36,7 @@ from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     DroneEvent,
     DroneTarget,
-    FailureKind,
+    Failure,
     PlaceResult,
     SupplyRefill,
     SupplyState,
@@ -56,23 +56,31 @@ height is on the floor, whatever the flag says."""
 TRAY_SPOTS_M = (0.0, 0.015, -0.015)
 """Where in the tray, along y from its middle, the drone lowers a block, one try after another."""
 LINK_LOST = "the link to the vehicle"
-"""Every link failure's message starts so; the planner sends such an action again."""
+"""Every link failure's message starts so, for the person reading it."""
 
 
 class FlightError(LlmDroneError):
-    pass
+    failure = Failure.FLIGHT_FAULT
 
 
 class Geofenced(FlightError):
-    pass
+    failure = Failure.FENCED
 
 
 class InTheWay(FlightError):
     """The block met something over its cell, and is in the tray now."""
 
+    failure = Failure.IN_THE_WAY
+
 
 class SupplyEmpty(FlightError):
     """Every slot of the supply is used: the operator refills it, and the drone goes on."""
+
+    failure = Failure.SUPPLY
+
+
+class NoBlockCaught(FlightError):
+    failure = Failure.NO_BLOCK
 
 
 class Drone:
@@ -113,47 +121,44 @@ class Drone:
             try:
                 recorded = self._flown(key)
             except LinkError as exc:
-                return self._refuse(target, _link_message(exc))
+                return self._refuse(target, _link_message(exc), exc.failure)
             except PreflightError as exc:
-                return self._refuse(target, str(exc))
+                return self._refuse(target, str(exc), exc.failure)
         if recorded is not None:
             self.actor.log("info", f"action {key} was flown already; answering from the record")
             return msgspec.structs.replace(recorded, from_record=True)
         if not self.layout.in_flight_volume(target.drop_m):
-            return self._refuse(target, self._outside(target.drop_m))
+            return self._refuse(target, self._outside(target.drop_m), Failure.FENCED)
         if self._low_battery and not self._fresh_battery():
-            return self._refuse(target, self._low_battery, "battery", quiet=True)
+            return self._refuse(target, self._low_battery, Failure.BATTERY, quiet=True)
         if self.record.slots_used() >= self.layout.supply_slots:
-            return self._refuse(target, self._empty_supply(), "supply", quiet=True)
+            return self._refuse(target, self._empty_supply(), Failure.SUPPLY, quiet=True)
         with self._lock:
             self.record.mark(key, "flying")
             try:
                 self._fly(target, key)
             except LinkError as exc:
                 self.record.mark(key, "failed")
-                return self._refuse(target, _link_message(exc))
+                return self._refuse(target, _link_message(exc), exc.failure)
             except BatteryLow as exc:
                 self.record.mark(key, "failed")
                 self._wait_for_battery(exc)
-                return self._refuse(target, str(exc), "battery", quiet=True)
+                return self._refuse(target, str(exc), exc.failure, quiet=True)
             except InFlightFault as exc:
                 self.record.mark(key, "failed")
                 ended = self._end_flight(exc)
                 if isinstance(exc, BatteryRanLow):
                     self._wait_for_battery(BatteryLow.at(self.link.state().battery_v))
-                    return self._refuse(target, f"{exc}; {ended}", "battery")
                 if isinstance(exc, VehicleStopped) and not self._stop_asked:
                     # Not the operator's stop: the watchdog's, after the link dropped for a
                     # second. The vehicle is rebooted before its next take-off; the action may
                     # fly again.
-                    return self._refuse(target, f"{LINK_LOST} was lost for long enough that {exc}")
-                return self._refuse(target, f"{exc}; {ended}")
-            except SupplyEmpty as exc:
-                self.record.mark(key, "failed")
-                return self._refuse(target, str(exc), "supply")
+                    error = f"{LINK_LOST} was lost for long enough that {exc}"
+                    return self._refuse(target, error, Failure.LINK_LOST)
+                return self._refuse(target, f"{exc}; {ended}", exc.failure)
             except (FlightError, PreflightError) as exc:
                 self.record.mark(key, "failed")
-                return self._refuse(target, str(exc), "in_the_way" if isinstance(exc, InTheWay) else "")
+                return self._refuse(target, str(exc), exc.failure)
             finally:
                 self._idle_since = time.monotonic()
             result = PlaceResult(build_id=target.build_id, action_id=target.action_id, ok=True)
@@ -348,7 +353,7 @@ class Drone:
             if len(tried) < self.profile.pickup_slots:
                 self.actor.log("warning", f"no block caught at supply slot {slot}: trying slot {slot + 1}")
         slots = " and ".join(str(s) for s in tried)
-        raise FlightError(
+        raise NoBlockCaught(
             f"the drone caught no block at supply slot{'s' if len(tried) > 1 else ''} {slots}, "
             f"{self.profile.pickup_tries} tries each: check that the slots hold blocks, and the "
             "magnet; then `llmdrone drone refill` and send the build again"
@@ -605,9 +610,7 @@ class Drone:
         low, high = self.layout.flight_volume_m()
         return f"the setpoint {_fmt(point)} is outside the flight volume {_fmt(low)} to {_fmt(high)}"
 
-    def _refuse(
-        self, target: DroneTarget, error: str, failure: FailureKind = "", quiet: bool = False
-    ) -> PlaceResult:
+    def _refuse(self, target: DroneTarget, error: str, failure: Failure, quiet: bool = False) -> PlaceResult:
         if not quiet:
             self.actor.log("error", f"action {target.action_id} failed: {error}")
         return PlaceResult(

@@ -27,6 +27,7 @@ from llmdrone.schemas.messages import (
     CellDoubt,
     CellState,
     DesignRequest,
+    Failure,
     LlmExchange,
     Observation,
     PickupObservation,
@@ -60,13 +61,8 @@ PAUSE_LIMIT_S = 600.0
 OPERATOR_POLL_S = 2.0
 
 
-def _transient(error: str) -> bool:
-    """A failed placement that a repeat of the same action may get past: an actor on the way
-    went away, not a refusal."""
-    return any(
-        phrase in error
-        for phrase in ("no answer on", "actor is running", "went away", "the link to the vehicle")
-    )
+SENT_AGAIN = frozenset({Failure.UNREACHABLE, Failure.LINK_LOST})
+"""Failures that a repeat of the same action may get past, once the actors on the way are back."""
 
 
 class Landing(NamedTuple):
@@ -509,7 +505,7 @@ class Build:
             try:
                 result = self.actor.query(keys.COORDSYNC_PLACE, request, timeout_s=PLACE_TIMEOUT_S)
             except QueryError as exc:
-                if attempt == PLACE_ATTEMPTS:
+                if attempt == PLACE_ATTEMPTS or exc.failure not in SENT_AGAIN:
                     raise BuildFailed(str(exc)) from exc
                 self.actor.log(
                     "warning",
@@ -522,13 +518,13 @@ class Build:
                     waited = time.monotonic() - waiting_since
                     self._progress("placing", f"placed after {waited:.0f} s waiting for the operator")
                 return bool(result.from_record)
-            if result.failure == "in_the_way":
+            if result.failure == Failure.IN_THE_WAY:
                 raise CellBlocked(result.error)
-            if result.failure in ("battery", "supply"):
+            if result.failure in (Failure.BATTERY, Failure.SUPPLY):
                 waiting_since = self._wait_for_operator(result.error, waiting_since)
                 attempt -= 1  # the drone flew nothing: waiting is not a failed try
                 continue
-            if attempt < PLACE_ATTEMPTS and _transient(result.error):
+            if attempt < PLACE_ATTEMPTS and result.failure in SENT_AGAIN:
                 self.actor.log("warning", f"action {action}: {result.error}; sending it again")
                 self._wait_reachable()
                 continue
