@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 INSTALLED_TRAIN := $(VENV)/.installed-train
 
-.PHONY: demo test test-fast test-stress test-random lint typecheck format bench bench-builds clean
+.PHONY: demo test test-fast test-stress test-random lint typecheck format docs bench bench-builds clean
 
 $(INSTALLED): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "make: needs Python 3.11, 3.12 or 3.13 on PATH (or PYTHON=...)"; exit 2; }
@@ -27,9 +27,9 @@ $(INSTALLED_TRAIN): $(INSTALLED)
 demo: $(INSTALLED)
 	$(BIN)/llmdrone demo
 
-# Everything: lint, format, types, and every test, multi-process and multi-host ones included.
+# Everything: lint, format, types, the docs, and every test, multi-process and multi-host ones included.
 # PYTEST_ARGS="-p randomly" runs them in a shuffled order.
-test: lint typecheck $(INSTALLED_TRAIN)
+test: lint typecheck docs $(INSTALLED_TRAIN)
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 # Unit tests only, on the in-memory bus and fakes: under 30 s.
@@ -56,6 +56,12 @@ typecheck: $(INSTALLED)
 format: $(INSTALLED)
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
+
+# The documentation site (mkdocs.yml, docs/) in strict mode: a broken link or anchor, or a page left
+# out of the nav, fails it. The site goes to $(VENV)/site, out of git's way; NO_MKDOCS_2_WARNING
+# quiets mkdocs-material's notice about its own end of life, which is not about these docs.
+docs: $(INSTALLED)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir $(VENV)/site
 
 bench: $(INSTALLED)
 	$(BIN)/python bench/bus.py

@@ -159,7 +159,7 @@ def tls_link(paths: CertPaths, *, listen: bool) -> dict[str, Any]:
         if not path.exists():
             raise SecurityError(
                 f"{path} is missing: make the site's certificates with `llmdrone deploy certs`, "
-                "or put your own there (see the README)"
+                "or put your own there (see docs/deployment.md, Certificates)"
             )
     link: dict[str, Any] = {
         "root_ca_certificate": str(paths.ca),

@@ -18,7 +18,7 @@ magnet caught no block in three tries:
     windy   28/78 (22 failed)  36/81 (19 failed)   9.4 mm, 15.3 mm
 
 That was the flat pad. With blocks side by side on the paper's pad of humps (`--cells touching`,
-50 actions, seed 1), lab misplaced 9 of 50 and windy 16 of 38; the README's benchmarks have the
+50 actions, seed 1), lab misplaced 9 of 50 and windy 16 of 38; bench/README.md has the
 whole table. The errors here stay as they are: they follow Bitcraze's figures, and what the pad
 does with them is the pad's.
 

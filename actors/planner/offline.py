@@ -35,7 +35,7 @@ def vocabulary() -> str:
         "border, checkerboard, stripes, corners, heart, star, smiley, arrow, staircase, letters and "
         "digits), sizes ('3 by 4', 'size 5', 'full width'), places ('top left', 'at (2, 3)', 'one "
         "cell in from the edge'), and 'around', 'next to', 'above', 'in each corner', 'mirrored', "
-        "'rotated', 'without', 'complete', 'extend'; see the README"
+        "'rotated', 'without', 'complete', 'extend'; see docs/planner.md"
     )
 
 

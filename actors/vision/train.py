@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     if missing:
         print(
             f"vision train: needs {', '.join(missing)}, from the train extra: {INSTALL_HINT} "
-            "(torch comes from the package registry; see README.md, 'Block detector')",
+            "(torch comes from the package registry; see actors/vision/models/README.md)",
             file=sys.stderr,
         )
         return 2
