@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
+from llmdrone.schemas.actors import MANY, kind_of
+from llmdrone.schemas.actors import check_name as check_actor_name
 from llmdrone.schemas.pad import PadFileError, PadLayout
 
 
@@ -23,8 +24,11 @@ class ActorEntry:
     """Takes the pad's size as --grid; `up` passes its own."""
     in_sim_deployment: bool
     """Started by `up` and `demo` on one host by default."""
-    instances: bool = False
-    """May run more than once on a site, each copy under a name of its own (`camera-oblique`)."""
+
+    @property
+    def instances(self) -> bool:
+        """May run more than once on a site, each copy under a name of its own."""
+        return self.name in MANY
 
 
 REGISTRY: tuple[ActorEntry, ...] = (
@@ -41,7 +45,6 @@ REGISTRY: tuple[ActorEntry, ...] = (
         "publishes frames from an OpenCV device, a stream URL or a video file, with its calibration",
         takes_grid=False,
         in_sim_deployment=False,
-        instances=True,
     ),
     ActorEntry(
         "vision",
@@ -80,7 +83,7 @@ REGISTRY: tuple[ActorEntry, ...] = (
     ),
     ActorEntry(
         "view",
-        "llmdrone.recorder.view",
+        "llmdrone.view.actor",
         "serves a live Foxglove view of the build on ws://127.0.0.1:8765, the recording's views",
         takes_grid=True,
         in_sim_deployment=False,
@@ -88,46 +91,15 @@ REGISTRY: tuple[ActorEntry, ...] = (
 )
 ACTORS = {entry.name: entry for entry in REGISTRY}
 NAMES = tuple(ACTORS)
+"""schemas/actors.py's names, in its order (tests/test_registry.py checks)."""
 SIM_DEPLOYMENT = tuple(entry.name for entry in REGISTRY if entry.in_sim_deployment)
 DEFAULT_GRID = 10
 
 
-INSTANCE = re.compile(r"[a-z0-9_]{1,32}")
-"""An instance's own part of its name: it becomes part of a key expression, a file name and a
-certificate's role, so it is kept plain."""
-
-
-class ActorNameError(ValueError):
-    pass
-
-
-def kind_of(name: str) -> str:
-    """The registry's actor that a running actor's name is of: `camera-oblique` is a camera."""
-    return name.split("-", 1)[0]
-
-
-def instance_of(name: str) -> str:
-    """The instance part of a running actor's name: `oblique` of `camera-oblique`; "" for none."""
-    return name.partition("-")[2]
-
-
 def check_name(name: str) -> ActorEntry:
-    """The registry entry of a running actor's name (`vision`, or `camera-oblique` for an actor
-    that may run more than once), or an error that says what is wrong with it."""
-    kind, instance = kind_of(name), instance_of(name)
-    if kind not in ACTORS:
-        raise ActorNameError(f"unknown actor {name!r}; known: {', '.join(NAMES)}")
-    entry = ACTORS[kind]
-    if "-" in name and not entry.instances:
-        many = ", ".join(e.name for e in REGISTRY if e.instances)
-        raise ActorNameError(
-            f"{name!r}: only {many} may run more than once on a site, so {kind} has no instances"
-        )
-    if "-" in name and not INSTANCE.fullmatch(instance):
-        raise ActorNameError(
-            f"{name!r}: an instance's name after {kind}- is 1 to 32 of a-z, 0-9 and _, not {instance!r}"
-        )
-    return entry
+    """The registry entry of a running actor's name, or an ActorNameError that says what is
+    wrong with it."""
+    return ACTORS[check_actor_name(name)]
 
 
 def load(name: str) -> ModuleType:

@@ -31,11 +31,11 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 import zenoh.ext
 
-from llmdrone.actors import registry
 from llmdrone.actors.health import Health
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.actors import kind_of
 
 M = TypeVar("M", bound=m.Message)
 
@@ -258,7 +258,7 @@ class Actor:
         # a recorder that starts at the same moment then finds the cache, and the first plan of a
         # build, seconds later, is in it, instead of racing the cache's own declaration.
         for topic in keys.TOPICS:
-            if topic.keep and topic.actor == registry.kind_of(name):
+            if topic.keep and topic.actor == kind_of(name):
                 key = topic.key(site)
                 self._publishers[key] = self._declare_publisher(key, topic.keep)
         health = keys.own(keys.HEALTH, name)

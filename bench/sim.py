@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
 import threading
 import time
@@ -45,6 +46,9 @@ import cv2
 import numpy as np
 import pybullet as p
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/direct.py, run as a file
+
+from bench.direct import DirectLink
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES, FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
@@ -54,7 +58,6 @@ from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.crazyflie import Crazyflie
 from llmdrone.sim.crtp import UdpLink
-from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import scene_boxes
 from llmdrone.sim.flight import Errors
 from llmdrone.sim.presets import PRESETS

@@ -27,7 +27,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from llmdrone.actors.vision.dataset import SPLITS, Generator, Sample
 from llmdrone.actors.vision.detector import (
     MODEL_PATH,
     SCORE_THRESHOLD,
@@ -41,6 +40,7 @@ from llmdrone.actors.vision.workarea import work_area_roi
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.render import Box, Renderer, RenderOptions
+from llmdrone.training.dataset import SPLITS, Generator, Sample
 
 MATCH_IOU = 0.5
 SIM_RED = (217, 31, 26)

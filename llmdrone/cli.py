@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import importlib
+import os
 import re
 import sys
+import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn, get_args
 
@@ -15,9 +20,10 @@ from llmdrone.actors import registry
 from llmdrone.actors.drone.actor import add_link_arguments
 from llmdrone.actors.planner.backends import BACKENDS
 from llmdrone.actors.planner.config import PromptVariant, add_config_argument
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.deployment import deployment_specs, fresh_sim_state
-from llmdrone.errors import LlmDroneError
 from llmdrone.schemas import keys
+from llmdrone.schemas.actors import ActorNameError
 from llmdrone.sim.crtp import DEFAULT_LINK, LINKS
 from llmdrone.sim.models import DEFAULT_MODEL, MODELS
 
@@ -35,9 +41,9 @@ TOOLS = {
         "llmdrone.actors.camera.calibrate",
         "find a camera's intrinsics and distortion from views of a checkerboard or ChArUco board",
     ),
-    ("vision", "dataset"): ("llmdrone.actors.vision.dataset", "render a labelled block dataset from the sim"),
+    ("vision", "dataset"): ("llmdrone.training.dataset", "render a labelled block dataset from the sim"),
     ("vision", "train"): (
-        "llmdrone.actors.vision.train",
+        "llmdrone.training.train",
         "train the block detector (YOLOv8n, from its yaml) and export it as ONNX; needs the train extra",
     ),
 }
@@ -137,7 +143,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
     name = f"{args.actor}-{args.instance}" if getattr(args, "instance", None) else args.actor
     try:
         registry.check_name(name)
-    except registry.ActorNameError as exc:
+    except ActorNameError as exc:
         usage_error(f"actor: {exc}")
     # An instance shows its kind's certificate: its role is the kind's.
     with _open_actor(name, args, identity=args.actor) as actor:
@@ -327,7 +333,27 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from llmdrone.recorder.replay import run_replay
 
-    return run_replay(args)
+    return run_replay(args, functools.partial(_replacing_actors, args.listen_router, args.log_dir))
+
+
+@contextlib.contextmanager
+def _replacing_actors(
+    listen: str, log_dir: Path | None, names: Sequence[str], grid: int, site: str
+) -> Iterator[list[str]]:
+    """The actors that replay runs live, under a supervisor with its router on listen, their
+    journals apart from any earlier run of the same site; the endpoint that reaches them."""
+    from llmdrone.deployment import ActorSpec
+    from llmdrone.supervisor import Supervisor, local_endpoint
+
+    specs = [ActorSpec(a, ["--grid", str(grid)] if registry.ACTORS[a].takes_grid else []) for a in names]
+    with tempfile.TemporaryDirectory(prefix="llmdrone-replay-state-") as state:
+        os.environ["LLMDRONE_STATE_DIR"] = state
+        supervisor = Supervisor(specs, listen=listen, site=site, log_dir=log_dir)
+        supervisor.start()
+        try:
+            yield [local_endpoint(listen)]
+        finally:
+            supervisor.stop()
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -393,7 +419,7 @@ def cmd_planner_check(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from llmdrone.recorder.report import write_report
+    from llmdrone.report import write_report
 
     png = args.output or args.file.with_suffix(".png")
     try:

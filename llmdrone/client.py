@@ -11,7 +11,7 @@ import uuid
 from typing import Any, TextIO
 
 from llmdrone.actors.runtime import Actor, QueryError
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.progress import ProgressLine
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (

@@ -7,10 +7,10 @@ import os
 import sys
 
 from llmdrone.actors.runtime import Actor, setup_logging, zenoh_config
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.client import BuildError, follow_args, summarise
 from llmdrone.deployment import deployment_specs, fresh_sim_state, run_dir
-from llmdrone.errors import LlmDroneError
-from llmdrone.recorder.report import write_report
+from llmdrone.report import write_report
 from llmdrone.supervisor import Supervisor, local_endpoint
 
 

@@ -25,9 +25,10 @@ import msgspec
 
 from llmdrone import security
 from llmdrone.actors import registry
-from llmdrone.errors import LlmDroneError
-from llmdrone.net import is_loopback
+from llmdrone.base.errors import LlmDroneError
+from llmdrone.base.net import is_loopback
 from llmdrone.schemas import keys
+from llmdrone.schemas.actors import ActorNameError, instance_of, kind_of
 
 
 @dataclass
@@ -113,7 +114,7 @@ def _check(d: Deployment, path: Path) -> None:
         for actor in host.actors:
             try:
                 registry.check_name(actor)
-            except registry.ActorNameError as exc:
+            except ActorNameError as exc:
                 raise DeploymentError(f"deployment {path}: host {name}: {exc}") from None
             if actor in placed:
                 raise DeploymentError(
@@ -185,7 +186,7 @@ def write_configs(d: Deployment, host: str, folder: Path) -> dict[str, Path]:
     written = {}
     for name in host_of(d, host).actors:
         path = folder / f"{name}.json5"
-        path.write_text(json.dumps(session_config(d, host, registry.kind_of(name)), indent=1))
+        path.write_text(json.dumps(session_config(d, host, kind_of(name)), indent=1))
         written[name] = path
     return written
 
@@ -195,10 +196,10 @@ def host_specs(d: Deployment, host: str, configs: dict[str, Path], record_to: Pa
     h = host_of(d, host)
     specs = []
     for name in h.actors:
-        kind = registry.kind_of(name)
+        kind = kind_of(name)
         extra = ["--grid", str(d.grid)] if registry.ACTORS[kind].takes_grid else []
         if kind != name:
-            extra += ["--instance", registry.instance_of(name)]
+            extra += ["--instance", instance_of(name)]
         if name == "recorder":
             # A deployment is one site, and its access control answers history queries for that
             # site alone: a recorder of every site would get nothing back after a restart.
@@ -218,7 +219,7 @@ def camera_names(d: Deployment) -> list[str]:
         for actor in host.actors:
             if actor == "sim":
                 names += [keys.DEFAULT_CAMERAS[0], keys.SIM_OBLIQUE_CAMERA]
-            elif registry.kind_of(actor) == "camera":
+            elif kind_of(actor) == "camera":
                 names.append(_option(host.options.get(actor, []), "--name") or keys.camera_name(actor))
     return names
 

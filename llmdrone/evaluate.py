@@ -39,7 +39,7 @@ from llmdrone.actors.planner.config import PlannerConfig, PromptVariant
 from llmdrone.actors.planner.planning import Planner
 from llmdrone.actors.planner.prompt import PlanningContext
 from llmdrone.actors.planner.scene import iou
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.gridplot import draw_grid, fill_cells
 from llmdrone.schemas.messages import Cell
 

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from llmdrone.actors import registry
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import keys
 
 OPERATOR = "operator"

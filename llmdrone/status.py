@@ -22,11 +22,11 @@ import msgspec
 import zenoh
 
 from llmdrone import deployment, security
-from llmdrone.actors import registry
 from llmdrone.actors.runtime import call_on_signals
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.actors import kind_of
 
 if TYPE_CHECKING:
     from llmdrone.actors.runtime import Actor
@@ -151,9 +151,9 @@ def look(actor: Actor, expected: list[Place], timeout_s: float) -> Status:
                 up.append(answer)
     answered = {h.actor for h in up}
     waited = f"holds its liveliness token but did not answer within {timeout_s:g} s"
-    holders = [name for name in actor.alive_actors() if registry.kind_of(name) in keys.HEALTH]
+    holders = [name for name in actor.alive_actors() if kind_of(name) in keys.HEALTH]
     silent = [
-        Silent(name, trouble.get(registry.kind_of(name), waited))
+        Silent(name, trouble.get(kind_of(name), waited))
         for name in sorted({*trouble, *holders})
         if name not in answered
     ]

@@ -22,8 +22,9 @@ import zenoh
 from llmdrone.actors import registry
 from llmdrone.actors.health import supervised_env
 from llmdrone.actors.runtime import SUPERVISED_ENV, deploy_config_path, zenoh_config
+from llmdrone.base.net import is_loopback
 from llmdrone.deployment import ActorSpec
-from llmdrone.net import is_loopback
+from llmdrone.schemas.actors import kind_of
 
 STOP_GRACE_S = 10.0
 RESTART_WINDOW_S = 60.0
@@ -125,7 +126,7 @@ class Supervisor:
             "-m",
             "llmdrone",
             "actor",
-            registry.kind_of(spec.name),  # an instance's own name comes in its --instance
+            kind_of(spec.name),  # an instance's own name comes in its --instance
             *([] if "--config" in spec.args else ["--connect", self.connect]),
             "--site",
             self.site,
@@ -176,7 +177,7 @@ class Supervisor:
         # The drone first, so that it lands while the sim still flies its vehicle; the recorder
         # last, so that it writes down how everything else stopped.
         for first in ({"drone"}, set(registry.NAMES) - {"drone", "recorder"}, {"recorder"}):
-            self._terminate([c for c in children if registry.kind_of(c.spec.name) in first])
+            self._terminate([c for c in children if kind_of(c.spec.name) in first])
         self.children.clear()
         if self._router is not None:
             self._router.close()

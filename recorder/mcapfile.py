@@ -31,7 +31,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.recorder import images
 from llmdrone.recorder.foxglove import FoxgloveViews, bus_schema, message_encoding
 from llmdrone.schemas import codec, keys

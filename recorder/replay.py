@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import select
 import sys
-import tempfile
 import termios
 import threading
 import time
 import tty
 from collections import Counter
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +28,6 @@ from typing import Any
 import msgspec
 from mcap.reader import make_reader
 
-from llmdrone.actors import registry
 from llmdrone.actors.runtime import Actor, QueryError
 from llmdrone.recorder.actor import KeyFilter
 from llmdrone.recorder.mcapfile import read_messages
@@ -278,13 +275,16 @@ def compare(recorded: list[Item], live: list[Item]) -> list[str]:
     return lines
 
 
-def run_replay(args: Any) -> int:
-    """The `llmdrone replay` command: host a router (or join one), run the replacing actors,
-    play the recording, and compare."""
+StartActors = Callable[[Sequence[str], int, str], AbstractContextManager[list[str]]]
+"""Runs the named actors live on a grid and a site while the context lasts, and yields the
+endpoints that reach them: the app's supervisor, which this layer does not start itself."""
+
+
+def run_replay(args: Any, start_actors: StartActors) -> int:
+    """The `llmdrone replay` command: run the replacing actors (or join a router where they
+    run), play the recording, and compare."""
     from llmdrone.actors.runtime import setup_logging, zenoh_config
-    from llmdrone.deployment import ActorSpec
     from llmdrone.recorder.mcapfile import RecordingError
-    from llmdrone.supervisor import Supervisor, local_endpoint
 
     setup_logging(args.verbose)
     options = Options(
@@ -307,53 +307,37 @@ def run_replay(args: Any) -> int:
         print("replay: nothing to play with these filters", file=sys.stderr)
         return 2
     site = args.site or keys.split(items[0].key)[0]  # type: ignore[index]
-    supervisor = None
-    state_dir = None
-    if not args.connect:
-        grid_args = ["--grid", str(grid)]
-        specs = [ActorSpec(a, grid_args if registry.ACTORS[a].takes_grid else []) for a in args.replace]
-        # Live actors keep their journals apart from any earlier run of the same site.
-        state_dir = tempfile.TemporaryDirectory(prefix="llmdrone-replay-state-")
-        os.environ["LLMDRONE_STATE_DIR"] = state_dir.name
-        supervisor = Supervisor(specs, listen=args.listen_router, site=site, log_dir=args.log_dir)
-        supervisor.start()
     answers = RecordedAnswers(items)
     timeline: list[Item] = sorted(
         [*items, *commands_for_live(replaced, args.replace)], key=lambda i: i.log_time_ns
     )
-    endpoint = args.connect or [local_endpoint(args.listen_router)]
     live: list[Item] = []
     stand_ins: list[Any] = []
     """Liveliness tokens of the recorded actors that replay answers for."""
     controls = Controls()
-    try:
-        with Actor("replay", zenoh_config(connect=endpoint), site) as actor:
-            if args.replace:
-                missing = actor.wait_for(args.replace, 60)
-                if missing:
-                    print(f"replay: {', '.join(missing)} did not start", file=sys.stderr)
-                    return 2
-                for name in args.replace:
-                    actor.subscribe_raw(
-                        f"{keys.ROOT}/{site}/{name}/**",
-                        lambda s: _keep(live, s),
-                    )
-                answers.serve(actor)
-                for name in sorted(answers.actors() - set(args.replace)):
-                    stand_ins.append(actor.session.liveliness().declare_token(keys.liveliness(name, site)))
-            time.sleep(ROUTES_SETTLE_S)
-            print(f"replay: {len(items)} messages from {args.file} at {args.rate:g}x", file=sys.stderr)
-            with keyboard(controls):
-                count = play(actor, timeline, options, controls)
-            if args.compare:
-                _wait_for_outputs(replaced, live, OUTPUTS_WAIT_S)
-            for token in stand_ins:
-                token.undeclare()
-    finally:
-        if supervisor is not None:
-            supervisor.stop()
-        if state_dir is not None:
-            state_dir.cleanup()
+    running = nullcontext(args.connect) if args.connect else start_actors(args.replace, grid, site)
+    with running as endpoint, Actor("replay", zenoh_config(connect=endpoint), site) as actor:
+        if args.replace:
+            missing = actor.wait_for(args.replace, 60)
+            if missing:
+                print(f"replay: {', '.join(missing)} did not start", file=sys.stderr)
+                return 2
+            for name in args.replace:
+                actor.subscribe_raw(
+                    f"{keys.ROOT}/{site}/{name}/**",
+                    lambda s: _keep(live, s),
+                )
+            answers.serve(actor)
+            for name in sorted(answers.actors() - set(args.replace)):
+                stand_ins.append(actor.session.liveliness().declare_token(keys.liveliness(name, site)))
+        time.sleep(ROUTES_SETTLE_S)
+        print(f"replay: {len(items)} messages from {args.file} at {args.rate:g}x", file=sys.stderr)
+        with keyboard(controls):
+            count = play(actor, timeline, options, controls)
+        if args.compare:
+            _wait_for_outputs(replaced, live, OUTPUTS_WAIT_S)
+        for token in stand_ins:
+            token.undeclare()
     print(f"replay: published {count} messages")
     if not args.compare:
         return 0

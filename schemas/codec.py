@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 
 import msgspec
 
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 from .messages import Message
 

@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from llmdrone.actors.registry import ACTORS, NAMES, instance_of, kind_of
-
 from . import messages as m
+from .actors import MANY, NAMES, instance_of, kind_of
 
 ROOT = "llmdrone"
 DEFAULT_SITE = "local"
@@ -103,7 +102,7 @@ def own(topics: dict[str, Topic], actor: str) -> Topic | None:
 def name_chunks(actor: str) -> list[str]:
     """The key chunks an actor of the registry runs under: its name and, when it may run more
     than once, the wildcard of its instances' names."""
-    return [actor, f"{actor}-$*"] if actor in ACTORS and ACTORS[actor].instances else [actor]
+    return [actor, f"{actor}-$*"] if actor in MANY else [actor]
 
 
 def every_instance(topic: Topic, site: str) -> list[str]:

@@ -12,7 +12,7 @@ from typing import Literal
 
 import msgspec
 
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 from .messages import Cell, Vec3
 

@@ -6,9 +6,10 @@ import pytest
 
 from llmdrone import deployment, security
 from llmdrone.actors import registry
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
+from llmdrone.schemas.actors import instance_of, kind_of
 from llmdrone.supervisor import security_note
 
 DEPLOY = Path(__file__).parents[1] / "deploy"
@@ -149,4 +150,4 @@ def test_an_instances_own_keys_are_its_kinds_topics_under_its_name():
     assert keys.topic_of("llmdrone/lab/camera-side/health") is keys.HEALTH["camera"]
     assert keys.every_instance(keys.HEALTH["vision"], "lab") == ["llmdrone/lab/vision/health"]
     assert keys.camera_name("camera-side") == "side" and keys.camera_name("camera") == "camera"
-    assert registry.kind_of("camera-side") == "camera" and registry.instance_of("camera") == ""
+    assert kind_of("camera-side") == "camera" and instance_of("camera") == ""

@@ -10,7 +10,7 @@ from llmdrone.actors.registry import SIM_DEPLOYMENT
 from llmdrone.actors.runtime import QueryError
 from llmdrone.client import follow_build
 from llmdrone.recorder.mcapfile import read_messages
-from llmdrone.recorder.report import load_build
+from llmdrone.report import load_build
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import (

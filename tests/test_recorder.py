@@ -24,7 +24,7 @@ from llmdrone.actors.runtime import Actor
 from llmdrone.recorder.foxglove import bus_schema
 from llmdrone.recorder.mcapfile import McapRecorder, RecordingError, read_messages, summary
 from llmdrone.recorder.replay import Options, load
-from llmdrone.recorder.report import load_build, write_report
+from llmdrone.report import load_build, write_report
 from llmdrone.schemas import codec, keys
 from llmdrone.schemas import messages as m
 from tests.conftest import (

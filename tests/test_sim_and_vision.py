@@ -8,6 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from bench.direct import DirectLink
 from llmdrone.actors.coordsync import cell_to_world
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES
@@ -17,7 +18,6 @@ from llmdrone.actors.vision.state import PadCamera, by_homography, changed_regio
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
 from llmdrone.sim.camera import SimCamera
-from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer

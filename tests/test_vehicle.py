@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from bench.direct import DirectLink
 from llmdrone.actors.drone.cflink import CflibLink
 from llmdrone.actors.drone.link import BatteryRanLow, InFlightFault, PreflightError
 from llmdrone.actors.drone.mission import Drone
@@ -21,7 +22,6 @@ from llmdrone.client import follow_build
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
 from llmdrone.schemas.pad import PadLayout
-from llmdrone.sim.direct import DirectLink
 from llmdrone.sim.flight import Errors
 from llmdrone.sim.models import MODELS
 from llmdrone.sim.world import World
@@ -157,7 +157,7 @@ def test_positioning_lost_in_flight_ends_the_flight_with_the_fault_named(router,
 @pytest.mark.timeout(60)
 def test_a_drone_that_cannot_settle_over_a_slot_in_a_gale_never_comes_down(tmp_path):
     # _settle returned its error on a timeout, and the mission came down anyway, off target.
-    # In-process, the mission flies the sim's physics (sim/direct.py), in gusts of 20 mN.
+    # In-process, the mission flies the sim's physics (bench/direct.py), in gusts of 20 mN.
     layout = PadLayout(cells=4)
     world = World(layout, errors=Errors(gust_n=0.02, gust_tau_s=5.0), seed=1)
     network = FakeNetwork()

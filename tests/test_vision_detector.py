@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from llmdrone.actors.vision.dataset import block_labels
 from llmdrone.actors.vision.detector import (
     MODEL_PATH,
     ColourDetector,
@@ -25,6 +24,7 @@ from llmdrone.actors.vision.workarea import homography_projector, work_area_roi
 from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.render import Box, Renderer, RenderOptions
+from llmdrone.training.dataset import block_labels
 
 SIM_RED = (217, 31, 26)
 """sim/engine.py's BLOCK_RGB."""

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from llmdrone.actors.vision import train
 from llmdrone.actors.vision.detector import OnnxDetector
+from llmdrone.training import train
 
 needs_train_extra = pytest.mark.skipif(
     importlib.util.find_spec("ultralytics") is None,

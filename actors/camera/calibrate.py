@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from llmdrone.actors.camera.source import size_type
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 if TYPE_CHECKING:
     from llmdrone.actors.camera.board import Board, View

@@ -14,7 +14,7 @@ import numpy as np
 
 from llmdrone.actors.camera.board import Detector, View
 from llmdrone.actors.camera.source import Reopener, Source, quiet_backends
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}
 

@@ -31,7 +31,7 @@ from llmdrone.actors.drone.link import (
 from llmdrone.actors.drone.profile import FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.runtime import Bus
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     DroneEvent,

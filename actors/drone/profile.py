@@ -13,7 +13,7 @@ from pathlib import Path
 
 import msgspec
 
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 
 class ProfileError(LlmDroneError):

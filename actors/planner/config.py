@@ -10,7 +10,7 @@ from typing import Literal
 import msgspec
 
 from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Price
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 PromptVariant = Literal["default", "paper"]
 PlanFormat = Literal["cells", "program"]

@@ -14,7 +14,7 @@ from llmdrone.actors.planner import shapes
 from llmdrone.actors.planner.font import GLYPHS
 from llmdrone.actors.planner.layout import Cells, bounds, shifted
 from llmdrone.actors.planner.program import Direction, Program, Step
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas.messages import Cell
 
 Box = tuple[int, int, int, int]

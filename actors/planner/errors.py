@@ -3,7 +3,7 @@ Every message is written for the user: what happened, and what to do."""
 
 from __future__ import annotations
 
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 
 class PlanningError(LlmDroneError):

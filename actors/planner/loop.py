@@ -18,7 +18,7 @@ from llmdrone.actors.planner.planning import Exchange, Planner
 from llmdrone.actors.planner.prompt import Misplacement, PlanDraft, PlanningContext
 from llmdrone.actors.planner.scene import iou
 from llmdrone.actors.runtime import Bus, QueryError
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
     BuildProgress,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from llmdrone.actors.planner.draw import ProgramError, compile_program
 from llmdrone.actors.planner.layout import Cells, bounds, build_order, relayout
 from llmdrone.actors.planner.parse import Unreadable, read_request
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas.messages import Cell
 
 

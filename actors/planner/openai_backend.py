@@ -26,7 +26,7 @@ from llmdrone.actors.planner.llm import (
 )
 from llmdrone.actors.planner.pricing import Usage
 from llmdrone.actors.planner.prompt import PlanningContext, plan_schema, system_prompt
-from llmdrone.net import is_loopback
+from llmdrone.base.net import is_loopback
 
 log = logging.getLogger(__name__)
 OPENAI_HOST = "api.openai.com"

@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from llmdrone.actors.vision.workarea import Roi
-from llmdrone.errors import LlmDroneError
+from llmdrone.base.errors import LlmDroneError
 
 MODEL_PATH = Path(__file__).resolve().parent / "models" / "blocks.onnx"
 SCORE_THRESHOLD = 0.25

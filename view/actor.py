@@ -28,7 +28,7 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 
 from llmdrone.actors.registry import add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor
-from llmdrone.net import is_loopback
+from llmdrone.base.net import is_loopback
 from llmdrone.recorder import images
 from llmdrone.recorder.foxglove import (
     CAMERA_CHANNELS,

@@ -1,0 +1,1 @@
+"""The bottom layer: what every other part may use and that uses nothing of the project's."""

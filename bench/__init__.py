@@ -1,0 +1,1 @@
+"""Benchmarks, each a script (`python bench/sim.py`), and what they share."""
