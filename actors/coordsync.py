@@ -3,8 +3,8 @@
 The pad frame's origin is the bottom-left corner of cell (0, 0); a cell's point is its centre on
 the pad's surface. Coordsync knows the pad's pose in the world by one of the paper's two methods:
 
-- hardcoded (the default): measured by hand, ``--pad-origin X,Y,Z`` and ``--pad-yaw DEG`` (the
-  pad's turn about the world's z, anticlockwise seen from above);
+- hardcoded (the default): measured by hand, ``--pad-pose X,Y[,Z],YAW_DEG`` (the pad frame's
+  origin, and its turn about the world's z, anticlockwise seen from above), as the sim's;
 - apriltag: the latest PadPose that vision publishes (vision's ``--sync apriltag``), with its
   full rotation and height. Until one arrives, place requests are refused with a clear error.
 
@@ -18,7 +18,7 @@ import math
 import threading
 from typing import Any
 
-from llmdrone.actors.registry import add_grid_argument, pad_layout
+from llmdrone.actors.registry import add_grid_argument, pad_layout, parse_pad_pose
 from llmdrone.actors.runtime import Actor, Bus, QueryError
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import (
@@ -31,7 +31,7 @@ from llmdrone.schemas.messages import (
     Pose,
     Vec3,
 )
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 
 PLACE_TIMEOUT_S = 120.0
 FLOOR_TOLERANCE_M = 0.005
@@ -41,17 +41,6 @@ NO_POSE = (
     "no pad pose from vision yet: coordsync runs with --sync apriltag, so it waits for vision "
     "(--sync apriltag) to see the origin tag and the pad's four tags with a calibrated camera"
 )
-
-
-def cell_to_world(
-    layout: PadLayout, cell: Cell, pad_origin_m: Vec3 = (0.0, 0.0, 0.0), pad_yaw_deg: float = 0.0
-) -> Vec3:
-    """The world point at the centre of a cell, on the pad's surface, for a pad whose frame lies
-    at pad_origin_m, turned by pad_yaw_deg about z."""
-    x, y = layout.cell_centre_m(cell)
-    c, s = math.cos(math.radians(pad_yaw_deg)), math.sin(math.radians(pad_yaw_deg))
-    ox, oy, oz = pad_origin_m
-    return (ox + c * x - s * y, oy + s * x + c * y, oz)
 
 
 def pad_to_world_point(pose: Pose, point_m: Vec3) -> Vec3:
@@ -86,17 +75,12 @@ def cell_to_world_by_pose(layout: PadLayout, cell: Cell, pose: Pose) -> Vec3:
 
 class CoordSync:
     def __init__(
-        self,
-        actor: Bus,
-        layout: PadLayout,
-        pad_origin_m: Vec3,
-        pad_yaw_deg: float = 0.0,
-        sync: str = "hardcoded",
+        self, actor: Bus, layout: PadLayout, placement: PadPlacement | None = None, sync: str = "hardcoded"
     ) -> None:
         self.actor = actor
         self.layout = layout
-        self.pad_origin_m = pad_origin_m
-        self.pad_yaw_deg = pad_yaw_deg
+        self.placement = placement or PadPlacement()
+        """Where the pad lies, for the hardcoded method."""
         self.sync = sync
         self.pose: PadPose | None = None
         """The latest pad pose from vision (apriltag only)."""
@@ -123,7 +107,7 @@ class CoordSync:
         """Where a cell is in the world, and the pad's turn about z there; None while the apriltag
         method has no pose yet."""
         if self.sync != "apriltag":
-            return cell_to_world(self.layout, cell, self.pad_origin_m, self.pad_yaw_deg), self.pad_yaw_deg
+            return self.placement.cell_point(self.layout, cell), self.placement.yaw_deg
         with self._lock:
             pose = self.pose
         if pose is None:
@@ -163,21 +147,44 @@ def parse_point(text: str) -> Vec3:
 
 
 def add_pad_pose_arguments(parser: Any) -> None:
-    """The hand-measured pad pose of the hardcoded method (an ArgumentParser or a group of one)."""
+    """The hand-measured pad pose of the hardcoded method (an ArgumentParser or a group of one),
+    spelled as the sim's --pad-pose, and its old spelling for one release."""
+    parser.add_argument(
+        "--pad-pose",
+        type=parse_pad_pose,
+        default=None,
+        metavar="X,Y[,Z],YAW_DEG",
+        help="hardcoded: where the pad lies in the world: its bottom-left grid corner at X,Y (and Z) "
+        "metres, turned YAW_DEG about z, anticlockwise seen from above (default 0,0,0)",
+    )
     parser.add_argument(
         "--pad-origin",
         type=parse_point,
-        default=(0.0, 0.0, 0.0),
+        default=None,
         metavar="X,Y,Z",
-        help="hardcoded: world position of the pad's bottom-left grid corner, metres (default 0,0,0)",
+        help="deprecated: --pad-pose X,Y,Z,YAW_DEG",
     )
-    parser.add_argument(
-        "--pad-yaw",
-        type=float,
-        default=0.0,
-        metavar="DEG",
-        help="hardcoded: the pad's turn about the world's z, anticlockwise from above (default 0)",
+    parser.add_argument("--pad-yaw", type=float, default=None, metavar="DEG", help="deprecated: --pad-pose")
+
+
+def hardcoded_placement(args: argparse.Namespace) -> tuple[PadPlacement, str]:
+    """The pad's placement from --pad-pose, or from the old --pad-origin and --pad-yaw with a
+    warning to say so (empty when there is none to give)."""
+    origin, yaw = getattr(args, "pad_origin", None), getattr(args, "pad_yaw", None)
+    pose: PadPlacement | None = getattr(args, "pad_pose", None)
+    if origin is None and yaw is None:
+        return pose or PadPlacement(), ""
+    if pose is not None:
+        raise SystemExit(
+            "--pad-pose says where the pad lies: give it alone, without --pad-origin or --pad-yaw"
+        )
+    x, y, z = origin or (0.0, 0.0, 0.0)
+    placement = PadPlacement(x, y, yaw or 0.0, z)
+    warning = (
+        "--pad-origin and --pad-yaw go in the next release: give --pad-pose "
+        f"{x:g},{y:g},{z:g},{placement.yaw_deg:g} instead"
     )
+    return placement, warning
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -186,14 +193,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sync",
         choices=["hardcoded", "apriltag"],
         default="hardcoded",
-        help="where the pad is: hardcoded from --pad-origin and --pad-yaw, or apriltag, the pose "
-        "vision publishes (default hardcoded)",
+        help="where the pad is: hardcoded from --pad-pose, or apriltag, the pose vision publishes "
+        "(default hardcoded)",
     )
     add_pad_pose_arguments(parser)
 
 
 def run(actor: Actor, args: argparse.Namespace) -> None:
-    coordsync = CoordSync(actor, pad_layout(args), args.pad_origin, args.pad_yaw, args.sync)
+    placement, warning = hardcoded_placement(args)
+    if warning:
+        actor.log("warning", warning)
+    coordsync = CoordSync(actor, pad_layout(args), placement, args.sync)
     coordsync.start()
     actor.serve(keys.COORDSYNC_PLACE, coordsync.place)
     actor.log("info", f"coordsync ready ({args.sync} sync)")

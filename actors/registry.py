@@ -11,7 +11,7 @@ from types import ModuleType
 
 from llmdrone.schemas.actors import MANY, kind_of
 from llmdrone.schemas.actors import check_name as check_actor_name
-from llmdrone.schemas.pad import PadFileError, PadLayout
+from llmdrone.schemas.pad import PadFileError, PadLayout, PadPlacement
 
 
 @dataclass(frozen=True)
@@ -123,6 +123,14 @@ def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GR
         help="a pad file (TOML) for a pad other than the paper's: cell pitch, block size, tags, "
         "supply slots, home; see deploy/pad.toml. --grid sets its number of cells",
     )
+
+
+def parse_pad_pose(text: str) -> PadPlacement:
+    """`--pad-pose`, where the pad lies in the world, for argparse."""
+    try:
+        return PadPlacement.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def pad_layout(args: argparse.Namespace) -> PadLayout:

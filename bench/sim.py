@@ -49,6 +49,7 @@ import pybullet as p
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/direct.py, run as a file
 
 from bench.direct import DirectLink
+from llmdrone.actors.drone.cflink import open_link, stop_pings
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES, FlightProfile
 from llmdrone.actors.drone.record import FlightRecord
@@ -185,28 +186,16 @@ def _step_in_real_time(world: World, stop: threading.Event) -> None:
 
 
 def _connect_once(uri: str, cache: str, timeout_s: float, times: ConnectTimes) -> None:
-    from cflib.crazyflie import Crazyflie as CflibCrazyflie
-
-    cf = CflibCrazyflie(rw_cache=cache)
-    done = threading.Event()
-    failure: list[str] = []
-
-    def failed(_uri: str, msg: str) -> None:
-        failure.append(str(msg))
-        done.set()
-
-    cf.fully_connected.add_callback(lambda _uri: done.set())
-    cf.connection_failed.add_callback(failed)
     start = time.perf_counter()
-    cf.open_link(uri)
-    connected = done.wait(timeout_s) and not failure
+    cf, why = open_link(uri, Path(cache), timeout_s, timeout_s)
     connect_s = time.perf_counter() - start
+    if cf is None:
+        times.failed[why] += 1
+        return
+    stop_pings(cf)
     cf.close_link()
     times.cycle_s.append(time.perf_counter() - start)
-    if connected:
-        times.connect_s.append(connect_s)
-    else:
-        times.failed[failure[0].splitlines()[0] if failure else f"not connected in {timeout_s:.0f} s"] += 1
+    times.connect_s.append(connect_s)
 
 
 # --- placements ----------------------------------------------------------------------------------

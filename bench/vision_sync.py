@@ -27,11 +27,11 @@ import numpy as np
 
 from llmdrone.actors.vision import tags as T
 from llmdrone.actors.vision.sync import OriginTag, TagSync
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.engine import scene_boxes
 from llmdrone.sim.render import Renderer, RenderOptions
-from llmdrone.sim.world import PadPlacement, World
+from llmdrone.sim.world import World
 
 TARGET_MM, TARGET_DEG = 2.0, 1.0
 WIDTH, HEIGHT = 1280, 720

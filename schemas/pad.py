@@ -7,6 +7,7 @@ AprilTags sit just outside the grid's corners, ids 0 to 3 counter-clockwise from
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -183,3 +184,52 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     def in_flight_volume(self, point_m: Vec3) -> bool:
         low, high = self.flight_volume_m()
         return all(lo <= v <= hi for lo, v, hi in zip(low, point_m, high, strict=True))
+
+
+class PadPlacement(msgspec.Struct, frozen=True):
+    """Where the pad lies in the world: its frame's origin (the bottom-left corner of cell
+    (0, 0)) at (x_m, y_m, z_m), turned by yaw_deg about z, anticlockwise seen from above. The
+    default puts the pad frame on the world frame. coordsync's hardcoded method and the sim's
+    printed pad both take it, as `--pad-pose`."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_deg: float = 0.0
+    z_m: float = 0.0
+
+    def to_world(self, x_m: float, y_m: float) -> tuple[float, float]:
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        return self.x_m + c * x_m - s * y_m, self.y_m + s * x_m + c * y_m
+
+    def to_pad(self, x_m: float, y_m: float) -> tuple[float, float]:
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        dx, dy = x_m - self.x_m, y_m - self.y_m
+        return c * dx + s * dy, -s * dx + c * dy
+
+    def cell_point(self, layout: PadLayout, cell: Cell) -> Vec3:
+        """The world point at the centre of a cell, on the pad's surface."""
+        return (*self.to_world(*layout.cell_centre_m(cell)), self.z_m)
+
+    def plane(self) -> tuple[tuple[float, float, float], ...]:
+        """The 3x3 homogeneous transform of floor points from the pad frame to the world's."""
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        return ((c, -s, self.x_m), (s, c, self.y_m), (0.0, 0.0, 1.0))
+
+    def quaternion(self) -> tuple[float, float, float, float]:
+        half = math.radians(self.yaw_deg) / 2
+        return (0.0, 0.0, math.sin(half), math.cos(half))
+
+    @classmethod
+    def parse(cls, text: str) -> PadPlacement:
+        """`X,Y,YAW_DEG` (on the floor) or `X,Y,Z,YAW_DEG`, metres and degrees; ValueError else."""
+        try:
+            values = [float(v) for v in text.split(",")]
+        except ValueError:
+            values = []
+        if len(values) == 3:
+            x, y, yaw = values
+            return cls(x, y, yaw)
+        if len(values) == 4:
+            x, y, z, yaw = values
+            return cls(x, y, yaw, z)
+        raise ValueError(f"expected X,Y,YAW_DEG or X,Y,Z,YAW_DEG (metres, degrees), got {text!r}")

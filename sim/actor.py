@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import argparse
 
-from llmdrone.actors.registry import add_grid_argument, pad_layout
+from llmdrone.actors.registry import add_grid_argument, pad_layout, parse_pad_pose
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas.messages import Cell
+from llmdrone.schemas.pad import PadPlacement
 from llmdrone.sim.crtp import DEFAULT_LINK, FIRST_PORT, LINKS
 from llmdrone.sim.models import DEFAULT_MODEL, MODELS
 from llmdrone.sim.presets import DEFAULT_PRESET, PRESETS
@@ -85,11 +86,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pad-pose",
         type=parse_pad_pose,
-        default=(0.0, 0.0, 0.0),
+        default=PadPlacement(),
         metavar="X,Y,YAW_DEG",
-        help="where the printed pad (grid and corner tags) lies in the world: its bottom-left grid "
-        "corner at X,Y metres, turned YAW_DEG about z; the supply, home, tray and origin tag stay "
-        "put (default 0,0,0)",
+        help="where the printed pad (grid and corner tags) lies on the floor: its bottom-left grid "
+        "corner at X,Y metres, turned YAW_DEG about z, as coordsync's --pad-pose; the supply, home, "
+        "tray and origin tag stay put (default 0,0,0)",
     )
     world = parser.add_argument_group("errors")
     world.add_argument(
@@ -164,17 +165,11 @@ def parse_direction(text: str) -> tuple[float, float]:
     return azimuth, elevation
 
 
-def parse_pad_pose(text: str) -> tuple[float, float, float]:
-    try:
-        x, y, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y,YAW_DEG (metres, degrees), got {text!r}") from None
-    return x, y, yaw
-
-
 def run(actor: Actor, args: argparse.Namespace) -> None:
     if not 1 <= args.drones <= 10:
         raise SystemExit("sim: --drones takes 1 to 10, the ports that cflib scans")
+    if args.pad_pose.z_m != 0.0:
+        raise SystemExit("sim: the printed pad lies on the floor: --pad-pose takes X,Y,YAW_DEG here")
     # pybullet prints a banner when it loads, so it loads only when a sim really starts.
     from llmdrone.sim.engine import Sim
 

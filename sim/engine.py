@@ -13,14 +13,14 @@ import numpy as np
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import Frame, SimTruth, SupplyRefill, SupplyState
-from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout, PadPlacement
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.crazyflie import Crazyflie
 from llmdrone.sim.crtp import LINKS, UdpLink
 from llmdrone.sim.models import MODELS
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer, RenderOptions
-from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, PadPlacement, World, magnet_params
+from llmdrone.sim.world import PHYSICS_HZ, Drone, Faults, World, magnet_params
 
 CAMERA_NAME = "sim"
 TRUTH_HZ = 5.0
@@ -46,7 +46,7 @@ class Sim:
         self.actor = actor
         self.args = args
         self.layout = layout
-        pad_pose = PadPlacement(*getattr(args, "pad_pose", (0.0, 0.0, 0.0)))
+        pad_pose: PadPlacement = getattr(args, "pad_pose", PadPlacement())
         faults = Faults(
             misplace_block=args.misplace,
             misplace_by_m=tuple(v * layout.cell_m for v in (args.misplace_by or (0, 1))),  # type: ignore[arg-type]

@@ -23,11 +23,10 @@ import numpy.typing as npt
 import pybullet as p
 
 from llmdrone.schemas.messages import Vec3
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 from llmdrone.sim.camera import NEAR_M, SimCamera
 from llmdrone.sim.world import (
     ORIGIN_TAG_BORDER,
-    PadPlacement,
     origin_tag_plane,
     origin_tag_texture,
     pad_texture,
@@ -248,7 +247,9 @@ class Renderer:
         fine[:] = GROUND_RGB[::-1]
         px_per_m = self._texture_scale()
         texture = pad_texture(self.layout, px_per_m)
-        to_fine = _FINE @ self._plane_to_image() @ self.pad_pose.plane() @ self._texel_to_plane(px_per_m)
+        to_fine = (
+            _FINE @ self._plane_to_image() @ np.array(self.pad_pose.plane()) @ self._texel_to_plane(px_per_m)
+        )
         cv2.warpPerspective(texture, to_fine, size, dst=fine, borderMode=cv2.BORDER_TRANSPARENT)
         tag = origin_tag_texture(self.layout, px_per_m)
         half = self.layout.origin_tag_size_m * ORIGIN_TAG_BORDER / 2

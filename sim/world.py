@@ -31,7 +31,7 @@ import numpy as np
 import pybullet as p
 
 from llmdrone.schemas.messages import BlockTruth, Cell, Vec3
-from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout, PadPlacement
 from llmdrone.sim.blocks import MARGIN_M, block_shape, hollow_depth_m, magnet_pull_n, pad_humps_shape
 from llmdrone.sim.crazyflie import Variable
 from llmdrone.sim.flight import Errors, Vehicle
@@ -130,41 +130,11 @@ def origin_tag_texture(layout: PadLayout, px_per_m: float = 2400.0) -> np.ndarra
     return image
 
 
-@dataclass(frozen=True)
-class PadPlacement:
-    """Where the printed pad lies on the floor of the world: its frame's origin (the bottom-left
-    corner of cell (0, 0)) at (x_m, y_m), turned by yaw_deg about z. The default puts the pad frame
-    on the world frame. The supply, the drone's home and the tray stay where the layout puts them,
-    in world coordinates."""
-
-    x_m: float = 0.0
-    y_m: float = 0.0
-    yaw_deg: float = 0.0
-
-    def plane(self) -> np.ndarray:
-        """The 3x3 homogeneous transform of floor points from the pad frame to the world's."""
-        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
-        return np.array([[c, -s, self.x_m], [s, c, self.y_m], [0.0, 0.0, 1.0]])
-
-    def to_world(self, x_m: float, y_m: float) -> tuple[float, float]:
-        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
-        return self.x_m + c * x_m - s * y_m, self.y_m + s * x_m + c * y_m
-
-    def to_pad(self, x_m: float, y_m: float) -> tuple[float, float]:
-        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
-        dx, dy = x_m - self.x_m, y_m - self.y_m
-        return c * dx + s * dy, -s * dx + c * dy
-
-    def quaternion(self) -> tuple[float, float, float, float]:
-        half = math.radians(self.yaw_deg) / 2
-        return (0.0, 0.0, math.sin(half), math.cos(half))
-
-
 def origin_tag_plane(layout: PadLayout) -> np.ndarray:
     """The 3x3 homogeneous transform of floor points from the origin tag's frame (its centre, x
     to its right, y to its top) to the world's."""
     x, y, _ = layout.origin_tag_centre_m()
-    return PadPlacement(x, y, layout.origin_tag_yaw_deg).plane()
+    return np.array(PadPlacement(x, y, layout.origin_tag_yaw_deg).plane())
 
 
 @dataclass

@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 import msgspec
 import pytest
 
-from llmdrone.actors.coordsync import CoordSync, cell_to_world
+from llmdrone.actors.coordsync import CoordSync
 from llmdrone.actors.planner import loop
 from llmdrone.actors.planner.backends import OfflineBackend, PlannerBackend
 from llmdrone.actors.planner.config import AnthropicSettings, PlannerConfig
@@ -22,7 +22,7 @@ from llmdrone.recorder.actor import KeyFilter
 from llmdrone.recorder.foxglove import FoxgloveViews
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 from llmdrone.supervisor import Supervisor, _Child
 from tests.fakes import FakeBus, FakeNetwork, judged_scene
 from tests.foxglove_client import decode_view
@@ -324,11 +324,11 @@ def test_coordsync_sends_the_cell_centre_and_refuses_cells_off_the_pad():
         lambda t: targets.append(t) or m.PlaceResult(build_id=t.build_id, action_id=t.action_id, ok=True),
     )
     layout = PadLayout(cells=4)
-    sync = CoordSync(FakeBus("coordsync", network), layout, (1.0, 2.0, 0.5))
+    sync = CoordSync(FakeBus("coordsync", network), layout, PadPlacement(1.0, 2.0, z_m=0.5))
     assert sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(2, 3))).ok
     (target,) = targets
     x, y = layout.cell_centre_m((2, 3))
-    assert target.drop_m == (1.0 + x, 2.0 + y, 0.5) == cell_to_world(layout, (2, 3), (1.0, 2.0, 0.5))
+    assert target.drop_m == (1.0 + x, 2.0 + y, 0.5)
     for off in ((4, 0), (0, 4), (-1, 0)):
         refused = sync.place(m.PlaceRequest(build_id="b", action_id=1, cell=off))
         assert not refused.ok and "off the 4x4 pad" in refused.error
@@ -336,7 +336,7 @@ def test_coordsync_sends_the_cell_centre_and_refuses_cells_off_the_pad():
 
 
 def test_coordsync_reports_a_missing_drone():
-    sync = CoordSync(FakeBus("coordsync"), PadLayout(cells=4), (0.0, 0.0, 0.0))
+    sync = CoordSync(FakeBus("coordsync"), PadLayout(cells=4))
     result = sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(1, 1)))
     assert not result.ok and "no drone actor is running" in result.error
 

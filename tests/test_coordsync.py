@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from llmdrone.actors import coordsync as cs
-from llmdrone.actors.coordsync import CoordSync, cell_to_world, cell_to_world_by_pose
+from llmdrone.actors.coordsync import CoordSync, cell_to_world_by_pose
 from llmdrone.actors.vision import tags as T
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 from tests.fakes import FakeBus, FakeNetwork
 
 LAYOUT = PadLayout(cells=4)
@@ -34,8 +34,12 @@ def drone(network: FakeNetwork) -> list[m.DroneTarget]:
 def test_a_hardcoded_pad_turned_a_quarter():
     # Turned 90 degrees anticlockwise: the pad's x runs along the world's y, its y against the world's x.
     x, y = LAYOUT.cell_centre_m((2, 1))
-    assert cell_to_world(LAYOUT, (2, 1), (1.0, 2.0, 0.1), 90.0) == pytest.approx((1.0 - y, 2.0 + x, 0.1))
-    assert cell_to_world(LAYOUT, (2, 1), (1.0, 2.0, 0.1), 0.0) == pytest.approx((1.0 + x, 2.0 + y, 0.1))
+    assert PadPlacement(1.0, 2.0, 90.0, 0.1).cell_point(LAYOUT, (2, 1)) == pytest.approx(
+        (1.0 - y, 2.0 + x, 0.1)
+    )
+    assert PadPlacement(1.0, 2.0, 0.0, 0.1).cell_point(LAYOUT, (2, 1)) == pytest.approx(
+        (1.0 + x, 2.0 + y, 0.1)
+    )
 
 
 def test_a_pose_maps_cells_with_its_full_rotation_and_height():
@@ -48,17 +52,17 @@ def test_a_pose_maps_cells_with_its_full_rotation_and_height():
     # A pose that only turns about z agrees with the hardcoded method.
     pose = T.to_pose(T.se3(T.rot_z(20), (0.03, 0.01, 0.002)))
     assert cell_to_world_by_pose(LAYOUT, (1, 3), pose) == pytest.approx(
-        cell_to_world(LAYOUT, (1, 3), (0.03, 0.01, 0.002), 20.0)
+        PadPlacement(0.03, 0.01, 20.0, 0.002).cell_point(LAYOUT, (1, 3))
     )
 
 
 def test_hardcoded_coordsync_sends_the_turned_cell():
     network = FakeNetwork()
     targets = drone(network)
-    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, (0.1, 0.0, 0.0), pad_yaw_deg=30.0)
+    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, PadPlacement(0.1, 0.0, 30.0))
     sync.start()
     assert sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(2, 3))).ok
-    assert targets[0].drop_m == pytest.approx(cell_to_world(LAYOUT, (2, 3), (0.1, 0.0, 0.0), 30.0))
+    assert targets[0].drop_m == pytest.approx(PadPlacement(0.1, 0.0, 30.0).cell_point(LAYOUT, (2, 3)))
     assert targets[0].drop_yaw_deg == 30.0, "the drone turns its block square to the cell"
 
 
@@ -71,7 +75,7 @@ def pad_pose(world_pad: np.ndarray, method: Literal["apriltag", "hardcoded"] = "
 def test_apriltag_coordsync_refuses_until_vision_gives_a_pose_then_follows_the_latest():
     network = FakeNetwork()
     targets = drone(network)
-    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, (0.0, 0.0, 0.0), sync="apriltag")
+    sync = CoordSync(FakeBus("coordsync", network), LAYOUT, sync="apriltag")
     sync.start()
     refused = sync.place(m.PlaceRequest(build_id="b", action_id=0, cell=(1, 1)))
     assert not refused.ok and refused.error.startswith("no pad pose from vision yet: ")
@@ -106,8 +110,23 @@ def test_coordsync_options():
     parser = argparse.ArgumentParser()
     cs.add_arguments(parser)
     args = parser.parse_args([])
-    assert (args.sync, args.pad_origin, args.pad_yaw) == ("hardcoded", (0.0, 0.0, 0.0), 0.0)
-    args = parser.parse_args(["--sync", "apriltag", "--pad-yaw", "12.5", "--pad-origin", "1,2,3"])
-    assert (args.sync, args.pad_origin, args.pad_yaw) == ("apriltag", (1.0, 2.0, 3.0), 12.5)
-    with pytest.raises(SystemExit):
-        parser.parse_args(["--sync", "guess"])
+    assert (args.sync, cs.hardcoded_placement(args)) == ("hardcoded", (PadPlacement(), ""))
+    args = parser.parse_args(["--sync", "apriltag", "--pad-pose", "1,2,12.5"])
+    assert (args.sync, cs.hardcoded_placement(args)) == ("apriltag", (PadPlacement(1.0, 2.0, 12.5), ""))
+    on_a_table = parser.parse_args(["--pad-pose", "1,2,0.7,12.5"])
+    assert cs.hardcoded_placement(on_a_table)[0] == PadPlacement(1.0, 2.0, 12.5, 0.7)
+    for wrong in (["--sync", "guess"], ["--pad-pose", "1,2"], ["--pad-pose", "1,2,north"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(wrong)
+
+
+def test_the_old_spelling_of_the_pad_pose_works_for_one_release_and_says_what_replaces_it():
+    parser = argparse.ArgumentParser()
+    cs.add_arguments(parser)
+    placement, warning = cs.hardcoded_placement(
+        parser.parse_args(["--pad-yaw", "12.5", "--pad-origin", "1,2,3"])
+    )
+    assert placement == PadPlacement(1.0, 2.0, 12.5, 3.0)
+    assert "give --pad-pose 1,2,3,12.5 instead" in warning
+    with pytest.raises(SystemExit, match="without --pad-origin or --pad-yaw"):
+        cs.hardcoded_placement(parser.parse_args(["--pad-pose", "1,2,3", "--pad-yaw", "4"]))

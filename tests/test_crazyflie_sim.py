@@ -7,7 +7,8 @@ cache test builds the sim in-process instead, so that it can count the TOC reque
 the firmware side.
 
 cflib's own waits are unbounded over UDP (a SyncCrazyflie waits forever for an answer that never
-comes), so every cflib call that waits runs under ``bounded``, which fails the test instead.
+comes), so the tests connect through the drone's bounded open (cflink.open_link), and every other
+cflib call that waits runs under ``bounded``, which fails the test instead.
 """
 
 from __future__ import annotations
@@ -35,9 +36,8 @@ import numpy as np
 import pytest
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
-from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
-from llmdrone.actors.drone.cflink import MIN_THRUST_SAMPLES, CflibLink, stop_pings
+from llmdrone.actors.drone.cflink import MIN_THRUST_SAMPLES, CflibLink, open_link, stop_pings
 from llmdrone.actors.drone.link import VehicleLocked
 from llmdrone.schemas import keys
 from llmdrone.schemas import messages as m
@@ -199,40 +199,28 @@ def sim_process(
 
 
 @contextmanager
-def connected(uri: str, cache: Path, timeout_s: float = 10.0) -> Iterator[SyncCrazyflie]:
-    """A stock SyncCrazyflie with a TOC cache, fully connected (TOCs and every param value); its
-    pings are stopped before it closes, as the drone's link does."""
-    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=str(cache)))
-    bounded(timeout_s, f"connecting to {uri}", scf.open_link)
+def connected(uri: str, cache: Path, timeout_s: float = 10.0) -> Iterator[Crazyflie]:
+    """Stock cflib, fully connected (TOCs and every param value) through the drone's own bounded
+    open, with a TOC cache; its pings are stopped before it closes, as the drone's link does."""
+    cf, why = open_link(uri, cache, timeout_s, timeout_s)
+    if cf is None:
+        pytest.fail(f"cannot connect to {uri}: {why}")
     try:
-        bounded(timeout_s, f"the param values of {uri}", scf.wait_for_params)
-        yield scf
+        yield cf
     finally:
-        stop_pings(scf.cf)
-        bounded(timeout_s, f"closing {uri}", scf.close_link)
+        stop_pings(cf)
+        bounded(timeout_s, f"closing {uri}", cf.close_link)
 
 
 def connect_once(uri: str, cache: Path, cycle: int, timeout_s: float = 10.0) -> tuple[float, float]:
-    """open_link, wait for fully_connected, close_link, with stock cflib's asynchronous API;
-    returns how long connecting took and how long closing took."""
-    cf = Crazyflie(rw_cache=str(cache))
-    done = threading.Event()
-    failed: list[str] = []
-
-    def fail(uri: str, msg: object) -> None:
-        failed.append(str(msg))
-        done.set()
-
-    cf.fully_connected.add_callback(lambda uri: done.set())
-    cf.connection_failed.add_callback(fail)
-    cf.connection_lost.add_callback(fail)
+    """The drone's bounded open, then close_link; returns how long connecting took and how long
+    closing took."""
     start = time.monotonic()
-    cf.open_link(uri)
-    ok = done.wait(timeout_s)
+    cf, why = open_link(uri, cache, timeout_s, timeout_s)
     connected_at = time.monotonic()
+    assert cf is not None, f"cycle {cycle} did not connect: {why}"
     stop_pings(cf)
     bounded(timeout_s, f"close_link in cycle {cycle}", cf.close_link)
-    assert ok and not failed, f"cycle {cycle} did not connect: {failed or f'no answer within {timeout_s} s'}"
     return connected_at - start, time.monotonic() - connected_at
 
 
@@ -375,9 +363,8 @@ def test_tocs_and_a_param_round_trip(router, site, tmp_path):
     port = free_udp_ports(1)
     with (
         sim_process(router, site, tmp_path / "sim.log", port),
-        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as scf,
+        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as cf,
     ):
-        cf = scf.cf
         log_toc, param_toc = cf.log.toc.toc, cf.param.toc.toc
         for name in (
             "stateEstimate.x",
@@ -429,10 +416,10 @@ def test_log_block_at_100_hz(router, site, tmp_path):
     port = free_udp_ports(1)
     with (
         sim_process(router, site, tmp_path / "sim.log", port),
-        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as scf,
+        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as cf,
     ):
         names = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw", "pm.vbat")
-        stream = Stream(scf.cf, names, period_ms=10)
+        stream = Stream(cf, names, period_ms=10)
         start = time.monotonic()
         time.sleep(1.0)
         window = [(stamp, values) for stamp, at, values in list(stream.samples) if at >= start]
@@ -456,9 +443,9 @@ def test_fly_takeoff_go_to_land_and_stop(router, site, tmp_path):
     port = free_udp_ports(1)
     with (
         sim_process(router, site, tmp_path / "sim.log", port),
-        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as scf,
+        connected(f"udp://{HOST}:{port}", tmp_path / "cache") as cf,
     ):
-        cf, hl = scf.cf, scf.cf.high_level_commander
+        hl = cf.high_level_commander
         stream = Stream(cf, POSE, period_ms=20)
         x0, y0, z0 = stream.position()
         assert abs(z0 - REST_M) < 0.01, "a landed Crazyflie reads its deck's height"
@@ -505,18 +492,18 @@ def test_the_toc_cache_spares_every_toc_item(tmp_path):
     cache = tmp_path / "cache"
     with CountingSim() as sim:
         log_items, param_items = len(sim.firmware.log_toc.variables), len(sim.firmware.param_toc.variables)
-        with connected(sim.link.uri, cache) as scf:
+        with connected(sim.link.uri, cache) as cf:
             first = dict(sim.toc_requests)
-            log_names = {(g, n) for g, names in scf.cf.log.toc.toc.items() for n in names}
+            log_names = {(g, n) for g, names in cf.log.toc.toc.items() for n in names}
         assert first == {("LOG", 3): 1, ("LOG", 2): log_items, ("PARAM", 3): 1, ("PARAM", 2): param_items}
         cached = {p.name for p in cache.glob("*.json")}
         assert cached == {f"{sim.firmware.log_toc.crc:08X}.json", f"{sim.firmware.param_toc.crc:08X}.json"}
 
         sim.toc_requests.clear()
-        with connected(sim.link.uri, cache) as scf:
+        with connected(sim.link.uri, cache) as cf:
             second = dict(sim.toc_requests)
-            assert {(g, n) for g, names in scf.cf.log.toc.toc.items() for n in names} == log_names
-            assert scf.cf.param.get_value("deck.bcLighthouse4") == "1"
+            assert {(g, n) for g, names in cf.log.toc.toc.items() for n in names} == log_names
+            assert cf.param.get_value("deck.bcLighthouse4") == "1"
         assert second == {("LOG", 3): 1, ("PARAM", 3): 1}, "the second connect fetched TOC items"
 
 
@@ -564,8 +551,8 @@ def test_five_drones_fly_at_once(router, site, tmp_path):
         uri = f"udp://{HOST}:{first_port + index}"
         try:
             # A cache of its own: cflib creates a missing cache folder racily (exists, then makedirs).
-            with connected(uri, tmp_path / f"cache{index}", timeout_s=20) as scf:
-                cf, hl = scf.cf, scf.cf.high_level_commander
+            with connected(uri, tmp_path / f"cache{index}", timeout_s=20) as cf:
+                hl = cf.high_level_commander
                 stream = Stream(cf, POSE, period_ms=20, name=f"pose{index}")
                 x0, y0, _ = stream.position()
                 arm(cf)
@@ -762,8 +749,7 @@ def test_garbage_on_the_wire_loses_nothing(router, site, tmp_path):
             in_step(s)
             assert process.poll() is None, f"the sim died of garbage:\n{tail(tmp_path / 'sim.log')}"
         assert wait_for(lambda: crtp_answers(port), 2), "the sim stopped answering null packets"
-        with connected(f"udp://{HOST}:{port}", tmp_path / "cache") as scf:
-            cf = scf.cf
+        with connected(f"udp://{HOST}:{port}", tmp_path / "cache") as cf:
             assert cf.param.get_value("deck.bcLighthouse4") == "1"
             stream = Stream(cf, (*POSE, "pm.vbat"), period_ms=20)
             values = stream.latest()

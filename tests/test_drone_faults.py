@@ -239,7 +239,7 @@ def test_a_link_cut_mid_flight_fails_the_action_cleanly_and_the_build_goes_on(ro
 def test_a_plan_that_asks_for_a_point_outside_the_flight_volume_is_refused(router, site, tmp_path):
     with system(router, site, tmp_path / "logs", skip=("coordsync",)) as p:
         # A coordsync that believes the pad is 2 m away sends targets no drone may fly to.
-        p.start("coordsync", "--grid", "4", "--pad-origin", "2.0,0,0")
+        p.start("coordsync", "--grid", "4", "--pad-pose", "2.0,0,0")
         result = build(router, site, "a 1 by 1 square at (1, 1)")
         truth = last_truth(router, site)
     assert not result.ok and "outside the flight volume" in result.error

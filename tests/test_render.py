@@ -219,7 +219,7 @@ def test_a_tether_runs_between_its_ends(layout):
 def test_a_moved_pad_is_drawn_where_pybullet_draws_it(layout):
     """The sim's --pad-pose: both renderers put the pad's tags where its pose takes them, the origin
     tag stays put, and the truth's cells follow the pad."""
-    from llmdrone.sim.world import PadPlacement
+    from llmdrone.schemas.pad import PadPlacement
 
     pose = PadPlacement(0.03, -0.01, 20.0)
     world = World(layout, pad_pose=pose)

@@ -9,19 +9,18 @@ import pybullet as p
 import pytest
 
 from bench.direct import DirectLink
-from llmdrone.actors.coordsync import cell_to_world
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES
 from llmdrone.actors.drone.record import FlightRecord
 from llmdrone.actors.vision.pad import PadFinder, decode_jpeg, rectify
 from llmdrone.actors.vision.state import PadCamera, by_homography, changed_region, pad_roi
 from llmdrone.schemas import messages as m
-from llmdrone.schemas.pad import PadLayout
+from llmdrone.schemas.pad import PadLayout, PadPlacement
 from llmdrone.sim.camera import SimCamera
 from llmdrone.sim.engine import BLOCK_RGB, scene_boxes
 from llmdrone.sim.presets import PRESETS
 from llmdrone.sim.render import Box, Renderer
-from llmdrone.sim.world import PHYSICS_HZ, Faults, PadPlacement, World
+from llmdrone.sim.world import PHYSICS_HZ, Faults, World
 from tests.fakes import FakeBus
 
 pytestmark = pytest.mark.integration
@@ -56,7 +55,7 @@ def fast_pilot(world: World, tmp_path: Path) -> Drone:
 
 
 def drop_block(pilot: Drone, layout: PadLayout, cell, action: int = 0) -> None:
-    x, y, z = cell_to_world(layout, cell)
+    x, y, z = PadPlacement().cell_point(layout, cell)
     result = pilot.place(m.DroneTarget(build_id="b", action_id=action, drop_m=(x, y, z)))
     assert result.ok, result.error
 
@@ -75,7 +74,9 @@ def test_cell_mapping(layout):
     assert layout.cell_at(-0.001, 0.0) is None
     assert layout.cell_at(*layout.cell_centre_m((4, 2))) == (4, 2)
     x, y = layout.cell_centre_m((1, 2))
-    assert cell_to_world(layout, (1, 2), (1.0, 2.0, 0.5)) == pytest.approx((1.0 + x, 2.0 + y, 0.5))
+    assert PadPlacement(1.0, 2.0, z_m=0.5).cell_point(layout, (1, 2)) == pytest.approx(
+        (1.0 + x, 2.0 + y, 0.5)
+    )
 
 
 def test_vision_finds_the_pad_by_its_tags(world, layout):
@@ -273,7 +274,7 @@ def test_a_block_that_meets_something_over_its_cell_goes_to_the_tray_and_says_wh
     x, y = layout.cell_centre_m((2, 2))
     set_down(world, x + 0.7 * layout.block_m, y)
     pilot.record.use_slot()  # set_down took the first slot's block
-    cx, cy, cz = cell_to_world(layout, (2, 2))
+    cx, cy, cz = PadPlacement().cell_point(layout, (2, 2))
     result = pilot.place(m.DroneTarget(build_id="b", action_id=0, drop_m=(cx, cy, cz)))
     assert not result.ok and result.failure == "in_the_way", result.error
     assert "left it in the tray" in result.error
@@ -317,7 +318,7 @@ def test_on_a_turned_pad_the_drone_turns_its_block_square_to_the_cell_and_it_sea
     try:
         pilot = fast_pilot(world, tmp_path)
         for action, cell in enumerate([(1, 2), (2, 2)]):
-            drop = cell_to_world(layout, cell, (0.03, 0.0, 0.0), pad_yaw_deg)
+            drop = PadPlacement(0.03, 0.0, pad_yaw_deg).cell_point(layout, cell)
             target = m.DroneTarget(build_id="b", action_id=action, drop_m=drop, drop_yaw_deg=pad_yaw_deg)
             result = pilot.place(target)
             assert result.ok, result.error

@@ -249,9 +249,7 @@ def test_pad_sync_finds_a_camera_that_moved():
 
 
 def test_hardcoded_sync_gives_the_pose_it_was_told():
-    sync = PadSync(
-        LAYOUT, vision_args("--sync", "hardcoded", "--pad-origin", "0.1,0.2,0.01", "--pad-yaw", "90")
-    )
+    sync = PadSync(LAYOUT, vision_args("--sync", "hardcoded", "--pad-pose", "0.1,0.2,0.01,90"))
     pose = sync.update(GRAY, None, 5, "cam")
     assert pose is not None and pose.method == "hardcoded"
     assert np.allclose(T.from_pose(pose.pad_to_world), T.se3(T.rot_z(90), (0.1, 0.2, 0.01)))

@@ -82,7 +82,64 @@ def stop_pings(cf: Any) -> None:
     cf.link_statistics.stop()
 
 
-def _close_leaving_motors(cf: Any) -> None:
+def open_link(
+    uri: str,
+    cache_dir: Path,
+    answer_wait_s: float,
+    download_timeout_s: float,
+    on_lost: Callable[[str, str], None] | None = None,
+) -> tuple[Any, str]:
+    """One bounded try at a stock cflib link, from open_link to fully connected (the log and
+    param tables, from cache_dir where they are cached, and every param value): the Crazyflie and
+    "", or None and why not, with the half-open link closed and the motors left as they are.
+
+    A vehicle still booting drops what it gets, and cflib asks once: a caller tries again soon.
+    Once it answers, the tables and the param values come down: seconds over a radio, which
+    resends what it loses. cflib asks for each entry once, so a download that stops for
+    DOWNLOAD_STALL_S is given up, for the caller to start again."""
+    from cflib.crazyflie import Crazyflie
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    cf = Crazyflie(rw_cache=str(cache_dir))
+    done, answered = threading.Event(), threading.Event()
+    failure: list[str] = []
+
+    def failed(_uri: str, message: str) -> None:
+        failure.append(str(message))
+        done.set()
+        answered.set()
+
+    cf.fully_connected.add_callback(lambda _uri: done.set())
+    cf.link_established.add_callback(lambda _uri: answered.set())
+    cf.connection_failed.add_callback(failed)
+    if on_lost is not None:
+        cf.connection_lost.add_callback(on_lost)
+    heard = [time.monotonic()]
+
+    def progress(packet: Any) -> None:
+        # Log data is not progress: a vehicle streams an old link's blocks until told not to.
+        if (packet.port, packet.channel) != (LOG_PORT, LOG_DATA_CHANNEL):
+            heard[0] = time.monotonic()
+
+    cf.packet_received.add_callback(progress)
+    cf.open_link(uri)
+    why = f"no answer within {answer_wait_s:.1f} s"
+    if answered.wait(answer_wait_s):
+        deadline = time.monotonic() + download_timeout_s
+        while not done.wait(0.05):
+            if time.monotonic() - heard[0] > DOWNLOAD_STALL_S:
+                why = f"its log and param tables stopped coming for {DOWNLOAD_STALL_S:.0f} s"
+                break
+            if time.monotonic() > deadline:
+                why = f"its tables did not download within {download_timeout_s:.0f} s"
+                break
+    if done.is_set() and not failure:
+        return cf, ""
+    close_leaving_motors(cf)
+    return None, failure[0].splitlines()[0] if failure else why
+
+
+def close_leaving_motors(cf: Any) -> None:
     """Closes a cflib link, open or half-open, and leaves the motors as they are.
 
     cflib's close_link sends a zero-thrust setpoint, on which the firmware stops the motors: a
@@ -180,7 +237,10 @@ class CflibLink:
             if not why:
                 break
             if time.monotonic() + 0.3 >= deadline:
-                raise LinkError(f"cannot connect to the Crazyflie at {self.uri}: {why}. {_hint(self.uri)}")
+                within = f"in {self.connect_timeout_s:.0f} s"
+                raise LinkError(
+                    f"cannot connect to the Crazyflie at {self.uri} {within}: {why}. {_hint(self.uri)}"
+                )
             time.sleep(0.3)
         self.connect_s = time.monotonic() - started
         try:
@@ -196,52 +256,15 @@ class CflibLink:
 
     def _open(self, timeout_s: float) -> str:
         """One try at opening the link; empty on success, else why not."""
-        from cflib.crazyflie import Crazyflie
-
-        self.cache_dir.mkdir(parents=True, exist_ok=True)
-        cf = Crazyflie(rw_cache=str(self.cache_dir))
-        done, answered = threading.Event(), threading.Event()
-        failure: list[str] = []
-
-        def failed(_uri: str, message: str) -> None:
-            failure.append(str(message))
-            done.set()
-            answered.set()
-
-        cf.fully_connected.add_callback(lambda uri: done.set())
-        cf.link_established.add_callback(lambda uri: answered.set())
-        cf.connection_failed.add_callback(failed)
-        cf.connection_lost.add_callback(self._on_lost)
-        cf.link_statistics.latency_updated.add_callback(self._on_latency)
-        heard = [time.monotonic()]
-
-        def progress(packet: Any) -> None:
-            # Log data is not progress: a vehicle streams an old link's blocks until told not to.
-            if (packet.port, packet.channel) != (LOG_PORT, LOG_DATA_CHANNEL):
-                heard[0] = time.monotonic()
-
-        cf.packet_received.add_callback(progress)
         self._lost = ""
-        cf.open_link(self.uri)
-        # A vehicle still booting drops what it gets, and cflib asks once: try again soon. Once it
-        # answers, the tables and the param values come down: seconds over a radio, which resends
-        # what it loses. cflib asks for each entry once, so a download that stops is started again.
-        why = f"no answer within {self.connect_timeout_s:.0f} s"
-        if answered.wait(min(max(timeout_s, 0.1), ANSWER_WAIT_S)):
-            deadline = time.monotonic() + self.download_timeout_s
-            while not done.wait(0.05):
-                if time.monotonic() - heard[0] > DOWNLOAD_STALL_S:
-                    why = f"its log and param tables stopped coming for {DOWNLOAD_STALL_S:.0f} s"
-                    break
-                if time.monotonic() > deadline:
-                    why = f"its tables did not download within {self.download_timeout_s:.0f} s"
-                    break
-        if done.is_set() and not failure:
-            self._cf = cf
-            self._start_watchdog(cf)
-            return ""
-        _close_leaving_motors(cf)
-        return failure[0].splitlines()[0] if failure else why
+        answer_wait_s = min(max(timeout_s, 0.1), ANSWER_WAIT_S)
+        cf, why = open_link(self.uri, self.cache_dir, answer_wait_s, self.download_timeout_s, self._on_lost)
+        if cf is None:
+            return why
+        cf.link_statistics.latency_updated.add_callback(self._on_latency)
+        self._cf = cf
+        self._start_watchdog(cf)
+        return ""
 
     def _start_watchdog(self, cf: Any) -> None:
         """Feed the emergency-stop watchdog for as long as this link is the one open: every
@@ -565,7 +588,7 @@ class CflibLink:
     def close(self) -> None:
         cf, self._cf = self._cf, None
         if cf is not None:
-            _close_leaving_motors(cf)
+            close_leaving_motors(cf)
         with self._data:
             self._latest, self._latest_at = {}, 0.0
             self._thrust.clear()

@@ -1,7 +1,7 @@
 """Coordinate sync: the pad's pose in the world frame of the drone's positioning, by either of the
 paper's two methods.
 
-- hardcoded: the pad lies at a pose measured by hand (``--pad-origin``, ``--pad-yaw``).
+- hardcoded: the pad lies at a pose measured by hand (``--pad-pose``).
 - apriltag: an origin tag lies at a known pose in the world (the pad file's origin_tag_* fields, or
   ``--origin-tag-*``). The camera sees it and the pad's four corner tags; solving each for its
   pose in the camera frame gives the pad's pose in the world:
@@ -27,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from llmdrone.actors.coordsync import add_pad_pose_arguments, parse_point
+from llmdrone.actors.coordsync import add_pad_pose_arguments, hardcoded_placement, parse_point
 from llmdrone.actors.vision.tags import (
     Matrix,
     Tag,
@@ -169,8 +169,10 @@ class PadSync:
         self._detector = detector
         self.method: SyncMethod = getattr(args, "sync", "apriltag")
         self.log = log if log is not None else (lambda level, text, **fields: None)
-        origin = getattr(args, "pad_origin", None) or (0.0, 0.0, 0.0)
-        self.hardcoded = se3(rot_z(getattr(args, "pad_yaw", None) or 0.0), origin)
+        placement, warning = hardcoded_placement(args)
+        if warning and self.method == "hardcoded":
+            self.log("warning", warning)
+        self.hardcoded = se3(rot_z(placement.yaw_deg), (placement.x_m, placement.y_m, placement.z_m))
         self.origin_tag = OriginTag.of(layout, args)
         self.origin_plane: OriginPlane = getattr(args, "origin_tag_plane", None) or "pad"
         self._tags: TagSync | None = None
@@ -257,7 +259,7 @@ def add_sync_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["apriltag", "hardcoded"],
         default="apriltag",
         help="apriltag: from the origin tag and the pad's tags, seen by the calibrated camera; "
-        "hardcoded: --pad-origin and --pad-yaw (default apriltag)",
+        "hardcoded: --pad-pose (default apriltag)",
     )
     group.add_argument(
         "--origin-tag-id",
