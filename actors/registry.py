@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 from llmdrone.schemas.actors import MANY, kind_of
 from llmdrone.schemas.actors import check_name as check_actor_name
@@ -123,6 +126,26 @@ def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GR
         help="a pad file (TOML) for a pad other than the paper's: cell pitch, block size, tags, "
         "supply slots, home; see deploy/pad.toml. --grid sets its number of cells",
     )
+
+
+class OldSpelling(argparse.Action):
+    """An option whose first flag is its name and whose others are old spellings, kept for one
+    release: using one works, and says on stderr which flag to use instead."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        name = self.option_strings[0]
+        if option_string is not None and option_string != name:
+            print(
+                f"{parser.prog}: {option_string} goes in the next release: give {name} instead",
+                file=sys.stderr,
+            )
+        setattr(namespace, self.dest, values)
 
 
 def parse_pad_pose(text: str) -> PadPlacement:

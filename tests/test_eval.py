@@ -156,7 +156,7 @@ def test_no_repair_counts_a_split_design_as_invalid(tmp_path):
     for flag, iou in (("", 1.0), ("--no-repair", 0.0)):
         with LlmServer([split]) as server:
             config.write_text(f'[openai]\nbase_url = "{server.url}"\noutput = "text"\n{KEY_FROM_ENV}')
-            args = ("--planner", "openai", "--trials", "1", "--config", str(config), *flag.split())
+            args = ("--planner", "openai", "--trials", "1", "--planner-config", str(config), *flag.split())
             result, out = eval_plans(
                 tmp_path / (flag or "repaired"),
                 [json.dumps(SUITE[0])],
@@ -201,7 +201,7 @@ def test_prompt_variants_are_compared_on_the_same_cases(tmp_path, planner, promp
         config = tmp_path / "planner.toml"
         config.write_text(f'[openai]\nbase_url = "{server.url}"\n{KEY_FROM_ENV}')
         flags = [word for p in prompts for word in ("--prompt", p)]
-        args = ("--planner", planner, "--trials", "1", "--config", str(config), *flags)
+        args = ("--planner", planner, "--trials", "1", "--planner-config", str(config), *flags)
         env = {**anthropic_env(server), "OPENAI_API_KEY": TEST_KEY}
         result, out = eval_plans(tmp_path, lines, *args, env=env)
     assert result.returncode == 0, result.stderr
@@ -261,7 +261,7 @@ def test_the_shipped_suite_runs_against_the_strict_stand_in(tmp_path, planner):
         config.write_text(f'[openai]\nbase_url = "{server.url}"\napi_key_env = "OPENAI_API_KEY"\n')
         env = {"ANTHROPIC_API_KEY": TEST_KEY, "OPENAI_API_KEY": TEST_KEY, "ANTHROPIC_BASE_URL": server.url}
         result, out = eval_plans(
-            tmp_path, lines, "--planner", planner, "--trials", "1", "--config", str(config), env=env
+            tmp_path, lines, "--planner", planner, "--trials", "1", "--planner-config", str(config), env=env
         )
     assert result.returncode == 0, result.stderr
     assert [r.status for r in server.requests] == [200] * len(cases)

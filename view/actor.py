@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from llmdrone.actors.registry import add_grid_argument, pad_layout
+from llmdrone.actors.registry import OldSpelling, add_grid_argument, pad_layout
 from llmdrone.actors.runtime import Actor
 from llmdrone.base.net import is_loopback
 from llmdrone.recorder import images
@@ -60,11 +60,15 @@ def tunnel_hint(port: int, host: str = "THIS_HOST") -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
+        "--bind",
         "--host",
+        action=OldSpelling,
+        dest="bind",
         default="127.0.0.1",
-        help="address to serve on (default 127.0.0.1: this host only). The view has no authentication, "
-        "so to watch from another host, tunnel it over SSH rather than serve on another address: "
-        + tunnel_hint(DEFAULT_PORT),
+        metavar="ADDRESS",
+        help="address to serve on (--host is its old spelling; default 127.0.0.1: this host only). "
+        "The view has no authentication, so to watch from another host, tunnel it over SSH rather "
+        "than serve on another address: " + tunnel_hint(DEFAULT_PORT),
     )
     parser.add_argument(
         "--port",
@@ -194,7 +198,7 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
     try:
         server = foxglove.start_server(
             name=f"llmdrone {actor.site}",
-            host=args.host,
+            host=args.bind,
             port=args.port,
             server_listener=live,
             context=live.context,
@@ -202,12 +206,12 @@ def run(actor: Actor, args: argparse.Namespace) -> None:
         )
     except RuntimeError as exc:
         live.close()
-        raise SystemExit(f"view: cannot serve on {args.host}:{args.port}: {exc}") from None
-    if not is_loopback(args.host):
-        actor.log("warning", f"serving on {args.host}, which other hosts can reach, with no authentication")
+        raise SystemExit(f"view: cannot serve on {args.bind}:{args.port}: {exc}") from None
+    if not is_loopback(args.bind):
+        actor.log("warning", f"serving on {args.bind}, which other hosts can reach, with no authentication")
     actor.log(
         "info",
-        f"view ready: connect Foxglove to ws://{args.host}:{server.port} (site {actor.site}); from another "
+        f"view ready: connect Foxglove to ws://{args.bind}:{server.port} (site {actor.site}); from another "
         f"host: {tunnel_hint(server.port, socket.gethostname())}",
     )
     actor.stop_on_signals()

@@ -10,6 +10,7 @@ from typing import Literal
 import msgspec
 
 from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Price
+from llmdrone.actors.registry import OldSpelling
 from llmdrone.base.errors import LlmDroneError
 
 PromptVariant = Literal["default", "paper"]
@@ -72,6 +73,10 @@ class PlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     repair: bool = True
     """False: the raw model, for comparison (`eval plans --no-repair`): no reprompt after an invalid
     answer, and an answer that needs a repair (a split design, occupied cells) is invalid."""
+    best_effort: bool = False
+    """The offline planner builds what it read of a request even where a number, or a word naming
+    a shape, a place or a size, went unread, and says so; by default it refuses such a request.
+    A build asks for it with `llmdrone build --best-effort`."""
     anthropic: AnthropicSettings = AnthropicSettings()
     openai: OpenAISettings = OpenAISettings()
     replay: ReplaySettings = ReplaySettings()
@@ -99,10 +104,12 @@ def load_config(path: Path | None) -> PlannerConfig:
 
 
 def add_config_argument(parser: argparse.ArgumentParser, *flags: str) -> None:
-    """--planner-config (and any other flags given), declared once for every command that plans."""
+    """--planner-config, declared once for every command that plans; flags are its old spellings,
+    kept for one release with a warning."""
     parser.add_argument(
         "--planner-config",
         *flags,
+        action=OldSpelling,
         dest="planner_config",
         type=Path,
         default=None,
