@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -27,6 +26,7 @@ from llmdrone import security
 from llmdrone.actors import registry
 from llmdrone.base.errors import LlmDroneError
 from llmdrone.base.net import is_loopback
+from llmdrone.base.toml import load_toml
 from llmdrone.schemas import keys
 from llmdrone.schemas.actors import ActorNameError, instance_of, kind_of
 
@@ -92,16 +92,8 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def load(path: Path) -> Deployment:
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise DeploymentError(f"cannot read deployment {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DeploymentError(f"deployment {path} is not valid TOML: {exc}") from None
-    try:
-        deployment = msgspec.convert({**raw, "source": str(path)}, Deployment)
-    except msgspec.ValidationError as exc:
-        raise DeploymentError(f"deployment {path} is invalid: {exc}") from None
+    deployment = load_toml(path, Deployment, "the deployment", DeploymentError)
+    deployment = msgspec.structs.replace(deployment, source=str(path))
     _check(deployment, path)
     return deployment
 

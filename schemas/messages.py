@@ -39,11 +39,10 @@ class Frame(Message, frozen=True):
     """The encoded image. Decoding gives a view into the received payload, not a copy."""
 
 
-class CameraInfo(Message, frozen=True):
-    """Pinhole intrinsics of a camera. Distortion follows OpenCV's (k1, k2, p1, p2, k3) order."""
+class Intrinsics(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Pinhole intrinsics at an image size. Distortion follows OpenCV's (k1, k2, p1, p2, k3)
+    order. A camera's calibration file holds them too (actors/camera/calibration.py)."""
 
-    stamp_ns: int
-    camera: str
     width_px: int
     height_px: int
     fx_px: float
@@ -51,6 +50,13 @@ class CameraInfo(Message, frozen=True):
     cx_px: float
     cy_px: float
     distortion: list[float] = msgspec.field(default_factory=list)
+
+
+class CameraInfo(Message, Intrinsics, frozen=True):
+    """A camera's intrinsics, as it publishes them beside its frames."""
+
+    stamp_ns: int
+    camera: str
 
 
 # --- planner ---------------------------------------------------------------------------------------
@@ -66,6 +72,9 @@ class DesignRequest(Message, frozen=True):
     planner: str = "offline"
     replanning: bool = True
     """False: the build places the first plan's cells whatever lands where (`--no-replan`)."""
+    best_effort: bool = False
+    """True: the offline planner builds what it read of a request it read only in part, instead
+    of refusing it (`--best-effort`)."""
 
 
 class StatusRequest(Message, frozen=True):

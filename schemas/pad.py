@@ -14,6 +14,7 @@ from typing import Literal
 import msgspec
 
 from llmdrone.base.errors import LlmDroneError
+from llmdrone.base.toml import load_toml
 
 from .messages import Cell, Vec3
 
@@ -94,14 +95,7 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     @classmethod
     def load(cls, path: Path | None, cells: int | None = None) -> PadLayout:
         """The layout of a pad file, or the default pad; cells, when given, overrides the file's."""
-        layout = cls()
-        if path is not None:
-            try:
-                layout = msgspec.toml.decode(path.read_bytes(), type=cls)
-            except OSError as exc:
-                raise PadFileError(f"cannot read the pad file {path}: {exc.strerror}") from exc
-            except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-                raise PadFileError(f"the pad file {path} is not valid: {exc}") from exc
+        layout = cls() if path is None else load_toml(path, cls, "the pad file", PadFileError)
         if cells is not None:
             layout = msgspec.structs.replace(layout, cells=cells)
         layout.check()

@@ -68,8 +68,15 @@ def test_a_calibration_of_another_aspect_is_refused():
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("fx_px = [", "is not a TOML calibration file"),
-        ("width_px = 640\nheight_px = 480\nfx_px = 1.0\nfy_px = 1.0\ncx_px = 1.0\n", "lacks cy_px"),
+        ("fx_px = [", "bad.toml is not valid: "),
+        (
+            "width_px = 640\nheight_px = 480\nfx_px = 1.0\nfy_px = 1.0\ncx_px = 1.0\n",
+            "missing required field `cy_px`",
+        ),
+        (
+            "width_px = 640\nheight_px = 480\nfx_px = 1.0\nfy_px = 1.0\ncx_px = 1.0\ncy_px = 1\nfocus = 3\n",
+            "unknown field `focus`",
+        ),
         (calibration(fx_px=-1.0).to_toml(), "not positive and finite"),
         (calibration(distortion=[0.1, 0.2]).to_toml(), "has 2 distortion coefficients"),
     ],

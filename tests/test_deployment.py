@@ -51,8 +51,8 @@ def test_the_shipped_files_load():
         ),
         ('routers = "site"\n[hosts.a]\naddress = "127.0.0.1"\n', 'routers = "site" needs router_host'),
         ('[hosts.a]\naddress = "127.0.0.1"\nport = 0\n', "has port 0"),
-        ("hosts = 3\n", "is invalid"),
-        ("[hosts\n", "is not valid TOML"),
+        ("hosts = 3\n", "is not valid: Expected `object`"),
+        ("[hosts\n", "is not valid: Expected ']' at the end of a table"),
     ],
 )
 def test_a_bad_file_is_a_clear_error(tmp_path, text, message):

@@ -9,14 +9,14 @@ that the file cannot describe, and is refused.
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import msgspec
+
 from llmdrone.base.errors import LlmDroneError
-from llmdrone.schemas.messages import CameraInfo
+from llmdrone.base.toml import load_toml
+from llmdrone.schemas.messages import CameraInfo, Intrinsics
 
 ASPECT_TOLERANCE = 0.01
 """Relative difference of aspect ratio still taken as the same (rounding of odd sizes)."""
@@ -26,33 +26,18 @@ class CalibrationError(LlmDroneError):
     """A calibration file that cannot be read, or that does not fit the camera's images."""
 
 
-@dataclass(frozen=True)
-class Calibration:
-    camera: str
-    width_px: int
-    height_px: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-    distortion: list[float]
+class Calibration(Intrinsics, frozen=True):
+    """The file's fields: the camera's intrinsics, and how they were made."""
+
+    camera: str = "camera"
     rms_px: float = 0.0
     views: int = 0
     date: str = ""
-    board: dict[str, str | int | float] = field(default_factory=dict)
+    board: dict[str, str | int | float] = msgspec.field(default_factory=dict)
 
     def camera_info(self, stamp_ns: int, camera: str) -> CameraInfo:
-        return CameraInfo(
-            stamp_ns=stamp_ns,
-            camera=camera,
-            width_px=self.width_px,
-            height_px=self.height_px,
-            fx_px=self.fx_px,
-            fy_px=self.fy_px,
-            cx_px=self.cx_px,
-            cy_px=self.cy_px,
-            distortion=list(self.distortion),
-        )
+        intrinsics = {name: getattr(self, name) for name in Intrinsics.__struct_fields__}
+        return CameraInfo(stamp_ns=stamp_ns, camera=camera, **intrinsics)
 
     def for_size(self, width: int, height: int) -> Calibration:
         """These intrinsics for images of another size: the same, scaled, or CalibrationError."""
@@ -67,7 +52,7 @@ class Calibration:
             )
         sx, sy = width / self.width_px, height / self.height_px
         # Pixel centres: pixel i covers [i, i + 1), so a scaled point is (u + 0.5) * s - 0.5.
-        return replace(
+        return msgspec.structs.replace(
             self,
             width_px=width,
             height_px=height,
@@ -78,25 +63,11 @@ class Calibration:
         )
 
     def to_toml(self) -> str:
-        lines = [
-            "# A camera calibration, written by `llmdrone camera calibrate`; the camera actor reads it",
-            "# with --calibration. Distortion is OpenCV's (k1, k2, p1, p2, k3).",
-            f"camera = {_toml(self.camera)}",
-            f"date = {_toml(self.date)}",
-            f"width_px = {self.width_px}",
-            f"height_px = {self.height_px}",
-            f"fx_px = {_toml(self.fx_px)}",
-            f"fy_px = {_toml(self.fy_px)}",
-            f"cx_px = {_toml(self.cx_px)}",
-            f"cy_px = {_toml(self.cy_px)}",
-            f"distortion = [{', '.join(_toml(k) for k in self.distortion)}]",
-            f"rms_px = {_toml(self.rms_px)}",
-            f"views = {self.views}",
-            "",
-            "[board]",
-            *(f"{key} = {_toml(value)}" for key, value in self.board.items()),
-        ]
-        return "\n".join(lines) + "\n"
+        header = (
+            "# A camera calibration, written by `llmdrone camera calibrate`; the camera actor reads it\n"
+            "# with --calibration. Distortion is OpenCV's (k1, k2, p1, p2, k3).\n"
+        )
+        return header + msgspec.toml.encode(self).decode()
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,51 +75,19 @@ class Calibration:
 
     @classmethod
     def load(cls, path: Path) -> Calibration:
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise CalibrationError(f"cannot read the calibration file {path}: {exc.strerror}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise CalibrationError(f"{path} is not a TOML calibration file: {exc}") from None
-        try:
-            distortion = [float(k) for k in data.get("distortion", [])]
-            calibration = cls(
-                camera=str(data.get("camera", "camera")),
-                width_px=int(data["width_px"]),
-                height_px=int(data["height_px"]),
-                fx_px=float(data["fx_px"]),
-                fy_px=float(data["fy_px"]),
-                cx_px=float(data["cx_px"]),
-                cy_px=float(data["cy_px"]),
-                distortion=distortion,
-                rms_px=float(data.get("rms_px", 0.0)),
-                views=int(data.get("views", 0)),
-                date=str(data.get("date", "")),
-                board=dict(data.get("board", {})),
-            )
-        except KeyError as exc:
-            raise CalibrationError(f"{path} lacks {exc.args[0]}, which a calibration file needs") from None
-        except (TypeError, ValueError) as exc:
-            raise CalibrationError(f"{path} has a field of the wrong type: {exc}") from None
-        numbers = [calibration.fx_px, calibration.fy_px, calibration.cx_px, calibration.cy_px, *distortion]
+        calibration = load_toml(path, cls, "the calibration file", CalibrationError)
+        numbers = [calibration.fx_px, calibration.fy_px, calibration.cx_px, calibration.cy_px]
         if (
             calibration.width_px <= 0
             or calibration.height_px <= 0
             or calibration.fx_px <= 0
             or calibration.fy_px <= 0
-            or not all(math.isfinite(x) for x in numbers)
+            or not all(math.isfinite(x) for x in [*numbers, *calibration.distortion])
         ):
             raise CalibrationError(f"{path} has a size or focal length that is not positive and finite")
-        if len(distortion) not in (0, 4, 5, 8, 12, 14):
+        if len(calibration.distortion) not in (0, 4, 5, 8, 12, 14):
+            count = len(calibration.distortion)
             raise CalibrationError(
-                f"{path} has {len(distortion)} distortion coefficients; OpenCV takes 4, 5, 8, 12 or 14"
+                f"{path} has {count} distortion coefficients; OpenCV takes 4, 5, 8, 12 or 14"
             )
         return calibration
-
-
-def _toml(value: str | int | float) -> str:
-    if isinstance(value, str):
-        return json.dumps(value)  # a TOML basic string
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)

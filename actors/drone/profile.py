@@ -14,6 +14,7 @@ from pathlib import Path
 import msgspec
 
 from llmdrone.base.errors import LlmDroneError
+from llmdrone.base.toml import load_toml
 
 
 class ProfileError(LlmDroneError):
@@ -73,12 +74,7 @@ class FlightProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     @classmethod
     def load(cls, path: Path) -> FlightProfile:
-        try:
-            return msgspec.toml.decode(path.read_bytes(), type=cls)
-        except OSError as exc:
-            raise ProfileError(f"cannot read the flight profile {path}: {exc.strerror}") from exc
-        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-            raise ProfileError(f"the flight profile {path} is not valid: {exc}") from exc
+        return load_toml(path, cls, "the flight profile", ProfileError)
 
     def duration_s(self, distance_m: float, speed_m_s: float) -> float:
         return max(self.min_duration_s, distance_m / speed_m_s)

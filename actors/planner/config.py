@@ -12,6 +12,7 @@ import msgspec
 from llmdrone.actors.planner.pricing import DEFAULT_PRICES, Price
 from llmdrone.actors.registry import OldSpelling
 from llmdrone.base.errors import LlmDroneError
+from llmdrone.base.toml import load_toml
 
 PromptVariant = Literal["default", "paper"]
 PlanFormat = Literal["cells", "program"]
@@ -91,12 +92,7 @@ class ConfigError(LlmDroneError):
 def load_config(path: Path | None) -> PlannerConfig:
     if path is None:
         return PlannerConfig()
-    try:
-        config = msgspec.toml.decode(path.read_bytes(), type=PlannerConfig)
-    except OSError as exc:
-        raise ConfigError(f"cannot read planner config {path}: {exc}") from exc
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise ConfigError(f"planner config {path} is invalid: {exc}") from exc
+    config = load_toml(path, PlannerConfig, "the planner config", ConfigError)
     if config.deadline_s <= 0:
         raise ConfigError(f"planner config {path}: deadline_s must be above 0")
     # A [prices] table adds to the built-in prices and overrides them, family by family.
