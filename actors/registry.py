@@ -128,6 +128,18 @@ def add_grid_argument(parser: argparse.ArgumentParser, default: int = DEFAULT_GR
     )
 
 
+def add_magnet_argument(parser: Any) -> None:
+    """The drone's magnet, declared once for the drone, the sim and `up`, which tells both."""
+    parser.add_argument(
+        "--magnet",
+        choices=["passive", "switchable"],
+        default="passive",
+        help="the drone's magnet: passive, as in the paper (the pad's magnets pull a block off it), or "
+        "switchable through the param magnet.active; the sim and the drone must agree, and `up` tells "
+        "both (default passive)",
+    )
+
+
 class OldSpelling(argparse.Action):
     """An option whose first flag is its name and whose others are old spellings, kept for one
     release: using one works, and says on stderr which flag to use instead."""

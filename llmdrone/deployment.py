@@ -240,13 +240,14 @@ def deployment_specs(args: argparse.Namespace, record_to: Path | None) -> list[A
         if name == "sim":
             extra += ["--seed", str(args.seed), "--misplace", str(args.misplace), "--preset", args.preset]
             extra += ["--crtp-port", str(args.crtp_port), "--speed", str(args.speed)]
-            extra += ["--vehicle", args.vehicle, "--link", args.link]
+            extra += ["--vehicle", args.vehicle, "--link", args.link, "--magnet", args.magnet]
             if args.misplace_by:
                 extra += ["--misplace-by", args.misplace_by]
             if args.oblique != "off":
                 extra += ["--oblique", args.oblique]
         if name == "drone":
             extra += ["--uri", f"udp://127.0.0.1:{args.crtp_port}", "--profile", args.profile]
+            extra += ["--magnet", args.magnet]
         if name == "planner" and args.planner_config:
             extra += ["--planner-config", str(args.planner_config)]
         if name == "recorder":

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from llmdrone.actors.registry import add_grid_argument, pad_layout, parse_pad_pose
+from llmdrone.actors.registry import add_grid_argument, add_magnet_argument, pad_layout, parse_pad_pose
 from llmdrone.actors.runtime import Actor
 from llmdrone.schemas.messages import Cell
 from llmdrone.schemas.pad import PadPlacement
@@ -47,12 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"UDP port of the first drone; the others take the next ones (default {FIRST_PORT}, "
         "where cflib's scan looks)",
     )
-    crazyflie.add_argument(
-        "--magnet",
-        choices=["passive", "switchable"],
-        default="passive",
-        help="passive, as in the paper, or a switchable magnet (param magnet.active)",
-    )
+    add_magnet_argument(crazyflie)
     crazyflie.add_argument(
         "--battery",
         type=float,

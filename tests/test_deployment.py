@@ -151,3 +151,15 @@ def test_an_instances_own_keys_are_its_kinds_topics_under_its_name():
     assert keys.every_instance(keys.HEALTH["vision"], "lab") == ["llmdrone/lab/vision/health"]
     assert keys.camera_name("camera-side") == "side" and keys.camera_name("camera") == "camera"
     assert kind_of("camera-side") == "camera" and instance_of("camera") == ""
+
+
+@pytest.mark.parametrize("magnet", ["passive", "switchable"])
+def test_up_tells_the_sim_and_the_drone_the_same_magnet(magnet):
+    from llmdrone.cli import build_parser
+
+    specs = {
+        s.name: s.args
+        for s in deployment.deployment_specs(build_parser().parse_args(["up", "--magnet", magnet]), None)
+    }
+    for name in ("sim", "drone"):
+        assert specs[name][specs[name].index("--magnet") + 1] == magnet, name

@@ -12,7 +12,7 @@ from llmdrone.actors.drone.link import LinkError, PreflightError
 from llmdrone.actors.drone.mission import Drone
 from llmdrone.actors.drone.profile import PROFILES, FlightProfile, ProfileError
 from llmdrone.actors.drone.record import FlightRecord
-from llmdrone.actors.registry import add_grid_argument, pad_layout
+from llmdrone.actors.registry import add_grid_argument, add_magnet_argument, pad_layout
 from llmdrone.actors.runtime import Actor, state_dir
 from llmdrone.schemas import keys
 from llmdrone.schemas.messages import DroneState, EmergencyStop, EmergencyStopped
@@ -40,12 +40,7 @@ def add_link_arguments(parser: argparse.ArgumentParser) -> None:
         default="paper",
         help=f"flight profile: {', '.join(PROFILES)}, or a TOML file like deploy/flight.toml (default paper)",
     )
-    parser.add_argument(
-        "--magnet",
-        choices=["passive", "switchable"],
-        default="passive",
-        help="passive (the paper's), or switchable through the param magnet.active",
-    )
+    add_magnet_argument(parser)
     parser.add_argument(
         "--connect-timeout",
         type=float,
