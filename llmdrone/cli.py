@@ -497,6 +497,7 @@ def _deployment_arguments(
         default=profile,
         help=f"the drone's flight profile: paper, fast, or a TOML file (default {profile})",
     )
+    registry.add_magnet_argument(parser)
     parser.add_argument(
         "--vehicle",
         choices=sorted(MODELS),
