@@ -6,7 +6,9 @@ import sys
 import threading
 import time
 
+import msgspec
 import pytest
+import zenoh
 
 from llmdrone.actors.runtime import QueryError
 from llmdrone.schemas import codec, keys
@@ -44,22 +46,43 @@ def test_topics_arrive_in_order_on_one_subscription(router, site):
     assert got == ["Plan", "BuildProgress"] * 50
 
 
-def test_ending_one_subscription_sends_nothing_to_another_that_covers_its_key(router, site):
+def test_ending_one_subscription_sends_nothing_to_another_that_covers_its_key(router: str, site: str) -> None:
     """A feed's stop sample travels on its own key: bench/builds.py's client, which follows a
     build on planner/* and watches planner/progress for the operator, logged "dropped a message
     on …/planner/progress: Input data was truncated" as it closed, and the live view forwarded
     that empty sample to its clients."""
     narrow, wide = keys.PLANNER_PROGRESS.key(site), f"llmdrone/{site}/planner/**"
+    later = msgspec.structs.replace(PROGRESS, placed=1)
     seen: list[tuple[str, bytes]] = []
+    narrowly: list[tuple[str, bytes]] = []
+    stops: list[str] = []
+
+    def plain(sample: zenoh.Sample) -> None:
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else b""
+        if attachment.startswith(b"llmdrone/feed-stop/"):
+            stops.append(str(sample.key_expr))
+
     with actor("planner", router, site) as pub, actor("viewer", router, site) as sub:
-        sub.subscribe_raw(wide, seen.append)
-        sub.subscribe_raw(narrow, lambda sample: None)
-        sub.unsubscribe_raw(narrow)
-        wait_heard(pub, narrow)
-        pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
-        assert wait_until(lambda: seen, ROUTE_TIMEOUT_S), "the covering subscription still hears"
-        time.sleep(0.2)  # nothing else is on its way: the stop sample was sent before the publish
-    assert [payload for _, payload in seen] == [codec.encode(PROGRESS)], seen
+        # A plain Zenoh subscriber of the same session, on the covering key: it sees the stop
+        # sample that the covering feed must drop.
+        underneath = sub.session.declare_subscriber(wide, plain)
+        try:
+            sub.subscribe_raw(wide, seen.append)
+            sub.subscribe_raw(narrow, narrowly.append)
+            wait_heard(pub, narrow)
+            pub.publish(keys.PLANNER_PROGRESS, PROGRESS)
+            assert wait_until(lambda: seen and narrowly, ROUTE_TIMEOUT_S), "both subscriptions hear"
+            sub.unsubscribe_raw(narrow)
+            assert wait_until(lambda: stops, 5), "the stop sample went out on a key the wide one covers"
+            assert stops == [narrow]
+            # What comes after the stop sample: once it is heard, the stop sample, queued before
+            # it, has been through the covering feed too.
+            pub.publish(keys.PLANNER_PROGRESS, later)
+            assert wait_until(lambda: len(seen) >= 2, ROUTE_TIMEOUT_S), "it still hears"
+        finally:
+            underneath.undeclare()
+    assert [payload for _, payload in seen] == [codec.encode(PROGRESS), codec.encode(later)], seen
+    assert [payload for _, payload in narrowly] == [codec.encode(PROGRESS)], "the ended one hears no more"
 
 
 def test_sites_do_not_hear_each_other(router, site):

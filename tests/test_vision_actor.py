@@ -88,7 +88,8 @@ class Scene:
         self.event("clear", action)
         seen = self.network.of(keys.VISION_OBSERVATION)[-1]
         assert seen.action_id == action
-        assert truth.cell == seen.cell or truth.cell is None
+        # Off the grid, the sim has no cell for the block, and vision must report none either.
+        assert seen.cell == truth.cell, f"vision saw {seen}, the sim left {truth}"
         return seen
 
     def whole_pad(self) -> m.SceneState:
@@ -141,7 +142,10 @@ def test_a_drop_off_that_leaves_two_blocks_leaning_on_each_other_is_reported_dis
 def test_a_block_off_its_cells_centre_is_found_in_the_cell_it_rests_in(scene):
     x, y = LAYOUT.cell_centre_m((6, 2))
     seen = scene.drop(0, x + 0.007, y - 0.004)
-    assert seen.cell == (6, 2) or seen.cell == LAYOUT.cell_at(x + 0.007, y - 0.004)
+    (truth,) = [t for t in scene.world.truth() if t.cell is not None]
+    off_x, off_y = truth.position_m[0] - x, truth.position_m[1] - y
+    assert truth.cell == (6, 2) and off_x > 0.005 and off_y < -0.002, f"the sim leaves it off centre: {truth}"
+    assert (seen.cell, seen.level) == ((6, 2), 0), seen
 
 
 def test_a_block_resting_on_a_neighbours_overhang_is_one_level_up_over_its_own_cell(scene):
