@@ -50,6 +50,10 @@ NOT_SERVING_RETRY_S = 0.2
 """How long a query waits for its server to appear before it is sent."""
 
 
+class ConfigFileError(LlmDroneError):
+    """A Zenoh config file that is missing or that Zenoh refuses."""
+
+
 class QueryError(LlmDroneError):
     """A query that got no valid answer: nobody answered (UNREACHABLE: ask again once the actor
     is back), or the answer was an error or garbage (REFUSED)."""
@@ -110,7 +114,13 @@ def zenoh_config(
 ) -> zenoh.Config:
     """Load a Zenoh config file (a client of the local router by default) and override its
     endpoints. A session told to listen is a peer, since a client cannot listen."""
-    config = zenoh.Config.from_file(str(path or deploy_config_path("client-local.json5")))
+    file = Path(path) if path else deploy_config_path("client-local.json5")
+    if not file.is_file():
+        raise ConfigFileError(f"cannot read the Zenoh config {file}: no such file")
+    try:
+        config = zenoh.Config.from_file(str(file))
+    except zenoh.ZError as exc:
+        raise ConfigFileError(f"the Zenoh config {file} is not valid: {exc}") from None
     mode = mode or ("peer" if listen else None)
     if mode:
         config.insert_json5("mode", json.dumps(mode))

@@ -243,7 +243,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     with _open_actor("cli", args, identity="operator", wait_s=args.wait) as actor:
         try:
-            result = follow_args(actor, args, planner_wait_s=args.wait)
+            result = follow_args(actor, args, planner_wait_s=args.wait, best_effort=args.best_effort)
         except BuildError as exc:
             print(f"build: {exc}", file=sys.stderr)
             return 2
@@ -319,7 +319,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_recover(args: argparse.Namespace) -> int:
     from llmdrone.recorder.recover import recover
 
-    target = args.output or args.file.with_suffix(".recovered.mcap")
+    if args.output is not None:
+        print(
+            f"recover: -o {args.output} before recover is the recorder's; give it after: "
+            f"llmdrone record recover {args.file} -o {args.output}",
+            file=sys.stderr,
+        )
+        return 2
+    target = args.recovered or args.file.with_suffix(".recovered.mcap")
     try:
         result = recover(args.file, target)
     except OSError as exc:
@@ -650,6 +657,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _build_arguments(build)
     build.add_argument(
+        "--best-effort",
+        action="store_true",
+        help="build what the offline planner read of a request it read only in part (a number, or a "
+        "word naming a shape, a place or a size, it did not understand), instead of refusing it",
+    )
+    build.add_argument(
         "--wait", type=float, default=30.0, help="seconds to wait for a planner to appear (default 30)"
     )
     _connection_arguments(build)
@@ -707,7 +720,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     recover.add_argument("file", type=Path, help="the damaged recording")
     recover.add_argument(
-        "-o", "--output", type=Path, default=None, help="where to write (default FILE with .recovered.mcap)"
+        "-o",
+        "--output",
+        dest="recovered",
+        type=Path,
+        default=None,
+        help="where to write (default FILE with .recovered.mcap)",
     )
     recover.set_defaults(func=cmd_recover)
 

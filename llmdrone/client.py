@@ -46,6 +46,7 @@ def follow_build(
     planner: str = "offline",
     *,
     replanning: bool = True,
+    best_effort: bool = False,
     timeout_s: float = 1800.0,
     planner_wait_s: float = PLANNER_WAIT_S,
     out: TextIO = sys.stdout,
@@ -64,7 +65,14 @@ def follow_build(
             f"no planner is running on site {actor.site!r} (waited {planner_wait_s:g} s); "
             "start one with `llmdrone up` or `llmdrone actor planner`"
         )
-    request = DesignRequest(build_id=build_id, text=text, grid=grid, planner=planner, replanning=replanning)
+    request = DesignRequest(
+        build_id=build_id,
+        text=text,
+        grid=grid,
+        planner=planner,
+        replanning=replanning,
+        best_effort=best_effort,
+    )
     try:
         accepted = actor.query(keys.PLANNER_BUILD, request, timeout_s=ACCEPT_TIMEOUT_S)
     except QueryError as exc:

@@ -141,7 +141,7 @@ PARSED: list[tuple[list[str], dict[str, Any], Callable[..., int] | str]] = [
     (["record", "-o", "b.mcap"], {"output": Path("b.mcap"), "record_command": None}, cli.cmd_record),
     (
         ["record", "recover", "b.mcap", "-o", "c.mcap"],
-        {"file": Path("b.mcap"), "output": Path("c.mcap"), "record_command": "recover"},
+        {"file": Path("b.mcap"), "recovered": Path("c.mcap"), "record_command": "recover"},
         cli.cmd_recover,
     ),
     (["view", "--port", "8766"], {"port": 8766, "bind": "127.0.0.1"}, cli.cmd_view),
@@ -497,3 +497,17 @@ def test_a_bad_endpoint_is_one_line_and_exit_2(bad: str) -> None:
     result = llmdrone("build", "a heart", "--connect", bad, timeout=30)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert f"{bad!r} is not a Zenoh endpoint: write PROTOCOL/HOST:PORT" in result.stderr
+
+
+def test_a_missing_zenoh_config_is_named_as_such(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "missing.json5"
+    assert run(["record", "--config", str(missing)]) == 2
+    assert f"cannot read the Zenoh config {missing}: no such file" in capsys.readouterr().err
+
+
+def test_the_recorders_output_before_recover_is_refused_not_dropped(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run(["record", "-o", str(tmp_path / "a.mcap"), "recover", str(tmp_path / "x.mcap")]) == 2
+    assert "give it after" in capsys.readouterr().err
+    assert not (tmp_path / "x.recovered.mcap").exists()

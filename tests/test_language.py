@@ -7,7 +7,8 @@ import msgspec
 import pytest
 
 from llmdrone.actors.planner import shapes
-from llmdrone.actors.planner.backends import OfflineBackend, PlanningError
+from llmdrone.actors.planner.backends import OfflineBackend, PlanningError, make_backend
+from llmdrone.actors.planner.config import PlannerConfig
 from llmdrone.actors.planner.draw import ProgramError, compile_program
 from llmdrone.actors.planner.offline import NotUnderstood, design_for
 from llmdrone.actors.planner.parse import read_request
@@ -166,6 +167,26 @@ def test_a_program_round_trips_through_json():
         ("extend the row to the right edge", 6, ((1, 2), (2, 2)), {(x, 2) for x in range(1, 6)}),
         ("a fence around them", 6, ((2, 2), (3, 3)), {(x + 1, y + 1) for x, y in shapes.border(4, 4)}),
         ("a 3 by 3 square, and a cross in the bottom left", 9, (), None),
+        ("two full-height columns at x=2 and at x=7", 10, (), {(x, y) for x in (2, 7) for y in range(10)}),
+        ("a horizontal line at y=3", 6, (), {(x, 3) for x in range(6)}),
+        ("a square one cell in from the edge", 6, (), {(x + 1, y + 1) for x, y in shapes.rectangle(4, 4)}),
+        ("a square not touching the edges", 7, (), {(x + 2, y + 2) for x, y in shapes.rectangle(3, 3)}),
+        ("a border touching the edges", 5, (), shapes.border(5, 5)),
+        ("a rectangle as wide as the pad and 2 tall", 6, (), {(x, y) for x in range(6) for y in (2, 3)}),
+        ("frame the existing blocks", 6, ((2, 2), (3, 2)), {(x + 1, y + 1) for x, y in shapes.border(4, 3)}),
+        (
+            "a frame around the blocks already on the pad",
+            6,
+            ((2, 2),),
+            {(x + 1, y + 1) for x, y in shapes.border(3, 3)},
+        ),
+        ("fill the entire bottom row", 5, (), {(x, 0) for x in range(5)}),
+        (
+            "fill the top row and the left column",
+            4,
+            (),
+            {(x, 3) for x in range(4)} | {(0, y) for y in range(4)},
+        ),
     ],
 )
 def test_plain_rewordings_are_read(request_text, grid, existing, cells):
@@ -181,6 +202,35 @@ def test_words_it_cannot_read_are_named_with_what_it_read():
     assert design.unknown == ["glittery", "purple"]
     draft = Planner(OfflineBackend()).plan(PlanningContext("a heart made of glittery blocks", 8))
     assert "did not understand 'glittery'" in draft.reasoning and "heart" in draft.reasoning
+
+
+@pytest.mark.parametrize(
+    ("request_text", "unread"),
+    [
+        ("a 2 by 2 square at x=3", ["x", "3"]),  # a column's coordinate, no column
+        ("3 columns at x=1 and x=5", ["3"]),  # a count at odds with the columns named
+        ("a 2 by 2 square at (1, 1) near (4, 4)", ["(4, 4)"]),
+    ],
+)
+def test_a_request_read_in_part_is_refused_naming_the_words(request_text, unread):
+    assert design_for(request_text, 8).unread == unread
+    with pytest.raises(PlanningError) as refused:
+        Planner(OfflineBackend()).plan(PlanningContext(request_text, 8))
+    named = ", ".join(repr(w) for w in unread)
+    assert f"did not understand {named} in {request_text!r}, so it builds nothing" in str(refused.value)
+    assert "--best-effort" in str(refused.value)
+
+
+def test_best_effort_builds_the_partial_reading_and_says_so():
+    context = PlanningContext("a 2 by 2 square at x=3", 6)
+    for backend in (
+        OfflineBackend(best_effort=True),
+        make_backend("offline", PlannerConfig(best_effort=True)),
+    ):
+        draft = Planner(backend).plan(context)
+        assert set(draft.new_cells) == {(2, 2), (3, 2), (2, 3), (3, 3)}
+        assert draft.reasoning.startswith("best effort, a partial reading: drew 2 by 2 square")
+        assert draft.reasoning.endswith("did not understand 'x', '3'")
 
 
 def test_a_request_with_nothing_to_draw_names_its_words():
@@ -203,8 +253,11 @@ def test_every_case_is_understood_or_names_what_it_did_not_understand(suite):
         except NotUnderstood as exc:
             assert "'" in str(exc), f"{case.id}: {exc}"
             continue
-        if design.unknown:
-            draft = Planner(OfflineBackend()).plan(
-                PlanningContext(case.request, case.grid, occupied=tuple(case.existing))
-            )
+        context = PlanningContext(case.request, case.grid, occupied=tuple(case.existing))
+        if design.unread:
+            with pytest.raises(PlanningError) as refused:
+                Planner(OfflineBackend()).plan(context)
+            assert all(repr(w) in str(refused.value) for w in design.unread), case.id
+        elif design.unknown:
+            draft = Planner(OfflineBackend()).plan(context)
             assert all(repr(w) in draft.reasoning for w in design.unknown), case.id

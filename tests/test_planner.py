@@ -1,10 +1,12 @@
+import time
 from typing import get_args
 
 import pytest
 
 from llmdrone.actors.planner import shapes
+from llmdrone.actors.planner.actor import PlannerActor
 from llmdrone.actors.planner.backends import OfflineBackend, PlanningError
-from llmdrone.actors.planner.config import PromptVariant
+from llmdrone.actors.planner.config import PlannerConfig, PromptVariant
 from llmdrone.actors.planner.draw import DRAWINGS
 from llmdrone.actors.planner.layout import build_order, placing_order, relayout
 from llmdrone.actors.planner.offline import design_for
@@ -18,6 +20,11 @@ from llmdrone.actors.planner.prompt import (
     user_message,
 )
 from llmdrone.actors.planner.scene import iou, render_scene
+from llmdrone.cli import build_parser
+from llmdrone.client import BuildError, follow_build
+from llmdrone.schemas import keys
+from llmdrone.schemas import messages as m
+from tests.fakes import FakeBus, FakeNetwork
 
 
 def offline_plan(ctx: PlanningContext) -> PlanDraft:
@@ -282,3 +289,48 @@ def test_a_block_is_not_lowered_between_two_placed_neighbours_when_another_order
     after = placing_order([(0, 0), (1, 0), (2, 0), (3, 0), (5, 0)], [(4, 0)])
     assert after == [(0, 0), (1, 0), (2, 0), (5, 0), (3, 0)]
     assert placing_order([(1, 0), (3, 0), (2, 0), (2, 1)], []) == [(1, 0), (3, 0), (2, 1), (2, 0)]
+
+
+def _build_through_the_front_door(text: str, best_effort: bool) -> FakeNetwork:
+    """A build that the planner actor accepts and runs, on a network with no drone: it ends at the
+    first placement, if it gets that far."""
+    network = FakeNetwork()
+    planner = PlannerActor(FakeBus("planner", network), PlannerConfig(), pad=6)
+    assert planner.accept(m.DesignRequest(build_id="b", text=text, grid=6, best_effort=best_effort)).ok
+    deadline = time.monotonic() + 10
+    while not network.of(keys.PLANNER_RESULT) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return network
+
+
+def test_a_build_flies_nothing_of_a_request_read_in_part():
+    network = _build_through_the_front_door("a 2 by 2 square at x=3", best_effort=False)
+    [result] = network.of(keys.PLANNER_RESULT)
+    assert not result.ok and "did not understand 'x', '3'" in result.error
+    assert network.of(keys.PLANNER_PLAN) == []
+    assert {p.phase for p in network.of(keys.PLANNER_PROGRESS)} == {"planning", "failed"}
+
+
+def test_a_build_that_asks_for_best_effort_flies_the_partial_reading_and_says_so():
+    network = _build_through_the_front_door("a 2 by 2 square at x=3", best_effort=True)
+    [plan] = network.of(keys.PLANNER_PLAN)
+    assert sorted(plan.new) == [(2, 2), (2, 3), (3, 2), (3, 3)]
+    assert plan.reasoning.startswith("best effort, a partial reading") and "'x', '3'" in plan.reasoning
+    [result] = network.of(keys.PLANNER_RESULT)  # it went on to fly the plan, and found no drone
+    assert "unreachable" in result.error and sorted(result.first_target) == sorted(plan.new)
+
+
+def test_build_best_effort_goes_to_the_planner_with_the_request():
+    network = FakeNetwork()
+    asked: list[m.DesignRequest] = []
+
+    def busy(request: m.DesignRequest) -> m.BuildAccepted:
+        asked.append(request)
+        return m.BuildAccepted(build_id=request.build_id, ok=False, error="another build is running")
+
+    FakeBus("planner", network).serve(keys.PLANNER_BUILD, busy)
+    args = build_parser().parse_args(["build", "a heart", "--best-effort"])
+    with pytest.raises(BuildError, match="another build is running"):
+        follow_build(FakeBus("cli", network), args.request, 6, best_effort=args.best_effort)
+    assert [r.best_effort for r in asked] == [True]
+    assert not build_parser().parse_args(["build", "a heart"]).best_effort

@@ -64,10 +64,11 @@ class PlannerActor:
 
     def _resume(self, unfinished: Unfinished) -> None:
         request = unfinished.request
+        config = self._config_for(request)
         try:
-            backend = make_backend(request.planner, self.config)
+            backend = make_backend(request.planner, config)
         except PlanningError as exc:
-            backend = make_backend("offline", self.config)
+            backend = make_backend("offline", config)
             self.actor.log("warning", f"build {request.build_id} resumes with the offline planner: {exc}")
         self._busy.acquire()
         self.actor.log("warning", f"resuming build {request.build_id} from the journal")
@@ -75,7 +76,7 @@ class PlannerActor:
             self.actor,
             request,
             backend,
-            self.config,
+            config,
             self.observations,
             unfinished.existing,
             self.journal,
@@ -98,8 +99,9 @@ class PlannerActor:
                 f"this system's pad is {self.pad}x{self.pad}: ask for --grid 1 to {self.pad}, or leave "
                 "it out",
             )
+        config = self._config_for(request)
         try:
-            backend = make_backend(request.planner, self.config)
+            backend = make_backend(request.planner, config)
         except PlanningError as exc:
             return self._refuse(request, str(exc))
         if not self._busy.acquire(blocking=False):
@@ -108,9 +110,15 @@ class PlannerActor:
             "info", f"build {request.build_id}: {request.text[:200]!r} on {request.grid}x{request.grid}"
         )
         existing = self._pad_now(request.grid)
-        build = Build(self.actor, request, backend, self.config, self.observations, existing, self.journal)
+        build = Build(self.actor, request, backend, config, self.observations, existing, self.journal)
         threading.Thread(target=self._run, args=(build,), name="build", daemon=True).start()
         return BuildAccepted(build_id=request.build_id, ok=True, grid=request.grid)
+
+    def _config_for(self, request: DesignRequest) -> PlannerConfig:
+        """The settings for one build: its request may ask for best effort."""
+        if request.best_effort:
+            return msgspec.structs.replace(self.config, best_effort=True)
+        return self.config
 
     def _pad_now(self, grid: int) -> tuple[Cell, ...]:
         """The blocks on the pad as a build starts: what vision sees, when it can be asked, for

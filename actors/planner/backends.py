@@ -58,11 +58,15 @@ class PlannerBackend(Protocol):
 
 
 class OfflineBackend:
-    """The embedded planner: reads the request itself and ignores the prompt text."""
+    """The embedded planner: reads the request itself and ignores the prompt text. It refuses a
+    request it read only in part, unless best_effort (offline.plan_answer)."""
 
     name = "offline"
     system = system_prompt("json")
     max_answer_tokens = 0
+
+    def __init__(self, best_effort: bool = False) -> None:
+        self.best_effort = best_effort
 
     def answer_budget(self, grid: int) -> int:
         return 0
@@ -76,6 +80,7 @@ class OfflineBackend:
                 ctx.misplaced is not None or bool(ctx.blocked),
                 ctx.previous_target,
                 ctx.blocked,
+                self.best_effort,
             )
         except offline.NotUnderstood as exc:
             raise PlanningError(str(exc)) from exc
@@ -128,7 +133,7 @@ class ReplayBackend:
 def make_backend(name: str, config: PlannerConfig | None = None) -> PlannerBackend:
     config = config or PlannerConfig()
     if name == "offline":
-        return OfflineBackend()
+        return OfflineBackend(config.best_effort)
     if name == "anthropic":
         from llmdrone.actors.planner.anthropic_backend import AnthropicBackend
 

@@ -1,6 +1,8 @@
 """The offline planner: deterministic, instant, no API key. It reads a request into a design
 program (parse.py) and compiles that to cells (draw.py). Words it could not read are reported with
-what it did understand; it never guesses a shape it did not read.
+what it did understand; it never guesses a shape it did not read. A request in which a number, or
+a word naming a shape, a place or a size, went unread is refused, for what it would build is not
+what was asked; best effort builds the rest anyway and says so.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 from llmdrone.actors.planner.draw import ProgramError, compile_program
 from llmdrone.actors.planner.layout import Cells, bounds, build_order, relayout
 from llmdrone.actors.planner.parse import Unreadable, read_request
+from llmdrone.actors.planner.words import names_something
 from llmdrone.base.errors import LlmDroneError
 from llmdrone.schemas.messages import Cell
 
@@ -28,14 +31,19 @@ class Design:
     unknown: list[str] = field(default_factory=list)
     """Words of the request that were not understood; the design is what the rest means."""
 
+    @property
+    def unread(self) -> list[str]:
+        """The unknown numbers and words that name a shape, a place or a size, each once."""
+        return list(dict.fromkeys(w for w in self.unknown if names_something(w)))
+
 
 def vocabulary() -> str:
     return (
         "shapes (square, rectangle, line, row, column, diagonal, triangle, circle, diamond, plus, X, "
         "border, checkerboard, stripes, corners, heart, star, smiley, arrow, staircase, letters and "
-        "digits), sizes ('3 by 4', 'size 5', 'full width'), places ('top left', 'at (2, 3)', 'one "
-        "cell in from the edge'), and 'around', 'next to', 'above', 'in each corner', 'mirrored', "
-        "'rotated', 'without', 'complete', 'extend'; see docs/planner.md"
+        "digits), sizes ('3 by 4', 'size 5', 'full width', 'touching the edges'), places ('top left', "
+        "'at (2, 3)', 'at x=3', 'one cell in from the edge'), and 'around', 'next to', 'above', 'in "
+        "each corner', 'mirrored', 'rotated', 'without', 'complete', 'extend'; see docs/planner.md"
     )
 
 
@@ -85,6 +93,20 @@ def replan(
     return f"re-laid the design out {where} so that it keeps {kept} of {len(placed)} placed blocks", target
 
 
+def _refusal(request: str, design: Design) -> str:
+    """Why a design that left out part of its request is not built, naming the words."""
+    return (
+        f"the offline planner did not understand {_quoted(design.unread)} in {request!r}, so it "
+        f"builds nothing: it read only {design.title!r}. Reword those words, use an LLM planner, or "
+        f"build what it read with `llmdrone build --best-effort` (best_effort = true in the planner "
+        f"config)."
+    )
+
+
+def _quoted(words: list[str]) -> str:
+    return ", ".join(repr(w) for w in words)
+
+
 def plan_answer(
     request: str,
     grid: int,
@@ -92,16 +114,22 @@ def plan_answer(
     replanning: bool,
     previous_target: Iterable[Cell],
     blocked: Iterable[Cell] = (),
+    best_effort: bool = False,
 ) -> dict[str, object]:
-    """The offline planner's answer, in the shape a model is asked for (see prompt.PLAN_SCHEMA)."""
+    """The offline planner's answer, in the shape a model is asked for (see prompt.PLAN_SCHEMA).
+    Raises NotUnderstood for a request it read only in part, unless best_effort."""
     placed = set(occupied)
     design = design_for(request, grid, placed)
+    if design.unread and not best_effort:
+        raise NotUnderstood(_refusal(request, design))
     if replanning:
         reasoning, target = replan(design, placed, grid, set(previous_target), set(blocked))
     else:
         reasoning, target = f"drew {design.title}", design.cells
+        if design.unread:
+            reasoning = f"best effort, a partial reading: {reasoning}"
         if design.unknown:
-            reasoning += f"; did not understand {', '.join(repr(w) for w in design.unknown)}"
+            reasoning += f"; did not understand {_quoted(design.unknown)}"
     return {
         "title": design.title,
         "new_cells": [list(c) for c in build_order(target - placed)],

@@ -38,6 +38,30 @@ from llmdrone.schemas.messages import Cell
 _BLANK = Step(shape="point")
 """A step with every field at its default, to tell which fields another step sets."""
 
+_OF_GRID = r"(?: of the (?:whole |entire )?(?:grid|pad|board))?"
+_FULL = any_of(
+    rf"(?:the )?(?:full|whole|entire|complete) (?:width|height|length|size|grid|pad|board){_OF_GRID}",
+    r"(?:the )?(?:full |whole |entire )?(?:width|height) of the (?:whole |entire |full )?(?:grid|pad|board)",
+    r"(?:spanning|spans|span|across|covering|covers|over|filling|fills?) (?:the )?"
+    r"(?:whole|entire|full|complete)? ?(?:grid|pad|board|area|width|height)",
+    r"as (?:large|big|wide|tall|high|long) as (?:the (?:grid|pad|board)|possible|it can be)",
+    r"largest",
+    r"biggest",
+    r"(?:(?:stretching|stretches|running|runs|reaching|reaches|extending|extends) )?(?:from )?"
+    r"(?:edge to edge|side to side|top to bottom|left to right)",
+)
+"""A size that reaches the grid's edges, one way or both."""
+_TOUCHING = (
+    r"(?<!not )(?<!without )(?:touch|touches|touching|reach|reaches|reaching|meets|meeting) "
+    r"(?:all |every |each |both )?(?:4 )?(?:of )?(?:the )?(?:4 )?(?:side |left and right |top and "
+    rf"bottom |outer )?{EDGE}{_OF_GRID}"
+)
+"""A shape sized to touch the grid's edges."""
+_LINE_WORDS = (
+    r"(?:full|whole|entire|vertical|horizontal|straight|parallel|separate|solid)(?: height| width| length)?"
+)
+"""Words that may stand between a count and the rows, columns or lines it counts."""
+
 
 class Unreadable(Exception):
     """No part of a request could be read."""
@@ -66,6 +90,14 @@ def read_request(request: str, grid: int) -> Reading:
     if not steps or all(s.remove for s in steps):
         raise Unreadable(", ".join(repr(w) for w in unknown) or repr(request))
     return Reading(Program(title=describe(steps), steps=steps), unknown)
+
+
+def _spans_the_inset(fields: dict[str, Any], shape: ShapeName | None) -> bool:
+    """Whether a shape set in from the edges by a given margin, with no size or place of its own,
+    spans the grid less that margin: "a square one cell in from the edge"."""
+    placed = {"width", "height", "at", "region", "relation", "every_corner", "fill"} & fields.keys()
+    boxed = shape != "point" and DRAWINGS.get(shape or "", (None, None))[1] is not None
+    return boxed and not placed
 
 
 def _within_previous(step: Step) -> Step:
@@ -129,6 +161,14 @@ def _names_a_thing(text: str) -> bool:
     return bool(SHAPE.search(text) or re.search(r"@\d|\bletter\b|\bdigit\b|\bnumber\b", text))
 
 
+_NAMED_LINE = re.compile(
+    r"\s*the (?:very )?(?:top|bottom|upper|lower|left|right|middle|centre|first|last|\w+most|\d+th) "
+    r"(?:row|column|col)s?\b"
+)
+"""A row or column named by where it is ("and the left column"): a new thing, not a part of the one
+before."""
+
+
 def _starts_a_thing(text: str) -> bool:
     """Whether the text after a joining word begins a new thing rather than going on describing."""
     head = " ".join(text.split()[:8])
@@ -141,6 +181,7 @@ def _starts_a_thing(text: str) -> bool:
         thing is not None
         and re.match(r"\s*(?:the |its |of )", head[: thing.start()] + " ")
         and _refers_back(head)
+        and not _NAMED_LINE.match(head)
     ):
         return False
     return not (
@@ -159,16 +200,22 @@ class _Part:
     def __init__(self, text: str, points: list[Cell], grid: int) -> None:
         self.text, self.points, self.grid = text, points, grid
         self.used = [False] * len(text)
+        self.contradicted: list[str] = []
+        """Words a rule used but found at odds with the rest ("3 columns at x=1 and x=5")."""
 
     # -- the rules' tools
 
     def find(self, pattern: str, group: int = 0) -> re.Match[str] | None:
         """The first match of pattern (as whole words) in what no rule has used yet, marked used."""
-        free = "".join("\0" if u else c for c, u in zip(self.text, self.used, strict=True))
-        match = _compiled(pattern).search(free)
+        match = self.peek(pattern)
         if match is not None:
             self.mark(match, group)
         return match
+
+    def peek(self, pattern: str) -> re.Match[str] | None:
+        """The first match of pattern (as whole words) in what no rule has used yet, not marked."""
+        free = "".join("\0" if u else c for c, u in zip(self.text, self.used, strict=True))
+        return _compiled(pattern).search(free)
 
     def find_all(self, pattern: str) -> list[re.Match[str]]:
         found = []
@@ -184,11 +231,13 @@ class _Part:
         return self.points[int(token[1:])]
 
     def leftovers(self) -> list[str]:
+        """The words no rule used, with each cell written back as (x, y)."""
         words = []
         for match in re.finditer(r"[a-z]+|\d+\w*|@\d+", self.text):
             if not all(self.used[match.start() : match.end()]) and match.group() not in FILLER:
-                words.append(match.group())
-        return words
+                word = match.group()
+                words.append(str(self.cell(word)) if word.startswith("@") else word)
+        return words + self.contradicted
 
     # -- reading
 
@@ -204,6 +253,8 @@ class _Part:
             )
         self._modifiers(fields, shape)
         regions = self._regions(fields, shape)
+        if fields.pop("_inset", False) and _spans_the_inset(fields, shape):
+            fields["fill"] = True
         if fields.pop("_disc", False):
             shape = "disc"
         if fields.pop("_anti", False):
@@ -273,7 +324,7 @@ class _Part:
             fields["fill"] = True
             self.find(r"everything|all of it|the whole thing|it all")
             return "rectangle"
-        if self.find(r"(?:an? |the )?(?<![a-z])x(?: shape| pattern)?") and not re.search(
+        if self.find(r"(?:an? |the )?(?<![a-z])x(?! =)(?: shape| pattern)?") and not re.search(
             r"\d by \d", self.text
         ):
             return "x"
@@ -341,7 +392,10 @@ class _Part:
             fields["every_corner"] = True
         self._turns(fields, shape)
         if shape in ("row", "column"):
+            self.find(r"(?:fill|filling|colou?r)(?: in| up)?")  # a row is solid: "fill the top row"
             self._row_group(shape)
+        if shape in ("line", "row", "column"):
+            self._coordinates(shape)
         self._size(fields, shape)
         self._margin(fields)
         self._place(fields, shape)
@@ -386,31 +440,8 @@ class _Part:
                 fields["length"] = n
             elif "width" not in fields:
                 fields["width"] = n
-        full = any_of(
-            r"(?:the )?(?:full|whole|entire|complete) (?:width|height|length|size|grid|pad|board)"
-            r"(?: of the (?:grid|pad|board))?",
-            r"(?:spanning|spans|span|across|covering|covers|over|filling|fills?) (?:the )?"
-            r"(?:whole|entire|full|complete)? ?(?:grid|pad|board|area|width|height)",
-            r"as (?:large|big|wide|tall|long) as (?:the (?:grid|pad|board)|possible|it can be)",
-            r"largest",
-            r"biggest",
-            r"(?:from )?edge to edge",
-            r"(?:from )?side to side",
-            r"(?:from )?top to bottom",
-            r"(?:from )?left to right",
-        )
-        if m := self.find(full):
-            said = m.group(0)
-            if "width" in said and shape not in ("line", "row", "column"):
-                fields["width"] = self.grid
-            elif "height" in said and shape not in ("line", "row", "column"):
-                fields["height"] = self.grid
-            elif line:
-                fields["length"] = self.grid
-            elif "width" in fields or "height" in fields:
-                pass
-            else:
-                fields["fill"] = True
+        if (m := self.find(_FULL)) or (shape is not None and (m := self.find(_TOUCHING))):
+            self._full(fields, m.group(0), line)
         if shape == "rectangle" and "width" in fields and "height" in fields:
             w, h = fields["width"], fields["height"]
             if self.find(
@@ -432,19 +463,39 @@ class _Part:
                 min(max(1, default[1] + step), self.grid),
             )
 
+    def _full(self, fields: dict[str, Any], said: str, line: bool) -> None:
+        """A size that reaches the grid's edges: across it ("as wide as the pad", "from side to
+        side"), up it ("full height"), or both ways, less any side the request gave."""
+        if line:
+            fields["length"] = self.grid
+            return
+        across = bool(re.search(r"width|wide|side to side|left to right|side edge|left and right", said))
+        up = bool(re.search(r"height|tall|high|top to bottom|top and bottom", said))
+        if not (across or up):
+            across, up = "width" not in fields, "height" not in fields
+            if across and up:
+                fields["fill"] = True
+                return
+        if across:
+            fields["width"] = self.grid
+        if up:
+            fields["height"] = self.grid
+
     def _margin(self, fields: dict[str, Any]) -> None:
         if m := self.find(
             any_of(
                 rf"(?:leaving |with |keeping )?(?:a )?(?:gap|margin|space|spacing|border) of (\d+){SIZE_UNIT}"
-                rf"(?: (?:from|to) {EDGE})?",
-                rf"(\d+){SIZE_UNIT} (?:in |away )?from (?:each |every |all |both )?{EDGE}",
-                rf"(?:inset|indented|set in|moved in|brought in)(?: by)? (\d+){SIZE_UNIT}(?: from {EDGE})?",
-                rf"(\d+){SIZE_UNIT} (?:inside|inward|inwards)(?: (?:of|from) {EDGE})?",
-                rf"(?:not|without) touching {EDGE}",
+                rf"(?: (?:from|to) {EDGE}{_OF_GRID})?",
+                rf"(\d+){SIZE_UNIT} (?:in |away )?from (?:each |every |all |both )?{EDGE}{_OF_GRID}",
+                rf"(?:inset|indented|set in|moved in|brought in)(?: by)? (\d+){SIZE_UNIT}"
+                rf"(?: from {EDGE}{_OF_GRID})?",
+                rf"(\d+){SIZE_UNIT} (?:inside|inward|inwards)(?: (?:of |from )?{EDGE}{_OF_GRID})?",
+                rf"(?:not|without) touching {EDGE}{_OF_GRID}",
             )
         ):
-            n = next((g for g in m.groups() if g), "1")
-            fields["margin"] = int(n)
+            n = next((g for g in m.groups() if g), None)
+            fields["margin"] = int(n or 1)
+            fields["_inset"] = n is not None  # not merely "not touching the edges"
 
     def _place(self, fields: dict[str, Any], shape: ShapeName | None) -> None:
         corner_at = (
@@ -726,10 +777,10 @@ class _Part:
                 fields["direction"] = m.group(1) or m.group(2)
 
     def _reference(self, said: str) -> Reference:
+        if re.fullmatch(EXISTING, said) or said in ("them", "those"):  # "the blocks on the pad" too
+            return "existing"
         if re.search(r"grid|pad|board|edge", said):
             return "grid"
-        if re.fullmatch(EXISTING, said) or said in ("them", "those"):
-            return "existing"
         return "previous"
 
     def _sides(self, shape: ShapeName) -> list[tuple[str, int]]:
@@ -751,6 +802,22 @@ class _Part:
             if m := self.find(rf"(?:the )?(?:{words}) (\d+)(?= \0)"):
                 n = int(m.group(1))
                 self._extra["indices"] = [index - i if index else i for i in range(n)]
+
+    def _coordinates(self, shape: ShapeName) -> None:
+        """Rows and columns named by a coordinate: "columns at x=2 and x=7", "a line at y=3" (a
+        line so named is that row or column). A count before them that does not match them is
+        reported as not understood."""
+        first = self.peek(r"([xy]) = \d+")
+        if first is None or {"row": "y", "column": "x"}.get(shape, first.group(1)) != first.group(1):
+            return
+        axis = first.group(1)
+        indices = [int(m.group(1)) for m in self.find_all(rf"(?:(?:at|on|along|through) )?{axis} = (\d+)")]
+        self._extra["indices"] = indices
+        if shape == "line":
+            self._extra["as"] = [0 if axis == "y" else 1, indices[0]]
+        count = self.find(rf"(\d+)(?= (?:{_LINE_WORDS} )*\0)", 1)
+        if count is not None and int(count.group(1)) != len(indices):
+            self.contradicted.append(count.group(1))
 
     def _row_column(self, fields: dict[str, Any], shape: ShapeName, grid: int) -> None:
         row = shape == "row"

@@ -130,12 +130,30 @@ LEXICON = (
     close extend continue lengthen keep keeping existing current placed already without except
     minus excluding remove leaving leave hole gap margin inset away letter capital character
     digit number numeral from starting start begins beginning ending end corner cornered apex
-    tip angle angled four each every all edge centered center ones""".split()  # noqa: SIM905
+    tip angle angled four each every all edge centered center ones touch touches touching reach
+    reaches reaching stretching stretches""".split()  # noqa: SIM905
     )
     | set(_UNITS)
     | set(_TENS)
     | set(_ORDINALS)
 )
+NAMING = {w for phrase in SHAPE_WORDS for w in phrase.split()} - FILLER | set(
+    """x y vertical vertically horizontal horizontally diagonally upright top bottom upper lower
+    left right leftmost rightmost topmost bottommost centre center middle central corner corners
+    edge edges side sides half north south east west above below under underneath beneath beside
+    alongside around inside within between across along upward upwards downward downwards size
+    sized wide width tall height high long length big bigger large larger small smaller tiny huge
+    giant largest biggest smallest full diameter inset margin gap thick""".split()  # noqa: SIM905
+)
+"""Words that name a shape, a place or a size: a design that leaves one of them out, or a number,
+is not the design that was asked for."""
+
+
+def names_something(word: str) -> bool:
+    """Whether a word the reader did not use is a number, a cell, or one of NAMING."""
+    return word[0].isdigit() or word.startswith("(") or word in NAMING
+
+
 CLOSE_MATCH = 0.8
 """How alike (difflib's ratio) a misspelt word must be to a known word with the same first letter
 to be read as it."""
@@ -171,6 +189,7 @@ def cleaned(request: str) -> tuple[str, list[Cell]]:
     text = _numbers(text)
     text = re.sub(r"\b(\d+) (?:st|nd|rd|th)\b", r"\1th", text)
     text = re.sub(r"\b(\d+)(?:st|nd|rd|th)\b", r"\1th", text)
+    text = _FRAMING.sub("a border around ", text)
     points: list[Cell] = []
     for pattern, swapped in _CELL_FORMS:
 
@@ -284,3 +303,9 @@ EXISTING = any_of(
     r"(?:row|column|line|shape|square|rectangle|border|diagonal|group|pattern|design)",
 )
 """The blocks already on the pad, as a request names them."""
+_FRAMING = re.compile(
+    r"(?<!\bthe )(?<!\ba )(?<!\ban )(?<!\bits )\b(?:outline|frame|fence(?: in| off)?|border|ring|box in) "
+    rf"(?=(?:the|those|these|them|whats?)\b)(?={EXISTING})"
+)
+"""A shape's name as the verb for drawing it around the existing blocks: "frame the existing
+blocks", "outline them"."""
