@@ -180,6 +180,12 @@ class PadLayout(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         return all(lo <= v <= hi for lo, v, hi in zip(low, point_m, high, strict=True))
 
 
+def yaw_quaternion(deg: float) -> tuple[float, float, float, float]:
+    """A turn of deg about z, as a quaternion (x, y, z, w)."""
+    half = math.radians(deg) / 2
+    return (0.0, 0.0, math.sin(half), math.cos(half))
+
+
 class PadPlacement(msgspec.Struct, frozen=True):
     """Where the pad lies in the world: its frame's origin (the bottom-left corner of cell
     (0, 0)) at (x_m, y_m, z_m), turned by yaw_deg about z, anticlockwise seen from above. The
@@ -210,8 +216,7 @@ class PadPlacement(msgspec.Struct, frozen=True):
         return ((c, -s, self.x_m), (s, c, self.y_m), (0.0, 0.0, 1.0))
 
     def quaternion(self) -> tuple[float, float, float, float]:
-        half = math.radians(self.yaw_deg) / 2
-        return (0.0, 0.0, math.sin(half), math.cos(half))
+        return yaw_quaternion(self.yaw_deg)
 
     @classmethod
     def parse(cls, text: str) -> PadPlacement:

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout
+from llmdrone.schemas.pad import DRONE_BODY_M, PadLayout, yaw_quaternion
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -300,7 +300,7 @@ class _Pose:
                 centres.append((x, y, b / 2, rng.uniform(-5, 5)))
         colours = self._colours(rng, len(centres) + 1)
         blocks = [
-            Box((x, y, z), _yaw_quaternion(yaw), (b, b, b), colours[i])
+            Box((x, y, z), yaw_quaternion(yaw), (b, b, b), colours[i])
             for i, (x, y, z, yaw) in enumerate(centres)
         ]
         occluders: list[Box] = []
@@ -314,12 +314,12 @@ class _Pose:
             grey = int(rng.integers(20, 90))
             body = (grey, grey, grey + int(rng.integers(0, 15)))
             yaw = rng.uniform(-45, 45)
-            occluders.append(Box(_vec(at), _yaw_quaternion(yaw), DRONE_BODY_M, body))
+            occluders.append(Box(_vec(at), yaw_quaternion(yaw), DRONE_BODY_M, body))
             end = at - np.array([0.0, 0.0, layout.tether_m])
             if rng.random() < 0.5 and not empty:
                 hanging = len(blocks)
                 blocks.append(
-                    Box(_vec(end - np.array([0, 0, b / 2])), _yaw_quaternion(yaw), (b, b, b), colours[-1])
+                    Box(_vec(end - np.array([0, 0, b / 2])), yaw_quaternion(yaw), (b, b, b), colours[-1])
                 )
             occluders.append(Box.between(_vec(at), _vec(end), 0.002, (90, 90, 90)))
         return blocks, occluders, hanging
@@ -411,11 +411,6 @@ def block_labels(
 
 def _fixed(points: npt.NDArray[np.float64]) -> npt.NDArray[np.int32]:
     return np.round(points * 16).astype(np.int32)
-
-
-def _yaw_quaternion(deg: float) -> tuple[float, float, float, float]:
-    half = math.radians(deg) / 2
-    return (0.0, 0.0, math.sin(half), math.cos(half))
 
 
 def _vec(v: npt.NDArray[np.float64]) -> tuple[float, float, float]:
