@@ -66,11 +66,11 @@ class AnthropicBackend:
     name = "anthropic"
 
     def __init__(self, config: PlannerConfig) -> None:
-        import anthropic  # loaded only when this backend is used
-
         key = os.environ.get(KEY_ENV, "")
         if not key:
             raise PlanningError(f"the anthropic planner needs {KEY_ENV} in the environment")
+        import anthropic  # loaded only when this backend is used, which takes seconds
+
         self.settings = config.anthropic
         self.format = answer_format(self.settings)
         self.system = system_prompt(

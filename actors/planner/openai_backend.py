@@ -83,8 +83,6 @@ class OpenAIBackend:
     name = "openai"
 
     def __init__(self, config: PlannerConfig) -> None:
-        import openai  # loaded only when this backend is used
-
         self.settings = settings = config.openai
         self.base_url = normalise_base_url(settings.base_url)
         key_env = key_variable(settings.api_key_env, self.base_url)
@@ -95,6 +93,8 @@ class OpenAIBackend:
                 'machine needs no key; for a server of your own elsewhere, set api_key_env = "" in the '
                 "planner config to send none"
             )
+        import openai  # loaded only when this backend is used, which takes seconds
+
         self.system = system_prompt("json", config.prompt, config.plan_format)
         self.schema = plan_schema(config.plan_format)
         self.output = settings.output
