@@ -246,6 +246,10 @@ class Failure(StrEnum):
     """The magnet caught no block from the supply."""
     FENCED = "fenced"
     """The point is outside the flight volume, or the vehicle left it."""
+    NOT_SETTLED = "not_settled"
+    """The drone did not settle over its target within the arrival tolerance (a gust, a poor
+    estimate): it did not come down there, and left any block it held in the tray. The same
+    action may fly again."""
     FLIGHT_FAULT = "flight_fault"
     """The flight could not go on: positioning lost, an operator's stop, no settling over the
     target; the vehicle landed."""

@@ -117,6 +117,8 @@ class FakeDroneLink:
     fence: Any = lambda point: True
     across_m: float = 0.0
     """How far across (in x) from every point it is sent to it settles: wind, a poor estimate."""
+    across_over_pad_m: float = 0.0
+    """How much further across it settles from points over the pad's grid: a gust there."""
     flying_lag: bool = False
     """As the firmware's flag: still "flying" after a landing (for 2 s, there)."""
     fault: Exception | None = None
@@ -147,7 +149,9 @@ class FakeDroneLink:
         self._go_tos += 1
         if self.fault is not None and self._go_tos == self.fault_at_go_to:
             raise self.fault
-        self.position_m = (point_m[0] + self.across_m, point_m[1], point_m[2])
+        over_pad = self.layout.cell_at(point_m[0], point_m[1]) is not None
+        across = self.across_m + (self.across_over_pad_m if over_pad else 0.0)
+        self.position_m = (point_m[0] + across, point_m[1], point_m[2])
         self._magnet(self.position_m)
         return self.position_m
 

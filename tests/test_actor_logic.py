@@ -31,6 +31,7 @@ REFUSALS = {
     m.Failure.BATTERY: "the battery is low (3.15 V): the drone stays on the ground; put in a fresh one",
     m.Failure.SUPPLY: "the supply is empty: all 15 pickup slots are used; refill it",
     m.Failure.LINK_LOST: "the radio dropped for a moment",
+    m.Failure.NOT_SETTLED: "a gust over the cell",
     m.Failure.FLIGHT_FAULT: "no answer on drone/place: the drone actor went away; the link to the vehicle",
 }
 """What the drone says with each failure: the last two have each other's words, as the planner
@@ -699,9 +700,10 @@ def test_a_drone_waiting_for_the_operator_pauses_the_build_which_then_goes_on(mo
 
 
 def test_a_failed_action_is_sent_again_by_its_failure_kind_never_by_its_words():
-    result, _, asked = build("a 2 by 1 rectangle", 4, refusals=(m.Failure.LINK_LOST, 1))
-    assert result.ok, result.error
-    assert [r.action_id for r in asked] == [0, 0, 1], "a lost link: the same action again"
+    for again in (m.Failure.LINK_LOST, m.Failure.NOT_SETTLED):
+        result, _, asked = build("a 2 by 1 rectangle", 4, refusals=(again, 1))
+        assert result.ok, result.error
+        assert [r.action_id for r in asked] == [0, 0, 1], f"{again}: the same action again"
     result, _, asked = build("a 2 by 1 rectangle", 4, refusals=(m.Failure.FLIGHT_FAULT, 1))
     assert not result.ok and REFUSALS[m.Failure.FLIGHT_FAULT] in result.error
     assert len(asked) == 1, "a flight fault ends the build, whatever its words"

@@ -254,6 +254,19 @@ def test_a_drone_that_settles_too_far_across_does_not_come_down_and_fails_clearl
     assert not link.held
 
 
+def test_a_drone_that_cannot_settle_over_its_cell_leaves_the_block_in_the_tray_to_fly_again(tmp_path):
+    """It used to fail there with the block still under it, hovering over the pad."""
+    link = FakeDroneLink(layout=LAYOUT, across_over_pad_m=0.012)
+    drone, _, _ = drone_with(tmp_path, link)
+    result = drone.place(target())
+    assert not result.ok and result.failure == m.Failure.NOT_SETTLED, result.error
+    assert "did not settle over the cell at" in result.error and "left its block in the tray" in result.error
+    tx, ty, _ = LAYOUT.tray_m
+    assert any(p[:2] == (tx, ty) for p in points(link)) and not link.held
+    link.across_over_pad_m = 0.0  # the gust has passed
+    assert drone.place(target()).ok, "the same action flies again"
+
+
 def test_the_thrust_base_and_mass_are_the_vehicles_own(tmp_path):
     """A Crazyflie 2.1 Brushless hovers from 30000, not the 2.1's 36000, and weighs 39.3 g."""
     link = FakeDroneLink(layout=LAYOUT, params={"posCtlPid.thrustBase": 30000.0, "ctrlMel.mass": 0.0393})

@@ -83,6 +83,10 @@ class NoBlockCaught(FlightError):
     failure = Failure.NO_BLOCK
 
 
+class NotSettled(FlightError):
+    failure = Failure.NOT_SETTLED
+
+
 class Drone:
     def __init__(
         self,
@@ -309,7 +313,13 @@ class Drone:
         for attempt in range(1, p.drop_tries + 1):
             # Hover over the cell until the block stops swinging: let go while it swings, and it
             # lands ahead of the drone, where the swing carried it.
-            self._arrive((x, y, p.cruise_z_m), f"the cell at {_fmt(target.drop_m)}", yaw)
+            try:
+                self._arrive((x, y, p.cruise_z_m), f"the cell at {_fmt(target.drop_m)}", yaw)
+            except NotSettled as exc:
+                left = self._leave_in_tray()
+                raise NotSettled(
+                    f"{exc}; {'left its block' if left else 'found no block'} in the tray"
+                ) from None
             self.link.hover(p.swing_settle_s)
             self._descend(point, yaw)
             if self.magnet == "switchable":
@@ -582,7 +592,7 @@ class Drone:
                 f"the drone settled {1000 * off:.1f} mm across from {what} (try {attempt} of "
                 f"{p.arrival_tries}; it comes down within {1000 * p.arrival_tolerance_m:.0f} mm)",
             )
-        raise FlightError(
+        raise NotSettled(
             f"the drone did not settle over {what} within {1000 * p.arrival_tolerance_m:.0f} mm in "
             f"{p.arrival_tries} tries (last {1000 * off:.1f} mm off): too much wind, or a poor "
             "position estimate; it did not come down"

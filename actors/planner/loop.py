@@ -61,8 +61,9 @@ PAUSE_LIMIT_S = 600.0
 OPERATOR_POLL_S = 2.0
 
 
-SENT_AGAIN = frozenset({Failure.UNREACHABLE, Failure.LINK_LOST})
-"""Failures that a repeat of the same action may get past, once the actors on the way are back."""
+SENT_AGAIN = frozenset({Failure.UNREACHABLE, Failure.LINK_LOST, Failure.NOT_SETTLED})
+"""Failures that a repeat of the same action may get past, once the actors on the way are back
+(or the gust that kept the drone from settling has passed)."""
 
 
 class Landing(NamedTuple):
